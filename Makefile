@@ -1,0 +1,29 @@
+# The two entry points: `make demo` (set up, run the quickstart scenario) and `make test`.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench sweeps clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/swarm run configs/quickstart.toml
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python bench/policy_scaling.py
+
+# Regenerate every figure of docs/results.md (takes a while on 2 cores).
+sweeps: $(STAMP)
+	for f in configs/paper/*.toml; do $(BIN)/swarm sweep $$f --out results/sweeps/$$(basename $$f .toml) --quiet || exit 1; done
+
+clean:
+	rm -rf $(VENV) results .pytest_cache

@@ -1,0 +1,249 @@
+"""The ``swarm`` command line: run scenarios, sweep them, record and inspect traces, check files."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from swarm_scenario.validate import ScenarioError
+
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+def _overrides(args) -> list[str]:
+    out = list(getattr(args, "set", None) or [])
+    for flag, key in (("policy", "leader.policy"), ("seed", "run.seed"), ("slots", "run.slots")):
+        v = getattr(args, flag, None)
+        if v is not None:
+            out.append(f"{key}={json.dumps(v)}")
+    replay = getattr(args, "replay", None)
+    if replay is not None:
+        out.append(f"replay.trace={json.dumps(str(Path(replay).resolve()))}")
+    return out
+
+
+def _print_summary(s: dict, out=sys.stdout) -> None:
+    print(f"scenario {s['scenario']}  policy {s['policy']}  seed {s['seed']}  M {s['followers']}  N_t {s['n_t']}",
+          file=out)
+    if s["status"] == "diverged":
+        d = s["divergence"]
+        g = d["growth_db_per_slot"]
+        print(f"  DIVERGED at slot {d['at_slot']} (error cost > {d['threshold']:.3g})"
+              + (f", growing {g:+.3f} dB/slot" if g is not None else ""), file=out)
+    else:
+        avg = s["average_error_cost"]
+        print(f"  {s['status']}: {s['slots_completed']} slots, average error cost "
+              + (f"{avg:.6g}" if avg is not None else "n/a"), file=out)
+    p = s["power"]
+    print(f"  transmission rate {s['transmission_rate_mean']:.3f}, average power {p['average_w']:.4g} W"
+          + (f" ({p['average_dbw']:.2f} dBW)" if p["average_dbw"] is not None else "")
+          + f", peak {p['peak_w']:.4g} W", file=out)
+    t3 = s["theorem3"]
+    if t3["value_max"] is not None:
+        print(f"  Theorem 3 value in [{t3['value_min']:.3g}, {t3['value_max']:.3g}] vs 1/alpha = "
+              f"{t3['inverse_alpha']:.3g}: condition held in {t3['slots_condition_held']} slots", file=out)
+
+
+def cmd_run(args) -> int:
+    from swarm_scenario.load import is_sweep_file, load_scenario
+
+    from .engine import run, save_trace
+    from .results import default_folder, write_results
+
+    scenario = load_scenario(args.scenario, _overrides(args))
+    if is_sweep_file(args.scenario):
+        print(f"note: {args.scenario} is a sweep file; running its base scenario (`swarm sweep` runs the sweep)",
+              file=sys.stderr)
+    result = run(scenario, record=args.record_trace is not None,
+                 progress=None if args.quiet else _progress_printer(scenario.run.slots))
+    if not args.quiet:
+        print(file=sys.stderr)
+    folder = Path(args.out) if args.out else default_folder(args.results_root, scenario.run.name)
+    write_results(folder, result, plots=not args.no_plots)
+    if args.record_trace is not None:
+        save_trace(result, args.record_trace)
+    _print_summary(result.summary)
+    print(f"results: {folder}")
+    if not args.no_plots:
+        print(f"plots:   {folder / 'error_cost.png'}, {folder / 'delta.png'}, {folder / 'power.png'}")
+    if args.record_trace is not None:
+        print(f"trace:   {args.record_trace}")
+    return EXIT_INTERRUPTED if result.summary["status"] == "interrupted" else 0
+
+
+def _progress_printer(total: int):
+    def show(done: int) -> None:
+        width = 30
+        k = int(width * done / total)
+        sys.stderr.write(f"\r[{'#' * k}{'.' * (width - k)}] {done}/{total} slots")
+        sys.stderr.flush()
+
+    return show
+
+
+def cmd_sweep(args) -> int:
+    from . import claims as claims_mod
+    from .plots import plot_sweep
+    from .results import atomic_write, default_folder
+    from .sweep import aggregate, build_points, execute
+
+    sw, points = build_points(args.sweep, _overrides(args), seeds=args.seeds)
+    folder = Path(args.out) if args.out else default_folder(args.results_root, sw.name)
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    print(f"sweep {sw.name}: {len(points)} runs ({len(sw.values)} values x {len(sw.policies)} policies x "
+          f"{len(points) // max(1, len(sw.values) * len(sw.policies))} seeds), {jobs} jobs -> {folder}")
+    rows, complete = execute(points, folder, jobs, progress=not args.quiet)
+    agg = aggregate(rows)
+    verdicts = claims_mod.check(sw.parameter, agg)
+    png = plot_sweep(agg, sw.parameter, sw.title, sw.xlabel, sw.logx, folder / f"{sw.name}.png")
+    report = claims_mod.markdown(sw.parameter, sw.xlabel, agg, verdicts)
+    if not complete:
+        report = "**PARTIAL: the sweep was interrupted; these rows are what finished.**\n\n" + report
+    atomic_write(folder / "report.md", report)
+    atomic_write(folder / "claims.json", json.dumps(verdicts, indent=2) + "\n")
+    print(report)
+    print(f"csv:    {folder / 'sweep.csv'}")
+    print(f"figure: {png}")
+    print(f"report: {folder / 'report.md'}")
+    return 0 if complete else EXIT_INTERRUPTED
+
+
+def cmd_trace_record(args) -> int:
+    from swarm_scenario.load import load_scenario
+
+    from .engine import run, save_trace
+
+    scenario = load_scenario(args.scenario, _overrides(args))
+    result = run(scenario, record=True)
+    save_trace(result, args.output)
+    print(f"trace: {args.output} ({result.log.completed} slots, status {result.summary['status']})")
+    return 0
+
+
+def cmd_trace_info(args) -> int:
+    from swarm_scenario.trace import read_trace
+
+    t = read_trace(args.trace)
+    print(json.dumps({"path": t.path, "followers": t.followers, "n_t": t.n_t, "slots": t.slots, "meta": t.meta},
+                     indent=2))
+    return 0
+
+
+def cmd_check(args) -> int:
+    from swarm_scenario.load import is_sweep_file, load_scenario
+
+    from .sweep import build_points
+
+    bad = 0
+    for f in args.files:
+        try:
+            if is_sweep_file(f):
+                _, pts = build_points(f)
+                print(f"{f}: ok (sweep, {len(pts)} runs)")
+            else:
+                load_scenario(f)
+                print(f"{f}: ok")
+        except ScenarioError as exc:
+            bad += 1
+            print(str(exc), file=sys.stderr)
+    return EXIT_BAD_INPUT if bad else 0
+
+
+def cmd_schema(args) -> int:
+    from swarm_scenario.schema import Scenario, SweepConfig
+    from swarm_scenario.validate import field_docs
+
+    rows = field_docs(Scenario) + field_docs(SweepConfig, "sweep")
+    print("| key | type | default | meaning |")
+    print("|---|---|---|---|")
+    for key, tp, default, doc in rows:
+        print(f"| `{key}` | {tp} | {default} | {doc} |")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="swarm", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def scenario_flags(sp, runs: bool = True) -> None:
+        sp.add_argument("--set", action="append", metavar="KEY=VALUE",
+                        help="override a scenario key, e.g. --set swarm.followers=8 (repeatable)")
+        if runs:
+            sp.add_argument("--policy", help="shorthand for --set leader.policy=...")
+            sp.add_argument("--seed", type=int, help="shorthand for --set run.seed=...")
+            sp.add_argument("--slots", type=int, help="shorthand for --set run.slots=...")
+
+    r = sub.add_parser("run", help="run a scenario in process and write its results folder",
+                       description="Run a scenario (TOML) with the in-process engine; write per-slot CSVs, "
+                                   "summary.json and plots into a results folder.")
+    r.add_argument("scenario", help="scenario file (TOML)")
+    scenario_flags(r)
+    r.add_argument("--in-process", action="store_true", help="use the in-process engine (the only engine so far)")
+    r.add_argument("--out", help="results folder (default: RESULTS_ROOT/<name>-<timestamp>)")
+    r.add_argument("--results-root", default="results", help="where default results folders go (default: results)")
+    r.add_argument("--record-trace", metavar="PATH", help="also record every random draw into a trace (.npz)")
+    r.add_argument("--replay", metavar="TRACE", help="replay the draws of a trace instead of drawing fresh ones")
+    r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("sweep", help="run a sweep file: one key over values, several policies and seeds",
+                       description="Run every point of a sweep file in worker processes; write sweep.csv, "
+                                   "a figure, report.md and claims.json.")
+    s.add_argument("sweep", help="sweep file (TOML with a [sweep] section)")
+    scenario_flags(s, runs=False)
+    s.add_argument("--slots", type=int, help="shorthand for --set run.slots=...")
+    s.add_argument("--seeds", type=int, help="number of seeds per point (overrides sweep.seeds)")
+    s.add_argument("--jobs", type=int, help="worker processes (default: CPU count)")
+    s.add_argument("--out", help="output folder (default: RESULTS_ROOT/<sweep name>-<timestamp>)")
+    s.add_argument("--results-root", default="results", help="where default output folders go")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_sweep)
+
+    t = sub.add_parser("trace", help="record or inspect traces (every random draw of a run)",
+                       description="Traces pin every random draw of a run (docs/traces.md).")
+    tsub = t.add_subparsers(dest="trace_command", required=True, metavar="ACTION")
+    tr = tsub.add_parser("record", help="run a scenario and record its draws", description="Run a scenario in "
+                         "process and write its trace.")
+    tr.add_argument("scenario")
+    tr.add_argument("output", help="trace file to write (.npz)")
+    scenario_flags(tr)
+    tr.set_defaults(func=cmd_trace_record)
+    ti = tsub.add_parser("info", help="validate a trace and print its shape and metadata",
+                         description="Validate a trace and print its dimensions and metadata.")
+    ti.add_argument("trace")
+    ti.set_defaults(func=cmd_trace_info)
+
+    c = sub.add_parser("check", help="validate scenario and sweep files without running them",
+                       description="Validate files; exit status 2 if any is invalid.")
+    c.add_argument("files", nargs="+")
+    c.set_defaults(func=cmd_check)
+
+    sc = sub.add_parser("schema", help="print every scenario key with its type, default and meaning (Markdown)",
+                        description="Print the scenario schema as a Markdown table.")
+    sc.set_defaults(func=cmd_schema)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from .policies import BaselineDesignError
+
+    try:
+        return args.func(args)
+    except ScenarioError as exc:
+        print(f"error: invalid input\n{exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except BaselineDesignError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""PNG plots of a run (matplotlib, Agg backend; files written atomically)."""
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .metrics import SlotLog  # noqa: E402
+
+
+def save_figure(fig, path: Path) -> None:
+    from .results import atomic_write
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    atomic_write(path, buf.getvalue())
+
+
+def plot_run(log: SlotLog, summary: dict, folder: Path) -> list[Path]:
+    """error_cost.png, delta.png and power.png for one run."""
+    n = log.completed
+    title = f"{summary.get('scenario', '')} / {summary.get('policy', '')} (seed {summary.get('seed', '')})"
+    out = []
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    cost = log.cost[: n + 1]
+    ax.semilogy(np.arange(n + 1), np.where(cost > 0, cost, np.nan), lw=0.8)
+    ax.set_xlabel("slot")
+    ax.set_ylabel(r"error cost $\|x(t)-r(t)\|^2$")
+    status = summary.get("status")
+    if status == "diverged":
+        g = summary["divergence"]["growth_db_per_slot"]
+        ax.set_title(f"{title}: diverged at slot {summary['divergence']['at_slot']}"
+                     + (f" ({g:+.2f} dB/slot)" if g is not None else ""))
+    else:
+        avg = summary.get("average_error_cost")
+        ax.set_title(f"{title}: average {avg:.4g}" if avg is not None else title)
+    ax.grid(True, which="both", alpha=0.3)
+    out.append(folder / "error_cost.png")
+    save_figure(fig, out[-1])
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    if n:
+        ax.imshow(log.delta[:n].T, aspect="auto", interpolation="nearest", cmap="Greys",
+                  extent=(-0.5, n - 0.5, log.followers + 0.5, 0.5), vmin=0, vmax=1)
+    ax.set_xlabel("slot")
+    ax.set_ylabel("follower")
+    ax.set_title(f"transmissions (black = delta 1), rate {summary.get('transmission_rate_mean', 0):.3f}")
+    out.append(folder / "delta.png")
+    save_figure(fig, out[-1])
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    total = log.power[:n].sum(axis=1)
+    ax.plot(np.arange(n), total, lw=0.6, label="per slot")
+    if n:
+        ax.plot(np.arange(n), np.cumsum(total) / np.arange(1, n + 1), lw=1.2, label="running average")
+    budget = summary.get("power", {}).get("budget", {})
+    if budget.get("average_w") is not None:
+        ax.axhline(budget["average_w"], color="k", ls="--", lw=0.8, label=f"average budget ({budget['scope']})")
+    ax.set_xlabel("slot")
+    ax.set_ylabel("transmit power [W] (sum over followers)")
+    ax.set_yscale("symlog", linthresh=1e-3)
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(True, alpha=0.3)
+    out.append(folder / "power.png")
+    save_figure(fig, out[-1])
+    return out
+
+
+def plot_sweep(agg: dict, parameter: str, title: str, xlabel: str, logx: bool, path: Path) -> Path:
+    """Two panels: mean error cost of points where no seed diverged; growth rate where some did."""
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 6.5), sharex=True)
+    markers = "osD^v<>pPX*"
+    any_div = False
+    for i, (policy, cells) in enumerate(agg.items()):
+        xs = sorted(cells)
+        stable = [(x, cells[x]["mean_error_cost"]) for x in xs if not cells[x]["diverged"]
+                  and cells[x]["mean_error_cost"] is not None]
+        div = [(x, cells[x]["mean_growth_db_per_slot"]) for x in xs if cells[x]["diverged"]
+               and cells[x]["mean_growth_db_per_slot"] is not None]
+        mk = markers[i % len(markers)]
+        if stable:
+            ax1.plot(*zip(*stable), marker=mk, label=policy)
+        if div:
+            any_div = True
+            ax2.plot(*zip(*div), marker=mk, ls="--", label=policy)
+    ax1.set_yscale("log")
+    ax1.set_ylabel("average error cost\n(points where no seed diverged)")
+    ax1.grid(True, which="both", alpha=0.3)
+    if ax1.lines:
+        ax1.legend(fontsize=8)
+    else:
+        ax1.text(0.5, 0.5, "every point diverged", ha="center", va="center", transform=ax1.transAxes)
+    ax2.set_ylabel("growth rate [dB/slot]\n(points where a seed diverged)")
+    ax2.grid(True, alpha=0.3)
+    if any_div:
+        ax2.legend(fontsize=8)
+    else:
+        ax2.text(0.5, 0.5, "no point diverged", ha="center", va="center", transform=ax2.transAxes)
+    ax2.set_xlabel(xlabel or parameter)
+    if logx:
+        ax2.set_xscale("log")
+    fig.suptitle(title or parameter)
+    save_figure(fig, path)
+    return path

@@ -1,0 +1,60 @@
+"""Leader policies: which followers to transmit to in a slot (delta) and what (u).
+
+``make_policy(ctx)`` builds the scenario's policy; policies without a native power budget are
+wrapped so that :class:`~groundstation.policies.power.PowerLimiter` holds them to it.
+"""
+from __future__ import annotations
+
+from .base import Budget, Decision, Observation, PolicyContext, no_transmission
+from .baselines import BaselineDesignError, LqrPolicy, PidPolicy
+from .paper import PaperPolicy
+from .power import PowerLimiter
+from .semantic import SemanticPolicy
+
+
+class IdlePolicy:
+    """Never transmits: the open-loop reference every other policy should beat."""
+
+    name = "idle"
+
+    def __init__(self, ctx: PolicyContext):
+        self.ctx = ctx
+
+    def decide(self, obs: Observation) -> Decision:
+        return no_transmission(self.ctx.followers, self.ctx.n_t)
+
+
+class Limited:
+    """A policy followed by the power limiter."""
+
+    def __init__(self, inner, limiter: PowerLimiter):
+        self.inner = inner
+        self.limiter = limiter
+        self.name = inner.name
+
+    def decide(self, obs: Observation) -> Decision:
+        return self.limiter.apply(self.inner.decide(obs))
+
+
+def make_policy(ctx: PolicyContext, name: str | None = None):
+    """The policy ``name`` (default: the scenario's ``leader.policy``) for this context."""
+    name = name or ctx.leader.policy
+    if name == "semantic":
+        return SemanticPolicy(ctx)
+    if name == "idle":
+        return IdlePolicy(ctx)
+    if name == "paper":
+        inner = PaperPolicy(ctx)
+    elif name == "periodic_pid":
+        inner = PidPolicy(ctx, triggered=False)
+    elif name == "triggered_pid":
+        inner = PidPolicy(ctx, triggered=True)
+    elif name == "triggered_lqr":
+        inner = LqrPolicy(ctx)
+    else:
+        raise ValueError(f"unknown policy {name!r}")
+    limiter = PowerLimiter(Budget.from_config(ctx.leader.power), ctx.followers, ctx.leader.power.bucket_slots)
+    return Limited(inner, limiter) if limiter.active else inner
+
+
+__all__ = ["BaselineDesignError", "Decision", "Observation", "PolicyContext", "make_policy"]

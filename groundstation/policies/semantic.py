@@ -1,0 +1,219 @@
+r"""The ``semantic`` policy: the exact per-follower drift-plus-penalty minimiser the paper intends.
+
+Block m of the next error depends on follower m's input only (Bhat_m acts on block m), so the
+one-slot drift-plus-penalty objective splits per follower.  With :math:`c_m = [A x - G r]_m`,
+the leader's CSI posterior :math:`H = \kappa\hat H + E` (entries of E i.i.d. with variance
+:math:`\sigma_e^2`, see :mod:`link.csi`), delivery probability :math:`p_d` and
+:math:`F_m = \kappa B_m \hat H_m`, transmitting :math:`u` costs in expectation
+
+.. math::
+
+    J_m(u) = p_d\left(\|c_m + F_m u\|^2 + \sigma_e^2 \|B_m\|_F^2 \|u\|^2\right)
+             + (1 - p_d)\|c_m\|^2 + \lambda_{price} \|u\|^2 + P_{on} + p_d\,\sigma_v^2\|B_m\|_F^2\,[\text{noise only when received}]
+
+against :math:`\|c_m\|^2` for silence.  The minimiser is a ridge solve
+:math:`u^* = -(F^T F + \lambda I)^{-1} F^T c` with :math:`\lambda = \sigma_e^2\|B_m\|_F^2 + \lambda_{price}/p_d`,
+and :math:`\delta_m = 1` iff the gain :math:`\|c_m\|^2 - J_m(u^*) + P_{on} + \ldots` exceeds
+:math:`P_{on}` plus the noise a reception brings.
+
+Power: :math:`\lambda_{price} = \gamma + Q/V` where Q is a virtual queue of the long-run
+average budget (per follower or one for the total); a per-follower peak cap
+:math:`\|u\|^2 \le P` is solved exactly (trust region: :math:`u = u(\lambda+\mu)`, the
+secular equation solved by Newton's method on :math:`1/\|u\|`); a total peak cap uses one
+multiplier for all followers found by bisection (exact for the continuous problem; with the
+binary delta it is feasible and optimal up to the duality gap).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Budget, Decision, Observation, PolicyContext, predicted_error
+
+#: Eigenvalues of F F^T below this (relative to the largest) count as zero.
+_EIG_RTOL = 1e-13
+
+
+def ridge_solve(f: np.ndarray, c: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """``argmin_u ||c + F u||^2 + lam ||u||^2`` per row: ``f`` (K, 9, N), ``c`` (K, 9), ``lam`` (K,) >= 0.
+
+    Returns (K, N); for lam = 0 and rank-deficient F, the minimum-norm least-squares solution.
+    """
+    k, n_r, n = f.shape
+    lam = np.broadcast_to(np.asarray(lam, dtype=float), (k,))
+    try:
+        if n <= n_r:
+            ft = np.swapaxes(f, 1, 2)
+            gram = ft @ f + lam[:, None, None] * np.eye(n)
+            return -np.linalg.solve(gram, (ft @ c[..., None]))[..., 0]
+        gram = f @ np.swapaxes(f, 1, 2) + lam[:, None, None] * np.eye(n_r)
+        y = np.linalg.solve(gram, c[..., None])
+        return -(np.swapaxes(f, 1, 2) @ y)[..., 0]
+    except np.linalg.LinAlgError:
+        out = np.empty((k, n))
+        for i in range(k):
+            if lam[i] > 0:
+                out[i] = -np.linalg.solve(f[i].T @ f[i] + lam[i] * np.eye(n), f[i].T @ c[i])
+            else:
+                out[i] = -np.linalg.pinv(f[i]) @ c[i]
+        return out
+
+
+class EigenRidge:
+    """Ridge solutions for any extra price, in the eigenbasis of ``F F^T`` (one ``eigh`` per row).
+
+    For ``nu`` (K,): ``u(nu) = -F^T (F F^T + nu I)^+ c``, with closed forms of ``||u||^2`` and
+    ``||c + F u||^2``.
+    """
+
+    def __init__(self, f: np.ndarray, c: np.ndarray):
+        self.f = f
+        s, q = np.linalg.eigh(f @ np.swapaxes(f, 1, 2))
+        s = np.where(s > _EIG_RTOL * np.max(s, axis=1, keepdims=True), s, 0.0)
+        self.s, self.q = s, q
+        self.chat = np.einsum("kji,kj->ki", q, c)  # Q^T c
+        self.chat2 = self.chat ** 2
+
+    def _ratio(self, nu: np.ndarray) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(self.s > 0, 1.0 / (self.s + nu[:, None]), 0.0)
+
+    def power(self, nu: np.ndarray) -> np.ndarray:
+        w = self._ratio(nu)
+        return np.sum(self.s * self.chat2 * w * w, axis=1)
+
+    def residual(self, nu: np.ndarray) -> np.ndarray:
+        w = self._ratio(nu)
+        keep = np.where(self.s > 0, nu[:, None] * w, 1.0)
+        return np.sum(keep * keep * self.chat2, axis=1)
+
+    def u(self, nu: np.ndarray) -> np.ndarray:
+        y = np.einsum("kij,kj->ki", self.q, self._ratio(nu) * self.chat)  # (F F^T + nu)^+ c
+        return -np.einsum("kij,ki->kj", self.f, y)
+
+    def nu_for_cap(self, nu0: np.ndarray, cap: np.ndarray, max_iter: int = 100) -> np.ndarray:
+        """Smallest ``nu >= nu0`` with ``||u(nu)||^2 <= cap`` (Newton on ``1/||u||``, monotone from below)."""
+        nu = np.array(nu0, dtype=float)
+        cap = np.broadcast_to(cap, nu.shape)
+        active = self.power(nu) > cap
+        target = 1.0 / np.sqrt(np.where(cap > 0, cap, 1.0))
+        for _ in range(max_iter):
+            if not np.any(active):
+                break
+            w = self._ratio(nu)
+            p = np.sum(self.s * self.chat2 * w * w, axis=1)
+            dp = np.sum(self.s * self.chat2 * w * w * w, axis=1)  # = -(1/2) d p / d nu
+            norm = np.sqrt(p)
+            phi = 1.0 / norm - target
+            dphi = dp / (norm ** 3)
+            step = np.where(active, -phi / dphi, 0.0)
+            nu = nu + step
+            active = active & (np.abs(step) > 1e-15 * np.maximum(nu, 1e-300))
+        zero_cap = cap <= 0
+        return np.where(zero_cap, np.inf, nu)
+
+
+class SemanticPolicy:
+    """Per-follower drift-plus-penalty with power budget and CSI-error awareness (module docstring)."""
+
+    name = "semantic"
+
+    def __init__(self, ctx: PolicyContext):
+        self.ctx = ctx
+        cfg = ctx.leader
+        self.budget = Budget.from_config(cfg.power)
+        self.queue_v = cfg.power.queue_v
+        m = ctx.followers
+        self.queue = np.zeros(m if self.budget.scope == "per_follower" else 1)
+        self._warm_pending = self.budget.average_w is not None and cfg.power.queue_warm_start
+        caps = [c for c in (self.budget.peak_w,
+                            None if self.budget.average_w is None else self.budget.average_w * cfg.power.bucket_slots)
+                if c is not None]
+        #: The per-slot cap in force: the peak budget, or the burst allowance of the average budget.
+        self.peak_cap = min(caps) if caps else None
+        account = cfg.semantic.csi_error == "account"
+        self.kappa = ctx.csi.kappa if account else 1.0
+        self.err_var = ctx.csi.error_var if account else 0.0
+        self.p_d = ctx.mean_delivery if cfg.semantic.loss_aware else 1.0
+        self.b_frob2 = np.einsum("mij,mij->m", ctx.model.b, ctx.model.b)
+        self.tx_cost = cfg.p_on + (self.p_d * ctx.noise_var * self.b_frob2 if ctx.noise_only_when_received else 0.0)
+
+    def price(self) -> np.ndarray:
+        """Current price per watt per follower: gamma + Q / V."""
+        q = self.queue if self.budget.average_w is not None else np.zeros_like(self.queue)
+        return np.broadcast_to(self.ctx.leader.gamma + q / self.queue_v, (self.ctx.followers,)).copy()
+
+    def decide(self, obs: Observation) -> Decision:
+        c = predicted_error(self.ctx.model, obs)
+        f = self.kappa * np.einsum("mij,mjk->mik", self.ctx.model.b, obs.hhat)
+        if self._warm_pending:
+            self._warm_pending = False
+            self.queue = self.queue_v * self._budget_price(f, c, self.err_var * self.b_frob2 + self.price() / self.p_d)
+        lam = self.err_var * self.b_frob2 + self.price() / self.p_d
+        u = ridge_solve(f, c, lam)
+        power = np.einsum("mi,mi->m", u, u)
+        cap = self.peak_cap
+        if cap is not None and self.budget.scope == "per_follower":
+            over = power > cap
+            if np.any(over):
+                er = EigenRidge(f[over], c[over])
+                nu = er.nu_for_cap(lam[over], np.full(int(over.sum()), cap))
+                u[over] = np.where(np.isfinite(nu)[:, None], er.u(np.where(np.isfinite(nu), nu, 0.0)), 0.0)
+                power = np.einsum("mi,mi->m", u, u)
+        resid = c + np.einsum("mij,mj->mi", f, u)
+        c2 = np.einsum("mi,mi->m", c, c)
+        gain = self.p_d * (c2 - np.einsum("mi,mi->m", resid, resid) - lam * power)
+        delta = gain > self.tx_cost
+        if cap is not None and self.budget.scope == "total" and np.sum(np.where(delta, power, 0.0)) > cap:
+            delta, u, _ = self._total_cap(f, c, lam, cap)
+        u = np.where(delta[:, None], u, 0.0)
+        self._charge(np.einsum("mi,mi->m", u, u))
+        return Decision(delta, u)
+
+    def _budget_price(self, f, c, lam) -> np.ndarray:
+        """Extra price per watt at which this slot alone would spend the average budget (warm start)."""
+        avg = self.budget.average_w
+        if self.budget.scope == "total":
+            return np.array([self._total_cap(f, c, lam, avg)[2]])
+        er = EigenRidge(f, c)
+        nu = er.nu_for_cap(lam, np.full(lam.shape, avg))
+        return np.where(np.isfinite(nu), (nu - lam) * self.p_d, 0.0)
+
+    def _total_cap(self, f, c, lam, cap):
+        """One extra price mu for all followers: the smallest with total power <= cap (bisection).
+
+        Returns (delta, u, mu)."""
+        er = EigenRidge(f, c)
+        c2 = np.sum(er.chat2, axis=1)
+
+        def evaluate(mu: float):
+            nu = lam + mu / self.p_d
+            p = er.power(nu)
+            gain = self.p_d * (c2 - er.residual(nu) - nu * p)
+            d = gain > self.tx_cost
+            return d, float(np.sum(np.where(d, p, 0.0))), nu
+
+        if evaluate(0.0)[1] <= cap:
+            d, _, nu = evaluate(0.0)
+            return d, er.u(nu), 0.0
+        lo, hi = 0.0, 1.0
+        while evaluate(hi)[1] > cap:
+            lo, hi = hi, hi * 4.0
+            if hi > 1e300:  # pragma: no cover - cap > 0 is always reachable
+                break
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if mid <= lo or mid >= hi:
+                break
+            if evaluate(mid)[1] > cap:
+                lo = mid
+            else:
+                hi = mid
+        d, _, nu = evaluate(hi)
+        return d, er.u(nu), hi
+
+    def _charge(self, power: np.ndarray) -> None:
+        avg = self.budget.average_w
+        if avg is None:
+            return
+        spent = power if self.budget.scope == "per_follower" else np.array([power.sum()])
+        self.queue = np.maximum(self.queue + spent - avg, 0.0)

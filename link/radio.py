@@ -1,0 +1,75 @@
+"""The emulator's radio: zero-forcing precoding from the CSI estimate (DESIGN.md section 3).
+
+On the wire the leader puts ``s_m = Hhat_m u_m`` (9 values: the setpoint fields).  The radio
+radiates ``z_m = Hhat_m^+ s_m`` and follower m receives::
+
+    uhat_m = H_m z_m + v_m                       (delivered)
+    uhat_m = v_m  or  0                          (not delivered; noise as printed, or only when received)
+
+With perfect CSI ``H H^+ H = H`` gives ``uhat = H u + v``: the paper's eq. (3), for N_t above
+or below 9.  The transmit power of follower m is ``||z_m||^2``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def pinv_apply(mat: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """``mat[k]^+ @ rhs[k]`` for a stack ``mat`` (K, n, p) and ``rhs`` (K, n) or (K, n, r).
+
+    Uses the normal equations of the smaller Gram matrix (exact for full-rank ``mat``, far
+    cheaper than an SVD per matrix); stacks containing a rank-deficient matrix fall back to
+    ``numpy.linalg.pinv``.  Returns (K, p) or (K, p, r).
+    """
+    vector = rhs.ndim == 2
+    b = rhs[..., None] if vector else rhs
+    k, n, p = mat.shape
+    try:
+        if n == p:
+            out = np.linalg.solve(mat, b)
+        elif p < n:  # tall: (M^T M)^-1 M^T y
+            mt = np.swapaxes(mat, 1, 2)
+            out = np.linalg.solve(mt @ mat, mt @ b)
+        else:  # wide: M^T (M M^T)^-1 y
+            mt = np.swapaxes(mat, 1, 2)
+            out = mt @ np.linalg.solve(mat @ mt, b)
+    except np.linalg.LinAlgError:
+        out = np.linalg.pinv(mat) @ b
+    return out[..., 0] if vector else out
+
+
+def wire_setpoint(hhat: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """What the leader puts in the nine setpoint fields: ``s = Hhat u`` -> (M, 9)."""
+    return np.einsum("mij,mj->mi", hhat, u)
+
+
+def precode(hhat: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The radiated vector ``z = Hhat^+ s`` -> (M, N_t)."""
+    return pinv_apply(hhat, s)
+
+
+def deliver(fading: np.ndarray, z: np.ndarray, noise: np.ndarray, received: np.ndarray,
+            noise_always: bool) -> np.ndarray:
+    """What each follower's receiver outputs, (M, 9).
+
+    ``received`` (M,) bool: a frame was sent and not lost.  ``noise`` is v_m (already scaled).
+    """
+    signal = np.einsum("mij,mj->mi", fading, z)
+    out = np.where(received[:, None], signal, 0.0)
+    if noise_always:
+        return out + noise
+    return out + np.where(received[:, None], noise, 0.0)
+
+
+def transmit_power(z: np.ndarray) -> np.ndarray:
+    """``||z_m||^2`` per follower, (M,)."""
+    return np.einsum("mi,mi->m", z, z)
+
+
+def received_snr(fading: np.ndarray, z: np.ndarray, noise_var: float) -> np.ndarray:
+    """Mean received SNR per antenna, ``||H z||^2 / (N_r noise_var)`` (inf without noise), (M,)."""
+    sig = np.einsum("mij,mj->mi", fading, z)
+    energy = np.einsum("mi,mi->m", sig, sig)
+    if noise_var == 0.0:
+        return np.full(energy.shape, np.inf)
+    return energy / (fading.shape[1] * noise_var)

@@ -1,0 +1,171 @@
+"""Read scenario and sweep files (TOML) into validated schema objects; write them back."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from pathlib import Path
+from typing import Any, Iterable
+
+from .schema import Scenario, SweepFile
+from .validate import ScenarioError, build
+
+
+def parse_overrides(items: Iterable[str], source: str = "--set") -> dict:
+    """Turn ``["swarm.followers=8", "leader.policy=paper"]`` into a nested dict.
+
+    Values are read as TOML values (numbers, booleans, lists, quoted strings); anything that
+    is not valid TOML is taken as a bare string.
+    """
+    out: dict = {}
+    for item in items:
+        if "=" not in item:
+            raise ScenarioError([(source, item, "expected key=value")])
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        if not key or any(not part for part in key.split(".")):
+            raise ScenarioError([(source, item, "empty key")])
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        set_dotted(out, key, value)
+    return out
+
+
+def set_dotted(table: dict, key: str, value: Any) -> None:
+    """Set ``table["a"]["b"]["c"] = value`` for ``key = "a.b.c"``, creating tables on the way."""
+    parts = key.split(".")
+    node = table
+    for part in parts[:-1]:
+        nxt = node.get(part)
+        if not isinstance(nxt, dict):
+            nxt = {}
+            node[part] = nxt
+        node = nxt
+    node[parts[-1]] = value
+
+
+def merge(base: dict, extra: dict) -> dict:
+    """Deep-merge ``extra`` into a copy of ``base`` (tables merge, other values replace)."""
+    out = dict(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def read_toml(path: str | os.PathLike) -> dict:
+    """Parse a TOML file; syntax errors become :class:`ScenarioError` naming the file."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ScenarioError([(str(p), "", "file not found")]) from None
+    except IsADirectoryError:
+        raise ScenarioError([(str(p), "", "is a directory, expected a TOML file")]) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError([(str(p), "", f"not valid TOML: {exc}")]) from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError([(str(p), "", f"not UTF-8 text: {exc.reason} at byte {exc.start}")]) from None
+
+
+def _resolve_trace(obj, path: Path):
+    trace = obj.replay.trace
+    if trace is None:
+        return obj
+    resolved = str((path.parent / trace).resolve()) if not os.path.isabs(trace) else trace
+    return dataclasses.replace(obj, replay=dataclasses.replace(obj.replay, trace=resolved))
+
+
+def load_scenario(path: str | os.PathLike, overrides: Iterable[str] = ()) -> Scenario:
+    """Load and validate a scenario file, with ``key=value`` overrides applied first.
+
+    A sweep file is a scenario too: its base point (the file without its ``[sweep]`` section,
+    which is still validated).
+    """
+    p = Path(path)
+    table = merge(read_toml(p), parse_overrides(overrides))
+    if "sweep" in table:
+        sweep = build(SweepFile, table, str(p))
+        base = Scenario(**{f.name: getattr(sweep, f.name) for f in dataclasses.fields(Scenario)})
+        return _resolve_trace(base, p)
+    return _resolve_trace(build(Scenario, table, str(p)), p)
+
+
+def is_sweep_file(path: str | os.PathLike) -> bool:
+    """Whether a (readable) TOML file has a ``[sweep]`` section."""
+    return "sweep" in read_toml(path)
+
+
+def load_sweep(path: str | os.PathLike, overrides: Iterable[str] = ()) -> tuple[SweepFile, dict]:
+    """Load a sweep file; returns the validated object and the raw base table (without [sweep])."""
+    p = Path(path)
+    table = read_toml(p)
+    if "sweep" not in table:
+        raise ScenarioError([(str(p), "sweep", "missing [sweep] section; run a scenario with `swarm run`")])
+    table = merge(table, parse_overrides(overrides))
+    sweep = _resolve_trace(build(SweepFile, table, str(p)), p)
+    base = {k: v for k, v in table.items() if k != "sweep"}
+    return sweep, base
+
+
+def scenario_from_table(table: dict, source: str) -> Scenario:
+    """Validate an in-memory table (e.g. one point of a sweep)."""
+    return build(Scenario, table, source)
+
+
+def to_table(obj) -> dict:
+    """A schema object as a plain nested dict of TOML-able values (``None`` fields dropped)."""
+    out: dict = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if v is None:
+            continue
+        if dataclasses.is_dataclass(v):
+            out[f.name] = to_table(v)
+        elif isinstance(v, tuple):
+            out[f.name] = list(v)
+        else:
+            out[f.name] = v
+    return out
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v) or math.isinf(v):
+            raise ValueError(f"cannot write non-finite {v} to TOML")
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def dump_toml(table: dict) -> str:
+    """Write a nested dict of scalars, lists and tables as TOML text."""
+    lines: list[str] = []
+
+    def emit(node: dict, prefix: str) -> None:
+        scalars = [(k, v) for k, v in node.items() if not isinstance(v, dict)]
+        tables = [(k, v) for k, v in node.items() if isinstance(v, dict)]
+        if prefix and (scalars or not tables):
+            lines.append(f"[{prefix}]")
+        for k, v in scalars:
+            lines.append(f"{k} = {_toml_value(v)}")
+        if scalars:
+            lines.append("")
+        for k, v in tables:
+            emit(v, f"{prefix}.{k}" if prefix else k)
+
+    emit(table, "")
+    return "\n".join(lines).rstrip() + "\n"

@@ -1,0 +1,1 @@
+"""Follower UAVs: the paper's linear swarm model (pure core) and, later, SITL vehicles."""
