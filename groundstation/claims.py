@@ -1,4 +1,4 @@
-"""Check the claims of the paper's Section IV against a sweep's aggregated numbers.
+"""Check the claims of the paper's Section IV against a sweep's runs, with the noise of the seeds.
 
 Claims, by sweep axis:
 
@@ -7,15 +7,38 @@ Claims, by sweep axis:
 - ``leader.power.average_dbw`` / ``peak_dbw``: it falls with the power budget (Fig. 4);
 - every axis: the proposed scheme has lower error than every baseline at every point.
 
-A point's score orders outcomes: a point where no seed diverged scores by its mean error cost;
-one where any seed diverged is worse than every stable point and scores by its mean growth
-rate (a faster blow-up is worse).  A trend claim holds for a policy if every step along the
-axis moves the score in the claimed direction, holds partly if most steps do.
+Comparing two cells (a policy at a value, over the same seeds):
+
+1. the cell where fewer seeds diverged is better;
+2. if no seed diverged in either, compare the per-seed log average error costs, paired by seed
+   (seed k of every cell draws the same random streams, so pairing removes most of the noise);
+3. if the same seeds diverged in both, compare their growth rates (dB/slot), paired by seed.
+
+A difference counts only if the mean paired difference is beyond its 95% confidence interval
+(Student's t with n - 1 degrees of freedom; with one seed, any difference counts).
+
+Trend claims use, per seed, the Spearman rank correlation between the axis value and the run's
+outcome (stable runs ordered by cost, every diverged run after them, ordered by growth rate); the
+trend is significant if the mean correlation over seeds is outside its 95% confidence interval
+around 0.  Verdicts: **held** (significant in the claimed direction and no step between neighbouring
+values significantly against it), **partly held** (significant, but some step against),
+**not held** (significant in the other direction), **no significant trend**.
+
+"Beats the baselines" claims: at each point the proposed policy must be significantly better than
+every baseline; verdicts **held** (at every point), **partly held** (at some points, worse at
+none), **not held** (worse than some baseline somewhere), **no significant difference**.  The count
+of paired runs (same seed) in which it beat every baseline is reported too.
+
+The ``idle`` policy (never transmit) is plotted and tabulated as a reference, not claimed about.
 """
 from __future__ import annotations
 
+import math
+
 PROPOSED = ("semantic", "paper")
 BASELINES = ("periodic_pid", "triggered_pid", "triggered_lqr")
+#: Plotted and tabulated, but not the subject of any claim (the open-loop reference).
+REFERENCES = ("idle",)
 TRENDS = {
     "swarm.followers": (+1, "the average error cost grows with the number of followers M"),
     "channel.n_t": (-1, "the average error cost falls with the number of transmit antennas N_t"),
@@ -24,16 +47,72 @@ TRENDS = {
 }
 
 
-def score(cell: dict) -> tuple[int, float]:
-    """Lexicographic badness of one (policy, value) cell: (diverged?, cost or growth)."""
-    if cell["diverged"]:
-        g = cell["mean_growth_db_per_slot"]
-        return (1, g if g is not None else float("inf"))
-    c = cell["mean_error_cost"]
-    return (0, c if c is not None else float("inf"))
+def _cells(rows: list[dict]) -> dict[str, dict[float, dict[int, dict]]]:
+    out: dict[str, dict[float, dict[int, dict]]] = {}
+    for r in rows:
+        out.setdefault(r["policy"], {}).setdefault(r["value"], {})[int(r["seed"])] = r
+    return out
+
+
+def _diverged(r: dict) -> bool:
+    return r["status"] == "diverged"
+
+
+def compare(a: dict[int, dict], b: dict[int, dict]) -> tuple[int, str]:
+    """+1 if cell ``a`` is significantly worse than ``b``, -1 if better, 0 if neither; and why."""
+    seeds = sorted(set(a) & set(b))
+    if not seeds:
+        return 0, "no common seeds"
+    da = {s for s in seeds if _diverged(a[s])}
+    db = {s for s in seeds if _diverged(b[s])}
+    if len(da) != len(db):
+        return (1 if len(da) > len(db) else -1), f"{len(da)} vs {len(db)} of {len(seeds)} seeds diverged"
+    if not da:
+        diffs = []
+        for s in seeds:
+            ca, cb = a[s]["average_error_cost"], b[s]["average_error_cost"]
+            if ca is None or cb is None or ca <= 0 or cb <= 0:
+                return 0, "incomplete runs"
+            diffs.append(math.log(ca) - math.log(cb))
+        what, unit = "log cost", ""
+    else:
+        both = sorted(da & db)
+        diffs = [a[s]["growth_db_per_slot"] - b[s]["growth_db_per_slot"] for s in both
+                 if a[s]["growth_db_per_slot"] is not None and b[s]["growth_db_per_slot"] is not None]
+        if not diffs:
+            return 0, "diverged on different seeds"
+        what, unit = "growth", " dB/slot"
+    n = len(diffs)
+    mean = sum(diffs) / n
+    if n == 1:
+        sign = (mean > 0) - (mean < 0)
+        return sign, f"{what} difference {mean:+.3g}{unit} (one seed)"
+    se = math.sqrt(sum((d - mean) ** 2 for d in diffs) / (n - 1) / n)
+    if abs(mean) > _t975(n - 1) * se:
+        sign = 1 if mean > 0 else -1
+        return sign, f"{what} difference {mean:+.3g} +- {se:.2g}{unit}"
+    return 0, f"{what} difference {mean:+.3g} +- {se:.2g}{unit} (within noise)"
+
+
+def _t975(dof: int) -> float:
+    """Two-sided 95% quantile of Student's t with ``dof`` degrees of freedom."""
+    from scipy.stats import t
+
+    return float(t.ppf(0.975, dof))
+
+
+def _verdict(with_: int, against: int, total: int) -> str:
+    if with_ == total:
+        return "held"
+    if against:
+        return "not held"
+    if with_:
+        return "partly held"
+    return "no significant difference"
 
 
 def describe(cell: dict) -> str:
+    """One aggregated cell (see :func:`groundstation.sweep.aggregate`) as text."""
     if cell["diverged"]:
         g = cell["mean_growth_db_per_slot"]
         return f"diverged {cell['diverged']}/{cell['seeds']} ({g:+.3g} dB/slot)" if g is not None else "diverged"
@@ -41,40 +120,103 @@ def describe(cell: dict) -> str:
     return f"{c:.4g}" if c is not None else "n/a"
 
 
-def check(parameter: str, agg: dict[str, dict[float, dict]]) -> list[dict]:
-    """The claims that apply to this sweep, each with a verdict and the numbers behind it."""
+def _outcome(r: dict) -> tuple[int, float]:
+    """Lexicographic badness of one run: a stable run by its log cost, a diverged one after all stable ones."""
+    if _diverged(r):
+        g = r["growth_db_per_slot"]
+        return (1, g if g is not None else math.inf)
+    c = r["average_error_cost"]
+    return (0, math.log(c) if c is not None and c > 0 else -math.inf)
+
+
+def trend(by_value: dict[float, dict[int, dict]]) -> tuple[float, float | None, list[float]]:
+    """Per-seed Spearman correlation between the axis value and the run's badness.
+
+    Returns (mean rho, half-width of its 95% confidence interval or None with one seed, per-seed rho).
+    """
+    from scipy.stats import rankdata, spearmanr
+
+    xs = sorted(by_value)
+    seeds = sorted(set.intersection(*(set(by_value[x]) for x in xs)))
+    rhos = []
+    for s in seeds:
+        outcomes = [_outcome(by_value[x][s]) for x in xs]
+        order = sorted(set(outcomes))
+        ranks = rankdata([order.index(o) for o in outcomes])
+        if len(set(ranks)) == 1:
+            rhos.append(0.0)
+            continue
+        rhos.append(float(spearmanr(xs, ranks).statistic))
+    n = len(rhos)
+    mean = sum(rhos) / n if n else 0.0
+    if n < 2:
+        return mean, None, rhos
+    se = math.sqrt(sum((r - mean) ** 2 for r in rhos) / (n - 1) / n)
+    return mean, _t975(n - 1) * se, rhos
+
+
+def check(parameter: str, rows: list[dict]) -> list[dict]:
+    """The claims that apply to this sweep, each with a verdict and the comparisons behind it."""
+    cells = _cells(rows)
     out = []
     if parameter in TRENDS:
         direction, text = TRENDS[parameter]
-        for policy, cells in agg.items():
-            xs = sorted(cells)
+        for policy, by_value in cells.items():
+            if policy in REFERENCES:
+                continue
+            xs = sorted(by_value)
             if len(xs) < 2:
                 continue
-            scores = [score(cells[x]) for x in xs]
-            steps = list(zip(scores, scores[1:]))
-            good = sum(1 for a, b in steps if (b > a if direction > 0 else b < a))
-            verdict = "held" if good == len(steps) else ("partly held" if good * 2 > len(steps) else "not held")
-            detail = ", ".join(f"{x:g}: {describe(cells[x])}" for x in xs)
-            out.append({"claim": text, "policy": policy, "verdict": verdict,
-                        "steps_in_claimed_direction": f"{good}/{len(steps)}", "detail": detail})
-    baselines = [b for b in BASELINES if b in agg]
-    for proposed in PROPOSED:
-        if proposed not in agg or not baselines:
-            continue
-        xs = sorted(agg[proposed])
-        wins, losses = 0, []
-        for x in xs:
-            mine = score(agg[proposed][x])
-            rivals = [(b, score(agg[b][x])) for b in baselines if x in agg[b]]
-            beaten = [b for b, s in rivals if not mine < s]
-            if beaten:
-                losses.append(f"{x:g} (not better than {', '.join(beaten)})")
+            rho, half, rhos = trend(by_value)
+            signed = direction * rho
+            significant = (half is None and rho != 0) or (half is not None and abs(rho) > half)
+            against, notes = 0, []
+            for x0, x1 in zip(xs, xs[1:]):
+                sign, why = compare(by_value[x1], by_value[x0])  # +1: the later value is worse
+                if sign == -direction:
+                    against += 1
+                notes.append(f"{x0:g}->{x1:g}: {'+' if sign > 0 else '-' if sign < 0 else '='} ({why})")
+            if significant and signed > 0:
+                verdict = "held" if against == 0 else "partly held"
+            elif significant and signed < 0:
+                verdict = "not held"
             else:
+                verdict = "no significant trend"
+            ci = f" +- {half:.2f}" if half is not None else ""
+            out.append({"claim": text, "policy": policy, "verdict": verdict,
+                        "steps": f"Spearman rho {rho:+.2f}{ci} over {len(rhos)} seeds, "
+                                 f"{against} of {len(xs) - 1} steps significantly against",
+                        "detail": "per-seed rho " + ", ".join(f"{r:+.2f}" for r in rhos) + "; " + "; ".join(notes)})
+    baselines = [b for b in BASELINES if b in cells]
+    for proposed in PROPOSED:
+        if proposed not in cells or not baselines:
+            continue
+        xs = sorted(cells[proposed])
+        wins, losses, notes = 0, 0, []
+        pairs = better = 0
+        for x in xs:
+            rivals = [b for b in baselines if x in cells[b]]
+            for seed, r in cells[proposed][x].items():
+                if all(seed in cells[b][x] for b in rivals):
+                    pairs += 1
+                    better += all(_outcome(r) < _outcome(cells[b][x][seed]) for b in rivals)
+            signs = {b: compare(cells[proposed][x], cells[b][x]) for b in rivals}
+            if all(s == -1 for s, _ in signs.values()):
                 wins += 1
-        verdict = "held" if not losses else ("partly held" if wins * 2 > len(xs) else "not held")
+            elif any(s == 1 for s, _ in signs.values()):
+                losses += 1
+                worse = [b for b, (s, _) in signs.items() if s == 1]
+                notes.append(f"{x:g}: worse than {', '.join(worse)} ("
+                             + "; ".join(signs[b][1] for b in worse) + ")")
+            else:
+                tied = [b for b, (s, _) in signs.items() if s == 0]
+                notes.append(f"{x:g}: not distinguishable from {', '.join(tied)}")
         out.append({"claim": f"{proposed} has lower error than every baseline at every point", "policy": proposed,
-                    "verdict": verdict, "steps_in_claimed_direction": f"{wins}/{len(xs)}",
-                    "detail": "all points" if not losses else "fails at " + "; ".join(losses)})
+                    "verdict": _verdict(wins, losses, len(xs)),
+                    "steps": f"significantly better at {wins}, worse at {losses}, undecided at "
+                             f"{len(xs) - wins - losses} of {len(xs)} points; better than every baseline in "
+                             f"{better} of {pairs} paired runs",
+                    "detail": "; ".join(notes) if notes else "significantly better at every point"})
     return out
 
 
@@ -85,8 +227,8 @@ def markdown(parameter: str, xlabel: str, agg: dict[str, dict[float, dict]], cla
     lines = [f"| {xlabel or parameter} | " + " | ".join(policies) + " |",
              "|---|" + "---|" * len(policies)]
     for x in xs:
-        cells = [describe(agg[p][x]) if x in agg[p] else "" for p in policies]
-        lines.append(f"| {x:g} | " + " | ".join(cells) + " |")
+        row = [describe(agg[p][x]) if x in agg[p] else "" for p in policies]
+        lines.append(f"| {x:g} | " + " | ".join(row) + " |")
     lines.append("")
     lines.append("| policy | transmission rate (mean over points) | average power [W] (mean over points) |")
     lines.append("|---|---|---|")
@@ -97,6 +239,6 @@ def markdown(parameter: str, xlabel: str, agg: dict[str, dict[float, dict]], cla
                      else f"| {p} | n/a | n/a |")
     lines.append("")
     for c in claims:
-        lines.append(f"- **{c['verdict']}** ({c['policy']}, {c['steps_in_claimed_direction']}): {c['claim']}."
-                     f" {c['detail']}")
+        lines.append(f"- **{c['verdict']}** ({c['policy']}; {c['steps']}): {c['claim']}.")
+        lines.append(f"  <details><summary>comparisons</summary>{c['detail']}</details>")
     return "\n".join(lines) + "\n"

@@ -85,10 +85,8 @@ def _progress_printer(total: int):
 
 
 def cmd_sweep(args) -> int:
-    from . import claims as claims_mod
-    from .plots import plot_sweep
-    from .results import atomic_write, default_folder
-    from .sweep import aggregate, build_points, execute
+    from .results import default_folder
+    from .sweep import build_points, execute
 
     sw, points = build_points(args.sweep, _overrides(args), seeds=args.seeds)
     folder = Path(args.out) if args.out else default_folder(args.results_root, sw.name)
@@ -96,8 +94,18 @@ def cmd_sweep(args) -> int:
     print(f"sweep {sw.name}: {len(points)} runs ({len(sw.values)} values x {len(sw.policies)} policies x "
           f"{len(points) // max(1, len(sw.values) * len(sw.policies))} seeds), {jobs} jobs -> {folder}")
     rows, complete = execute(points, folder, jobs, progress=not args.quiet)
+    _report(sw, rows, folder, complete)
+    return 0 if complete else EXIT_INTERRUPTED
+
+
+def _report(sw, rows: list[dict], folder: Path, complete: bool) -> None:
+    from . import claims as claims_mod
+    from .plots import plot_sweep
+    from .results import atomic_write
+    from .sweep import aggregate
+
     agg = aggregate(rows)
-    verdicts = claims_mod.check(sw.parameter, agg)
+    verdicts = claims_mod.check(sw.parameter, rows)
     png = plot_sweep(agg, sw.parameter, sw.title, sw.xlabel, sw.logx, folder / f"{sw.name}.png")
     report = claims_mod.markdown(sw.parameter, sw.xlabel, agg, verdicts)
     if not complete:
@@ -108,7 +116,20 @@ def cmd_sweep(args) -> int:
     print(f"csv:    {folder / 'sweep.csv'}")
     print(f"figure: {png}")
     print(f"report: {folder / 'report.md'}")
-    return 0 if complete else EXIT_INTERRUPTED
+
+
+def cmd_report(args) -> int:
+    from swarm_scenario.load import load_sweep
+
+    from .sweep import read_rows
+
+    sweep_file, _ = load_sweep(args.sweep)
+    folder = Path(args.folder)
+    rows = read_rows(folder / "sweep.csv")
+    status = folder / "status.json"
+    complete = json.loads(status.read_text())["complete"] if status.exists() else True
+    _report(sweep_file.sweep, rows, folder, complete)
+    return 0
 
 
 def cmd_trace_record(args) -> int:
@@ -202,6 +223,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--results-root", default="results", help="where default output folders go")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_sweep)
+
+    rp = sub.add_parser("report", help="re-aggregate a finished (or partial) sweep folder: figure, report, claims",
+                        description="Rebuild the figure, report.md and claims.json of a sweep from its sweep.csv.")
+    rp.add_argument("sweep", help="the sweep file the folder was made from")
+    rp.add_argument("folder", help="the sweep's output folder (holds sweep.csv)")
+    rp.set_defaults(func=cmd_report)
 
     t = sub.add_parser("trace", help="record or inspect traces (every random draw of a run)",
                        description="Traces pin every random draw of a run (docs/traces.md).")

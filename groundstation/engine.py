@@ -125,7 +125,7 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
             x = model.step(x, uhat, d.plant_noise)
             r = model.target_step(r)
             err = x - r
-            cost = float(np.einsum("mi,mi->", err, err))
+            cost = float(np.sum(err * err))
             if not log.record(t, cost, decision.delta, lost, power, theorem3_value(decision.delta, ranks)):
                 break
             if progress is not None and (t + 1) % progress_every == 0:

@@ -73,23 +73,38 @@ def plot_run(log: SlotLog, summary: dict, folder: Path) -> list[Path]:
     return out
 
 
+def _style_index(policy: str) -> int:
+    from swarm_scenario.schema import POLICIES
+
+    return POLICIES.index(policy) if policy in POLICIES else len(POLICIES)
+
+
+def _style(policy: str) -> dict:
+    """The same colour and marker for a policy in every figure."""
+    i = _style_index(policy)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    style = {"color": colors[i % len(colors)], "marker": "osD^v<>pPX*"[i % 11]}
+    if policy == "idle":
+        style.update(color="0.4", marker="", ls=":")
+    return style
+
+
 def plot_sweep(agg: dict, parameter: str, title: str, xlabel: str, logx: bool, path: Path) -> Path:
     """Two panels: mean error cost of points where no seed diverged; growth rate where some did."""
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 6.5), sharex=True)
-    markers = "osD^v<>pPX*"
     any_div = False
-    for i, (policy, cells) in enumerate(agg.items()):
+    for policy, cells in sorted(agg.items(), key=lambda kv: _style_index(kv[0])):
         xs = sorted(cells)
         stable = [(x, cells[x]["mean_error_cost"]) for x in xs if not cells[x]["diverged"]
                   and cells[x]["mean_error_cost"] is not None]
         div = [(x, cells[x]["mean_growth_db_per_slot"]) for x in xs if cells[x]["diverged"]
                and cells[x]["mean_growth_db_per_slot"] is not None]
-        mk = markers[i % len(markers)]
+        style = _style(policy)
         if stable:
-            ax1.plot(*zip(*stable), marker=mk, label=policy)
+            ax1.plot(*zip(*stable), label=policy, **style)
         if div:
             any_div = True
-            ax2.plot(*zip(*div), marker=mk, ls="--", label=policy)
+            ax2.plot(*zip(*div), label=policy, **{**style, "ls": "--"})
     ax1.set_yscale("log")
     ax1.set_ylabel("average error cost\n(points where no seed diverged)")
     ax1.grid(True, which="both", alpha=0.3)

@@ -13,34 +13,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm_scenario.batched import bmv, pinv_apply, rowdot
 
-def pinv_apply(mat: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """``mat[k]^+ @ rhs[k]`` for a stack ``mat`` (K, n, p) and ``rhs`` (K, n) or (K, n, r).
-
-    Uses the normal equations of the smaller Gram matrix (exact for full-rank ``mat``, far
-    cheaper than an SVD per matrix); stacks containing a rank-deficient matrix fall back to
-    ``numpy.linalg.pinv``.  Returns (K, p) or (K, p, r).
-    """
-    vector = rhs.ndim == 2
-    b = rhs[..., None] if vector else rhs
-    k, n, p = mat.shape
-    try:
-        if n == p:
-            out = np.linalg.solve(mat, b)
-        elif p < n:  # tall: (M^T M)^-1 M^T y
-            mt = np.swapaxes(mat, 1, 2)
-            out = np.linalg.solve(mt @ mat, mt @ b)
-        else:  # wide: M^T (M M^T)^-1 y
-            mt = np.swapaxes(mat, 1, 2)
-            out = mt @ np.linalg.solve(mat @ mt, b)
-    except np.linalg.LinAlgError:
-        out = np.linalg.pinv(mat) @ b
-    return out[..., 0] if vector else out
+__all__ = ["deliver", "pinv_apply", "precode", "received_snr", "transmit_power", "wire_setpoint"]
 
 
 def wire_setpoint(hhat: np.ndarray, u: np.ndarray) -> np.ndarray:
     """What the leader puts in the nine setpoint fields: ``s = Hhat u`` -> (M, 9)."""
-    return np.einsum("mij,mj->mi", hhat, u)
+    return bmv(hhat, u)
 
 
 def precode(hhat: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -54,7 +34,7 @@ def deliver(fading: np.ndarray, z: np.ndarray, noise: np.ndarray, received: np.n
 
     ``received`` (M,) bool: a frame was sent and not lost.  ``noise`` is v_m (already scaled).
     """
-    signal = np.einsum("mij,mj->mi", fading, z)
+    signal = bmv(fading, z)
     out = np.where(received[:, None], signal, 0.0)
     if noise_always:
         return out + noise
@@ -63,13 +43,13 @@ def deliver(fading: np.ndarray, z: np.ndarray, noise: np.ndarray, received: np.n
 
 def transmit_power(z: np.ndarray) -> np.ndarray:
     """``||z_m||^2`` per follower, (M,)."""
-    return np.einsum("mi,mi->m", z, z)
+    return rowdot(z, z)
 
 
 def received_snr(fading: np.ndarray, z: np.ndarray, noise_var: float) -> np.ndarray:
     """Mean received SNR per antenna, ``||H z||^2 / (N_r noise_var)`` (inf without noise), (M,)."""
-    sig = np.einsum("mij,mj->mi", fading, z)
-    energy = np.einsum("mi,mi->m", sig, sig)
+    sig = bmv(fading, z)
+    energy = rowdot(sig, sig)
     if noise_var == 0.0:
         return np.full(energy.shape, np.inf)
     return energy / (fading.shape[1] * noise_var)

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swarm_scenario.batched import bmv
+
 from swarm_scenario.schema import STATE_DIM, SwarmConfig
 
 
@@ -39,16 +41,21 @@ class PaperModel:
     def followers(self) -> int:
         return self.a_self.shape[0]
 
+    @property
+    def _next(self) -> np.ndarray:
+        """Index of each follower's ring neighbour (m + 1) mod M."""
+        return (np.arange(self.followers) + 1) % self.followers
+
     def a_times(self, x: np.ndarray) -> np.ndarray:
         """``A x`` for ``x`` of shape (M, 9), returned as (M, 9)."""
-        out = np.einsum("mij,mj->mi", self.a_self, x)
+        out = bmv(self.a_self, x)
         if self.followers > 1:
-            out += np.einsum("mij,mj->mi", self.a_next, np.roll(x, -1, axis=0))
+            out += bmv(self.a_next, x[self._next])
         return out
 
     def step(self, x: np.ndarray, received: np.ndarray, plant_noise_unit: np.ndarray) -> np.ndarray:
         """One slot of eq. (2): ``A x + B_m uhat_m + w_m``, all (M, 9)."""
-        return self.a_times(x) + np.einsum("mij,mj->mi", self.b, received) + self.plant_noise_std * plant_noise_unit
+        return self.a_times(x) + bmv(self.b, received) + self.plant_noise_std * plant_noise_unit
 
     def target_step(self, r: np.ndarray) -> np.ndarray:
         """``r(t+1) = G r(t)``."""

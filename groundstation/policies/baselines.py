@@ -35,6 +35,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from swarm_scenario.batched import bmv, rowdot
 import scipy.linalg
 
 from swarm_scenario.schema import N_R
@@ -86,7 +88,7 @@ class _StateTrigger:
             self.last = np.tile(flat, (m, 1))
             return delta
         diff = self.last - flat
-        change = np.einsum("mi,mi->m", diff, diff)
+        change = rowdot(diff, diff)
         level = self.sigma * float(flat @ flat)
         delta = change <= level if self.printed else change > level
         self.last[delta] = flat
@@ -101,7 +103,7 @@ class PidPolicy:
         self.name = "triggered_pid" if triggered else "periodic_pid"
         cfg = ctx.leader.baselines
         hs = static_channel(cfg.static_channel, ctx.n_t)
-        self.bs_pinv = np.linalg.pinv(np.einsum("mij,jk->mik", ctx.model.b, hs))  # (M, N_t, 9)
+        self.bs_pinv = np.linalg.pinv(ctx.model.b @ hs)  # (M, N_t, 9)
         self.kp, self.ki, self.kd = pid_coefficients(cfg.poles)
         self.period = cfg.period if cfg.period is not None else math.ceil(ctx.followers / 2)
         self.trigger = _StateTrigger(ctx) if triggered else None
@@ -116,7 +118,7 @@ class PidPolicy:
         self.integral = self.integral + e
         v = self.kp * e - self.ctx.model.a_times(e) + self.ki * self.integral + self.kd * (e - self.e_prev)
         self.e_prev = e
-        u = np.einsum("mij,mj->mi", self.bs_pinv, v)
+        u = bmv(self.bs_pinv, v)
         if self.trigger is None:
             delta = np.full(self.ctx.followers, obs.slot % self.period == 0)
         else:

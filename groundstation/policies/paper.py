@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from link.radio import pinv_apply
+from swarm_scenario.batched import bmtv, bmv, pinv_apply, rowdot
 
 from .base import Decision, Observation, PolicyContext, error
 
@@ -71,19 +71,19 @@ class PaperPolicy:
         """``q_m = e^T S_m^+ e`` (M,), ``Tr(Pi Sigma S_m^+ Sigma Pi)`` (M,) and ``F_m^+ [Pi e]_m`` (M, N_t)."""
         m_count = self.ctx.followers
         e = error(obs)
-        f = np.einsum("mij,mjk->mik", self.ctx.model.b, obs.hhat)  # B_m Hhat_m (M, 9, N_t)
+        f = self.ctx.model.b @ obs.hhat  # B_m Hhat_m (M, 9, N_t)
         pe = self.pi_blocks * e
         both = pinv_apply(f, np.stack([pe, e], axis=-1))  # F^+ [Pi e]_m and F^+ e_m
         fpe, fe = both[..., 0], both[..., 1]
-        e_sq = np.einsum("mi,mi->m", e, e)
+        e_sq = rowdot(e, e)
         total = e_sq.sum()
-        in_block_residual = e - np.einsum("mij,mj->mi", f, fe)
-        outside = (total - e_sq) + np.einsum("mi,mi->m", in_block_residual, in_block_residual)
+        in_block_residual = e - bmv(f, fe)
+        outside = (total - e_sq) + rowdot(in_block_residual, in_block_residual)
         q = np.full(m_count, 1.0 / m_count)
         inside = ~(outside > OUTSIDE_RTOL * total)
         if np.any(inside) and self.gamma > 0.0:
-            fte = np.einsum("mij,mi->mj", f, e)
-            s = np.einsum("mj,mj->m", fte, fte) / self.gamma
+            fte = bmtv(f, e)
+            s = rowdot(fte, fte) / self.gamma
             q = np.where(inside, s / (1.0 + m_count * s), q)
         return q, q * float(np.sum(pe * pe)), fpe
 
@@ -93,8 +93,12 @@ class PaperPolicy:
         u = np.where(delta[:, None], -q[:, None] * fpe, 0.0)
         return Decision(delta, u)
 
-    def decide_dense(self, obs: Observation) -> Decision:
-        """The printed 9M x 9M formulas, literally (test oracle; O(M^4) per slot)."""
+    def decide_dense(self, obs: Observation, followers=None) -> Decision:
+        """The printed 9M x 9M formulas, literally (test oracle; O(M^4) per slot).
+
+        ``followers`` restricts the work to some followers (the others stay silent); the
+        benchmark uses it to time the dense form at large M.
+        """
         model = self.ctx.model
         m_count = model.followers
         e = error(obs).reshape(-1)
@@ -102,7 +106,7 @@ class PaperPolicy:
         pi = np.diag(self.pi)
         delta = np.zeros(m_count, dtype=bool)
         u = np.zeros((m_count, self.ctx.n_t))
-        for m in range(m_count):
+        for m in range(m_count) if followers is None else followers:
             f = model.dense_b_hat(m) @ obs.hhat[m]  # (9M, N_t)
             zeta = np.linalg.pinv(f @ f.T, rtol=DENSE_RTOL, hermitian=True)
             s_plus = np.linalg.pinv(m_count * sigma + self.gamma * zeta, rtol=DENSE_RTOL, hermitian=True)

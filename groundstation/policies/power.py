@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarm_scenario.batched import rowdot
+
 from .base import Budget, Decision
 
 
@@ -32,7 +34,7 @@ class PowerLimiter:
         if not self.active:
             return decision
         u = np.where(decision.delta[:, None], decision.u, 0.0)
-        power = np.einsum("mi,mi->m", u, u)
+        power = rowdot(u, u)
         per_follower = self.budget.scope == "per_follower"
         allowed = np.full(1 if not per_follower else power.shape[0], np.inf)
         if self.budget.peak_w is not None:

@@ -1,31 +1,36 @@
 r"""The ``semantic`` policy: the exact per-follower drift-plus-penalty minimiser the paper intends.
 
 Block m of the next error depends on follower m's input only (Bhat_m acts on block m), so the
-one-slot drift-plus-penalty objective splits per follower.  With :math:`c_m = [A x - G r]_m`,
-the leader's CSI posterior :math:`H = \kappa\hat H + E` (entries of E i.i.d. with variance
-:math:`\sigma_e^2`, see :mod:`link.csi`), delivery probability :math:`p_d` and
-:math:`F_m = \kappa B_m \hat H_m`, transmitting :math:`u` costs in expectation
+one-slot drift-plus-penalty objective splits per follower.  With :math:`c_m = [A x - G r]_m`, the
+CSI posterior :math:`H = \kappa\hat H + E` (E i.i.d. with variance :math:`\sigma_e^2`, see
+:mod:`link.csi`), delivery probability :math:`p_d`, :math:`F_m = \kappa B_m \hat H_m` and a price
+per watt, transmitting z costs in expectation
 
 .. math::
 
-    J_m(u) = p_d\left(\|c_m + F_m u\|^2 + \sigma_e^2 \|B_m\|_F^2 \|u\|^2\right)
-             + (1 - p_d)\|c_m\|^2 + \lambda_{price} \|u\|^2 + P_{on} + p_d\,\sigma_v^2\|B_m\|_F^2\,[\text{noise only when received}]
+    J_m(z) = p_d\left(\|c_m + F_m z\|^2 + \sigma_e^2 \|B_m\|_F^2 \|z\|^2\right)
+             + (1 - p_d)\|c_m\|^2 + \text{price}\,\|z\|^2
+             + P_{on} + [\text{noise only when received}]\; p_d \sigma_v^2 \|B_m\|_F^2
 
-against :math:`\|c_m\|^2` for silence.  The minimiser is a ridge solve
-:math:`u^* = -(F^T F + \lambda I)^{-1} F^T c` with :math:`\lambda = \sigma_e^2\|B_m\|_F^2 + \lambda_{price}/p_d`,
-and :math:`\delta_m = 1` iff the gain :math:`\|c_m\|^2 - J_m(u^*) + P_{on} + \ldots` exceeds
-:math:`P_{on}` plus the noise a reception brings.
+against :math:`\|c_m\|^2` for silence.  The best z is the ridge solution
+:math:`z^* = -(F^T F + \lambda I)^{-1} F^T c` with
+:math:`\lambda = \sigma_e^2\|B_m\|_F^2 + \text{price}/p_d`, and :math:`\delta_m = 1` iff the gain
+:math:`p_d(\|c\|^2 - \|c + F z^*\|^2 - \lambda\|z^*\|^2)` exceeds
+:math:`P_{on} + [\ldots]\, p_d\sigma_v^2\|B_m\|_F^2`.
 
-Power: :math:`\lambda_{price} = \gamma + Q/V` where Q is a virtual queue of the long-run
-average budget (per follower or one for the total); a per-follower peak cap
-:math:`\|u\|^2 \le P` is solved exactly (trust region: :math:`u = u(\lambda+\mu)`, the
-secular equation solved by Newton's method on :math:`1/\|u\|`); a total peak cap uses one
-multiplier for all followers found by bisection (exact for the continuous problem; with the
-binary delta it is feasible and optimal up to the duality gap).
+Power: the price is :math:`\gamma + Q/V`, Q a virtual queue of the long-run average budget (per
+follower or one for the total), warm-started at the backlog whose price meets the budget in the first
+slot.  The per-slot cap in force (the peak budget, or ``bucket_slots`` slots of the average budget) is
+solved exactly per follower (trust region: :math:`z = z(\lambda+\mu)`, the secular equation solved
+by Newton's method on :math:`1/\|z\|`); a total cap uses one multiplier for all followers found by
+bisection (exact for the continuous problem; with the binary delta it is feasible and optimal up to
+the duality gap).  Details and tests: ``docs/policies.md``.
 """
 from __future__ import annotations
 
 import numpy as np
+
+from swarm_scenario.batched import bmtv, bmv, rowdot
 
 from .base import Budget, Decision, Observation, PolicyContext, predicted_error
 
@@ -70,7 +75,7 @@ class EigenRidge:
         s, q = np.linalg.eigh(f @ np.swapaxes(f, 1, 2))
         s = np.where(s > _EIG_RTOL * np.max(s, axis=1, keepdims=True), s, 0.0)
         self.s, self.q = s, q
-        self.chat = np.einsum("kji,kj->ki", q, c)  # Q^T c
+        self.chat = bmtv(q, c)  # Q^T c
         self.chat2 = self.chat ** 2
 
     def _ratio(self, nu: np.ndarray) -> np.ndarray:
@@ -87,8 +92,8 @@ class EigenRidge:
         return np.sum(keep * keep * self.chat2, axis=1)
 
     def u(self, nu: np.ndarray) -> np.ndarray:
-        y = np.einsum("kij,kj->ki", self.q, self._ratio(nu) * self.chat)  # (F F^T + nu)^+ c
-        return -np.einsum("kij,ki->kj", self.f, y)
+        y = bmv(self.q, self._ratio(nu) * self.chat)  # (F F^T + nu)^+ c
+        return -bmtv(self.f, y)
 
     def nu_for_cap(self, nu0: np.ndarray, cap: np.ndarray, max_iter: int = 100) -> np.ndarray:
         """Smallest ``nu >= nu0`` with ``||u(nu)||^2 <= cap`` (Newton on ``1/||u||``, monotone from below)."""
@@ -144,13 +149,13 @@ class SemanticPolicy:
 
     def decide(self, obs: Observation) -> Decision:
         c = predicted_error(self.ctx.model, obs)
-        f = self.kappa * np.einsum("mij,mjk->mik", self.ctx.model.b, obs.hhat)
+        f = self.kappa * (self.ctx.model.b @ obs.hhat)
         if self._warm_pending:
             self._warm_pending = False
             self.queue = self.queue_v * self._budget_price(f, c, self.err_var * self.b_frob2 + self.price() / self.p_d)
         lam = self.err_var * self.b_frob2 + self.price() / self.p_d
         u = ridge_solve(f, c, lam)
-        power = np.einsum("mi,mi->m", u, u)
+        power = rowdot(u, u)
         cap = self.peak_cap
         if cap is not None and self.budget.scope == "per_follower":
             over = power > cap
@@ -158,15 +163,15 @@ class SemanticPolicy:
                 er = EigenRidge(f[over], c[over])
                 nu = er.nu_for_cap(lam[over], np.full(int(over.sum()), cap))
                 u[over] = np.where(np.isfinite(nu)[:, None], er.u(np.where(np.isfinite(nu), nu, 0.0)), 0.0)
-                power = np.einsum("mi,mi->m", u, u)
-        resid = c + np.einsum("mij,mj->mi", f, u)
-        c2 = np.einsum("mi,mi->m", c, c)
-        gain = self.p_d * (c2 - np.einsum("mi,mi->m", resid, resid) - lam * power)
+                power = rowdot(u, u)
+        resid = c + bmv(f, u)
+        c2 = rowdot(c, c)
+        gain = self.p_d * (c2 - rowdot(resid, resid) - lam * power)
         delta = gain > self.tx_cost
         if cap is not None and self.budget.scope == "total" and np.sum(np.where(delta, power, 0.0)) > cap:
             delta, u, _ = self._total_cap(f, c, lam, cap)
         u = np.where(delta[:, None], u, 0.0)
-        self._charge(np.einsum("mi,mi->m", u, u))
+        self._charge(rowdot(u, u))
         return Decision(delta, u)
 
     def _budget_price(self, f, c, lam) -> np.ndarray:
