@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench sweeps clean
+.PHONY: demo test bench sweeps docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,13 @@ bench: $(STAMP)
 # Regenerate every figure of docs/results.md (takes a while on 2 cores).
 sweeps: $(STAMP)
 	for f in configs/paper/*.toml; do $(BIN)/swarm sweep $$f --out results/sweeps/$$(basename $$f .toml) --quiet || exit 1; done
+
+# Regenerate the key table of docs/scenarios.md from the schema (everything after "## Keys").
+docs: $(STAMP)
+	sed -n '1,/^## Keys$$/p' docs/scenarios.md > docs/scenarios.md.tmp
+	echo >> docs/scenarios.md.tmp
+	$(BIN)/swarm schema >> docs/scenarios.md.tmp
+	mv docs/scenarios.md.tmp docs/scenarios.md
 
 clean:
 	rm -rf $(VENV) results .pytest_cache

@@ -16,7 +16,8 @@ def parse_overrides(items: Iterable[str], source: str = "--set") -> dict:
     """Turn ``["swarm.followers=8", "leader.policy=paper"]`` into a nested dict.
 
     Values are read as TOML values (numbers, booleans, lists, quoted strings); anything that
-    is not valid TOML is taken as a bare string.
+    is not valid TOML is taken as a bare string.  The bare word ``unset`` removes the key
+    (back to the schema default, e.g. no average power budget).
     """
     out: dict = {}
     for item in items:
@@ -26,6 +27,9 @@ def parse_overrides(items: Iterable[str], source: str = "--set") -> dict:
         key = key.strip()
         if not key or any(not part for part in key.split(".")):
             raise ScenarioError([(source, item, "empty key")])
+        if raw.strip() == "unset":
+            set_dotted(out, key, UNSET)
+            continue
         try:
             value = tomllib.loads(f"v = {raw.strip()}")["v"]
         except tomllib.TOMLDecodeError:
@@ -47,11 +51,22 @@ def set_dotted(table: dict, key: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
+class _Unset:
+    def __repr__(self) -> str:
+        return "unset"
+
+
+#: Marks a key to remove in :func:`merge` (``--set key=unset``).
+UNSET = _Unset()
+
+
 def merge(base: dict, extra: dict) -> dict:
-    """Deep-merge ``extra`` into a copy of ``base`` (tables merge, other values replace)."""
+    """Deep-merge ``extra`` into a copy of ``base`` (tables merge, other values replace, UNSET removes)."""
     out = dict(base)
     for k, v in extra.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
+        if v is UNSET:
+            out.pop(k, None)
+        elif isinstance(v, dict) and isinstance(out.get(k), dict):
             out[k] = merge(out[k], v)
         else:
             out[k] = v

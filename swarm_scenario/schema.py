@@ -53,7 +53,9 @@ class SwarmConfig:
     """``[swarm]``: the followers and the paper's linear model (eq. 2, ring coupling of Sec. IV)."""
 
     followers: int = field(default=4, metadata=spec("Number of followers M.", ge=1, le=10_000))
-    model: str = field(default="paper", metadata=spec("Physics model of the followers.", choices=("paper",)))
+    model: str = field(default="paper", metadata=spec(
+        "Physics of the followers: 'paper' (the linear model of eq. 2) or 'quadrotor' (a multicopter under"
+        " PX4-style cascaded control, docs/models.md).", choices=("paper", "quadrotor")))
     a_scale: float | None = field(default=None, metadata=spec(
         "Multiply every N(0,1) block of A by this factor (default 1: the paper's A).", gt=0.0))
     a_spectral_radius: float | None = field(default=None, metadata=spec(
@@ -140,9 +142,9 @@ class PowerConfig:
         "Whether the budget applies to each follower's link or to the leader's sum over followers.",
         choices=("per_follower", "total")))
     average_dbw: float | None = field(default=None, metadata=spec(
-        "Long-run average power budget (unset: none).", unit="dBW", ge=-100.0, le=100.0))
+        "Long-run average power budget (unset: none).", unit="dBW", ge=-100.0, le=200.0))
     peak_dbw: float | None = field(default=None, metadata=spec(
-        "Per-slot peak power cap (unset: none).", unit="dBW", ge=-100.0, le=100.0))
+        "Per-slot peak power cap (unset: none).", unit="dBW", ge=-100.0, le=200.0))
     queue_v: float = field(default=1.0, metadata=spec(
         "Lyapunov trade-off V of the semantic policy's virtual power queue: price = Q / V.", unit="W^2 per cost unit",
         gt=0.0))
@@ -216,6 +218,122 @@ class LeaderConfig:
     baselines: BaselineConfig = field(default_factory=BaselineConfig, metadata=spec("[leader.baselines]"))
 
 
+#: Telemetry streams a follower sends, with their default rates on the API link (Hz).
+DEFAULT_RATES_HZ = {
+    "LOCAL_POSITION_NED": 30.0, "ATTITUDE": 30.0, "ODOMETRY": 30.0, "GLOBAL_POSITION_INT": 10.0,
+    "SYS_STATUS": 2.0, "EXTENDED_SYS_STATE": 2.0, "GPS_RAW_INT": 2.0, "BATTERY_STATUS": 0.5, "HOME_POSITION": 0.5,
+}
+
+
+@dataclass(frozen=True)
+class StreamRates:
+    """``[sim.rates]``: telemetry rates per message (Hz; 0 switches a stream off).  HEARTBEAT is always 1 Hz."""
+
+    LOCAL_POSITION_NED: float = field(default=30.0, metadata=spec("LOCAL_POSITION_NED rate.", unit="Hz", ge=0.0, le=1000.0))
+    ATTITUDE: float = field(default=30.0, metadata=spec("ATTITUDE rate.", unit="Hz", ge=0.0, le=1000.0))
+    ODOMETRY: float = field(default=30.0, metadata=spec("ODOMETRY rate (the full 9-dim state).", unit="Hz", ge=0.0,
+                                                        le=1000.0))
+    GLOBAL_POSITION_INT: float = field(default=10.0, metadata=spec("GLOBAL_POSITION_INT rate.", unit="Hz", ge=0.0,
+                                                                   le=1000.0))
+    SYS_STATUS: float = field(default=2.0, metadata=spec("SYS_STATUS rate.", unit="Hz", ge=0.0, le=1000.0))
+    EXTENDED_SYS_STATE: float = field(default=2.0, metadata=spec("EXTENDED_SYS_STATE rate.", unit="Hz", ge=0.0,
+                                                                 le=1000.0))
+    GPS_RAW_INT: float = field(default=2.0, metadata=spec("GPS_RAW_INT rate.", unit="Hz", ge=0.0, le=1000.0))
+    BATTERY_STATUS: float = field(default=0.5, metadata=spec("BATTERY_STATUS rate.", unit="Hz", ge=0.0, le=1000.0))
+    HOME_POSITION: float = field(default=0.5, metadata=spec("HOME_POSITION rate.", unit="Hz", ge=0.0, le=1000.0))
+
+    def as_dict(self) -> dict[str, float]:
+        return {k: getattr(self, k) for k in DEFAULT_RATES_HZ}
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """``[sim]``: the SITL followers (swarm sim): ports, home, PX4 parameters, telemetry.
+
+    Follower m is MAVLink system m, component 1, PX4 SITL instance i = m - 1.  Its API (offboard)
+    link sends to ``host:api_remote_base + i`` and listens on ``api_local_base + i``; its GCS link
+    sends to ``host:gcs_remote_port`` and listens on ``gcs_local_base + i`` (PX4's defaults).
+    Unlike PX4, instances past 9 keep their own ports; colliding ports are rejected when the
+    followers are loaded (``swarm sim``; see :meth:`port_problems`), not by in-process runs, which
+    open no ports.
+    """
+
+    host: str = field(default="127.0.0.1", metadata=spec("Address the followers send their links to."))
+    bind: str = field(default="127.0.0.1", metadata=spec("Address the followers listen on."))
+    api_remote_base: int = field(default=14540, metadata=spec("API/offboard link: instance i sends to this + i.",
+                                                              ge=1, le=65535))
+    api_local_base: int = field(default=14580, metadata=spec("API/offboard link: instance i listens on this + i.",
+                                                             ge=1, le=65535))
+    gcs_remote_port: int = field(default=14550, metadata=spec("GCS link: every instance sends here (QGroundControl).",
+                                                              ge=1, le=65535))
+    gcs_local_base: int = field(default=18570, metadata=spec("GCS link: instance i listens on this + i.", ge=1,
+                                                             le=65535))
+    gcs_link: bool = field(default=True, metadata=spec("Open the GCS link at all."))
+    home_lat_deg: float = field(default=47.397742, metadata=spec("Latitude of the shared origin (PX4 SITL's default).",
+                                                                 unit="deg", ge=-90.0, le=90.0))
+    home_lon_deg: float = field(default=8.545594, metadata=spec("Longitude of the shared origin.", unit="deg",
+                                                                ge=-180.0, le=180.0))
+    home_alt_m: float = field(default=488.0, metadata=spec("Altitude (AMSL) of the shared origin.", unit="m",
+                                                           ge=-500.0, le=9000.0))
+    spacing_m: float = field(default=2.0, metadata=spec(
+        "Follower m's home is spacing_m * (m - 1) east of the origin; its local NED frame is centred on its home.",
+        unit="m", ge=0.0, le=10000.0))
+    offboard_loss_timeout_s: float = field(default=1.0, metadata=spec(
+        "COM_OF_LOSS_T: setpoints older than this count as lost.", unit="s", gt=0.0, le=60.0))
+    offboard_loss_action: str = field(default="hold", metadata=spec(
+        "Failsafe when offboard setpoints are lost: 'hold' (PX4's Hold), 'land', or 'none' (keep the last"
+        " setpoint; not PX4).", choices=("hold", "land", "none")))
+    disarm_after_land_s: float = field(default=2.0, metadata=spec("COM_DISARM_LAND: auto-disarm delay after landing.",
+                                                                  unit="s", ge=0.0, le=600.0))
+    disarm_preflight_s: float = field(default=10.0, metadata=spec(
+        "COM_DISARM_PRFLT: auto-disarm if armed this long without taking off (0: never).", unit="s", ge=0.0,
+        le=3600.0))
+    takeoff_altitude_m: float = field(default=2.5, metadata=spec("MIS_TAKEOFF_ALT: takeoff altitude above home.",
+                                                                 unit="m", gt=0.0, le=1000.0))
+    realtime_tick_ms: float = field(default=4.0, metadata=spec(
+        "Real-time mode: how often the simulator wakes to integrate physics and send due telemetry.", unit="ms",
+        gt=0.0, le=1000.0))
+    rates: StreamRates = field(default_factory=StreamRates, metadata=spec("[sim.rates]"))
+
+    def ports(self, followers: int) -> dict[str, list[int]]:
+        """Every port the followers use, by role."""
+        out = {
+            "api_local": [self.api_local_base + i for i in range(followers)],
+            "api_remote": [self.api_remote_base + i for i in range(followers)],
+        }
+        if self.gcs_link:
+            out["gcs_local"] = [self.gcs_local_base + i for i in range(followers)]
+            out["gcs_remote"] = [self.gcs_remote_port]
+        return out
+
+    def port_problems(self, followers: int) -> list[tuple[str, str]]:
+        """Collisions between ports, as (key, reason) pairs."""
+        ports = self.ports(followers)
+        problems = []
+        for role, values in ports.items():
+            if max(values) > 65535:
+                key = {"api_local": "api_local_base", "api_remote": "api_remote_base",
+                       "gcs_local": "gcs_local_base"}.get(role, "gcs_remote_port")
+                problems.append((key, f"{followers} followers need ports up to {max(values)}, above 65535"))
+        owner: dict[int, str] = {}
+        for role, values in ports.items():
+            for i, port in enumerate(values):
+                label = f"{role} of instance {i}" if role != "gcs_remote" else "the GCS port"
+                if port in owner and not (role == "gcs_remote"):
+                    key = {"api_local": "api_local_base", "api_remote": "api_remote_base",
+                           "gcs_local": "gcs_local_base"}[role]
+                    problems.append((key, f"port {port} is both the {owner[port]} and the {label}; with {followers}"
+                                          f" followers keep the bases at least {followers} apart (for example"
+                                          f" api_remote_base = 20000, api_local_base = 21000, gcs_local_base ="
+                                          f" 22000)"))
+                    return problems
+                if role == "gcs_remote" and port in owner:
+                    problems.append(("gcs_remote_port", f"port {port} is also the {owner[port]}"))
+                    return problems
+                owner[port] = label
+        return problems
+
+
 @dataclass(frozen=True)
 class ReplayConfig:
     """``[replay]``: run on the draws pinned by a recorded trace instead of fresh ones."""
@@ -232,6 +350,7 @@ class Scenario:
     swarm: SwarmConfig = field(default_factory=SwarmConfig, metadata=spec("[swarm]"))
     channel: ChannelConfig = field(default_factory=ChannelConfig, metadata=spec("[channel]"))
     leader: LeaderConfig = field(default_factory=LeaderConfig, metadata=spec("[leader]"))
+    sim: SimConfig = field(default_factory=SimConfig, metadata=spec("[sim]"))
     replay: ReplayConfig = field(default_factory=ReplayConfig, metadata=spec("[replay]"))
 
     def _check(self):

@@ -114,6 +114,8 @@ def test_overrides_are_validated_too(tmp_path):
         load_scenario(p, ["swarm.followers=0"])
     assert info.value.problems[0][1] == "swarm.followers"
     assert parse_overrides(["leader.policy=paper"]) == {"leader": {"policy": "paper"}}
+    assert load_scenario(p).leader.power.average_dbw == 8.0
+    assert load_scenario(p, ["leader.power.average_dbw=unset"]).leader.power.average_dbw is None
     with pytest.raises(ScenarioError, match="key=value"):
         parse_overrides(["noequals"])
 

@@ -1,0 +1,113 @@
+"""The MAVLink 2 codec: outgoing messages are plain data, encoded here; datagrams are decoded here.
+
+pymavlink's generated ``MAVLink`` class of the common dialect is used as a codec only: ``pack``
+for encoding (we own the sequence number: ``pack`` does not advance it) and ``parse_buffer`` with
+robust parsing for decoding.  A datagram is parsed on its own: bytes left over from a truncated
+packet are dropped with the datagram, never glued to the next one.  Anything that fails to parse
+(bad prefix, bad CRC, a message id outside the common dialect, truncated frame, or any exception from the decoder) is
+counted as malformed; nothing raises.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+#: The dialect module, for enum constants (``mav.MAV_CMD_...``).
+mav = mavlink2
+
+
+@dataclass(frozen=True)
+class Msg:
+    """An outgoing message: its MAVLink name (``"HEARTBEAT"``) and field values."""
+
+    name: str
+    fields: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class CodecStats:
+    """Counters of one codec."""
+
+    datagrams_in: int = 0
+    messages_in: int = 0
+    malformed: int = 0
+    messages_out: int = 0
+    bytes_out: int = 0
+
+
+_CLASSES: dict[str, type] = {}
+
+
+def message_class(name: str) -> type:
+    """The pymavlink message class of ``name`` (e.g. ``"SET_POSITION_TARGET_LOCAL_NED"``)."""
+    cls = _CLASSES.get(name)
+    if cls is None:
+        cls = getattr(mavlink2, f"MAVLink_{name.lower()}_message", None)
+        if cls is None:
+            raise KeyError(f"no MAVLink message named {name!r} in the common dialect")
+        _CLASSES[name] = cls
+    return cls
+
+
+def message_id(name: str) -> int:
+    return message_class(name).id
+
+
+def message_name(msg_id: int) -> str | None:
+    cls = mavlink2.mavlink_map.get(msg_id)
+    return None if cls is None else cls.msgname
+
+
+class Codec:
+    """Encoder/decoder for one MAVLink endpoint (system id, component id)."""
+
+    def __init__(self, sysid: int, compid: int):
+        self.sysid = sysid
+        self.compid = compid
+        self._mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._mav.robust_parsing = True
+        self.seq = 0
+        self.stats = CodecStats()
+
+    def encode(self, msg: Msg) -> bytes:
+        """Pack one message with the next sequence number."""
+        obj = message_class(msg.name)(**msg.fields)
+        self._mav.seq = self.seq
+        data = obj.pack(self._mav)
+        self.seq = (self.seq + 1) & 0xFF
+        self.stats.messages_out += 1
+        self.stats.bytes_out += len(data)
+        return data
+
+    def encode_many(self, msgs) -> bytes:
+        """Pack several messages back to back (one datagram)."""
+        return b"".join(self.encode(m) for m in msgs)
+
+    def decode(self, datagram: bytes) -> list:
+        """All well-formed messages of one datagram; the rest is counted in ``stats.malformed``."""
+        self.stats.datagrams_in += 1
+        mav = self._mav
+        try:
+            parsed = mav.parse_buffer(datagram) or []
+        except Exception:  # a decoder bug or an input pymavlink does not anticipate: count, drop
+            parsed = []
+            self.stats.malformed += 1
+        out = []
+        for m in parsed:
+            kind = m.get_type()
+            # BAD_DATA: bad prefix, CRC or length.  UNKNOWN_<id>: a message id outside the common
+            # dialect, whose CRC cannot be checked (no CRC_EXTRA): indistinguishable from garbage.
+            if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
+                self.stats.malformed += 1
+            else:
+                out.append(m)
+        if mav.buf_len() > 0:  # a truncated frame at the end of the datagram
+            self.stats.malformed += 1
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
+        self.stats.messages_in += len(out)
+        return out

@@ -1,0 +1,62 @@
+"""PX4's flight-mode encoding in HEARTBEAT.custom_mode and the base_mode flags it sets.
+
+``custom_mode = main_mode << 16 | sub_mode << 24`` (PX4 ``src/modules/commander/px4_custom_mode.h``;
+the low 16 bits are zero).  MAVSDK (``flight_mode.cpp``) and pymavlink (``interpret_px4_mode``)
+decode it by main mode, and for AUTO by sub mode.  References: docs/px4-reference.md.
+"""
+from __future__ import annotations
+
+from enum import Enum
+
+from .codec import mav
+
+# main modes
+MANUAL, ALTCTL, POSCTL, AUTO, ACRO, OFFBOARD, STABILIZED = 1, 2, 3, 4, 5, 6, 7
+# AUTO sub modes
+AUTO_READY, AUTO_TAKEOFF, AUTO_LOITER, AUTO_MISSION, AUTO_RTL, AUTO_LAND = 1, 2, 3, 4, 5, 6
+
+
+class FlightMode(Enum):
+    """The modes our vehicle implements, as (main, sub)."""
+
+    HOLD = (AUTO, AUTO_LOITER)
+    TAKEOFF = (AUTO, AUTO_TAKEOFF)
+    LAND = (AUTO, AUTO_LAND)
+    RTL = (AUTO, AUTO_RTL)
+    OFFBOARD = (OFFBOARD, 0)
+
+    @property
+    def custom_mode(self) -> int:
+        main, sub = self.value
+        return encode_custom_mode(main, sub)
+
+
+def encode_custom_mode(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def mode_from_main_sub(main: int, sub: int) -> FlightMode | None:
+    """The implemented mode a DO_SET_MODE (main, sub) asks for, or None."""
+    if main == OFFBOARD:
+        return FlightMode.OFFBOARD
+    for mode in FlightMode:
+        if mode.value == (main, sub):
+            return mode
+    return None
+
+
+#: HEARTBEAT.base_mode flags PX4 sets per mode family (without SAFETY_ARMED).  AUTO modes set
+#: AUTO | GUIDED | STABILIZE; OFFBOARD (position/velocity control) sets STABILIZE only.
+_AUTO_FLAGS = mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+
+
+def base_mode(mode: FlightMode, armed: bool) -> int:
+    flags = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    flags |= mav.MAV_MODE_FLAG_STABILIZE_ENABLED if mode is FlightMode.OFFBOARD else _AUTO_FLAGS
+    if armed:
+        flags |= mav.MAV_MODE_FLAG_SAFETY_ARMED
+    return flags
