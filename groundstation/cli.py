@@ -101,7 +101,7 @@ def cmd_sweep(args) -> int:
 def _report(sw, rows: list[dict], folder: Path, complete: bool) -> None:
     from . import claims as claims_mod
     from .plots import plot_sweep
-    from .results import atomic_write
+    from swarm_scenario.files import atomic_write
     from .sweep import aggregate
 
     agg = aggregate(rows)

@@ -14,7 +14,7 @@ from .metrics import SlotLog  # noqa: E402
 
 
 def save_figure(fig, path: Path) -> None:
-    from .results import atomic_write
+    from swarm_scenario.files import atomic_write
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")

@@ -21,7 +21,7 @@ from swarm_scenario.load import load_sweep, merge, scenario_from_table, set_dott
 from swarm_scenario.schema import Scenario, SweepConfig
 from swarm_scenario.validate import ScenarioError
 
-from .results import atomic_write
+from swarm_scenario.files import atomic_write
 
 ROW_FIELDS = [
     "value", "policy", "seed", "status", "slots_completed", "average_error_cost", "average_error_cost_until_stop",

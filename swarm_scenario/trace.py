@@ -8,13 +8,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
+from .files import atomic_open
 from .draws import SLOT_STREAMS, ArrayDraws, ModelDraws, slot_shape
 from .schema import STATE_DIM
 from .validate import ScenarioError
@@ -51,8 +50,6 @@ class Trace:
 def write_trace(path: str | os.PathLike, model: ModelDraws, x0: np.ndarray, r0: np.ndarray,
                 slot_arrays: dict[str, np.ndarray], meta: dict) -> None:
     """Write a trace atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     full_meta = {"format": FORMAT, "version": VERSION, **meta}
     arrays = {
         "meta_json": np.array(json.dumps(full_meta, sort_keys=True)),
@@ -63,19 +60,8 @@ def write_trace(path: str | os.PathLike, model: ModelDraws, x0: np.ndarray, r0: 
     }
     for name in SLOT_STREAMS:
         arrays[name] = np.ascontiguousarray(slot_arrays[name], dtype=np.float64)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_open(path) as fh:
+        np.savez(fh, **arrays)
 
 
 def read_trace(path: str | os.PathLike) -> Trace:
