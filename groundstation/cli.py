@@ -132,6 +132,15 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_sim(args) -> int:
+    from swarm_scenario.load import load_scenario
+    from swarm_sim import runner
+
+    overrides = _overrides(args)
+    scenario = load_scenario(args.scenario, overrides)
+    return runner.main(args, scenario, overrides)
+
+
 def cmd_trace_record(args) -> int:
     from swarm_scenario.load import load_scenario
 
@@ -223,6 +232,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--results-root", default="results", help="where default output folders go")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_sweep)
+
+    sm = sub.add_parser("sim", help="run SITL followers: MAVLink vehicles on UDP that pass for PX4",
+                        description="Run the scenario's followers as MAVLink 2 vehicles on UDP (PX4 SITL ports: "
+                                    "instance i = m - 1 sends to 14540+i and listens on 14580+i; GCS link to "
+                                    "14550), in real time, until Ctrl-C or --duration.")
+    sm.add_argument("scenario", help="scenario file (TOML); swarm.model picks the physics")
+    sm.add_argument("--followers", help="which followers, e.g. 1,3-5 (default: all)")
+    sm.add_argument("--one-process-each", action="store_true", help="one OS process per follower")
+    sm.add_argument("--duration", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
+    sm.add_argument("--quiet", action="store_true", help="no banner and no exit statistics")
+    scenario_flags(sm, runs=False)
+    sm.set_defaults(func=cmd_sim)
 
     rp = sub.add_parser("report", help="re-aggregate a finished (or partial) sweep folder: figure, report, claims",
                         description="Rebuild the figure, report.md and claims.json of a sweep from its sweep.csv.")

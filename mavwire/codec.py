@@ -60,6 +60,17 @@ def message_name(msg_id: int) -> str | None:
     return None if cls is None else cls.msgname
 
 
+_F32_MAX = 3.4028234663852886e38
+
+
+def _float32_safe(v):
+    if isinstance(v, float):  # also numpy float64
+        return v if -_F32_MAX <= v <= _F32_MAX or v != v else (float("inf") if v > 0 else float("-inf"))
+    if type(v) is list and v and isinstance(v[0], float):
+        return [_float32_safe(x) for x in v]
+    return v
+
+
 class Codec:
     """Encoder/decoder for one MAVLink endpoint (system id, component id)."""
 
@@ -72,8 +83,12 @@ class Codec:
         self.stats = CodecStats()
 
     def encode(self, msg: Msg) -> bytes:
-        """Pack one message with the next sequence number."""
-        obj = message_class(msg.name)(**msg.fields)
+        """Pack one message with the next sequence number.
+
+        Finite floats beyond float32's range become +-inf (pymavlink's struct packing would raise):
+        a diverging simulation must still be able to say so on the wire.
+        """
+        obj = message_class(msg.name)(**{k: _float32_safe(v) for k, v in msg.fields.items()})
         self._mav.seq = self.seq
         data = obj.pack(self._mav)
         self.seq = (self.seq + 1) & 0xFF

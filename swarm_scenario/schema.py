@@ -11,6 +11,7 @@ N_r = 9 receive antennas per follower (one per setpoint field), state dimension 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Union
 
@@ -334,6 +335,34 @@ class SimConfig:
         return problems
 
 
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    """``[zenoh]``: the fabric between processes (docs/deploy.md).
+
+    Default: peer-to-peer, no multicast scouting, listening on an ephemeral loopback port, so two
+    runs on one machine never collide and nothing leaves the machine.
+    """
+
+    prefix: str = field(default="swarm", metadata=spec("Key-expression prefix of everything this run publishes."))
+    mode: str = field(default="peer", metadata=spec("Zenoh session mode.", choices=("peer", "client", "router")))
+    listen: tuple[str, ...] | None = field(default=None, metadata=spec(
+        "Endpoints to listen on, e.g. [\"tcp/0.0.0.0:7447\"] (unset: tcp/127.0.0.1:0, an ephemeral loopback port)."))
+    connect: tuple[str, ...] | None = field(default=None, metadata=spec(
+        "Endpoints to connect to (peers or a zenohd router), e.g. [\"tcp/10.0.0.1:7447\"]."))
+    multicast_scouting: bool = field(default=False, metadata=spec("Discover peers by UDP multicast (off by default)."))
+
+    def _check(self):
+        if not re.fullmatch(r"[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*", self.prefix):
+            yield "prefix", f"{self.prefix!r} is not a plain key expression (letters, digits, _ and - between /)"
+        for key in ("listen", "connect"):
+            for i, ep in enumerate(getattr(self, key) or ()):
+                if not _ENDPOINT.match(ep):
+                    yield f"{key}[{i}]", f"{ep!r} is not a Zenoh endpoint like tcp/127.0.0.1:7447"
+
+
 @dataclass(frozen=True)
 class ReplayConfig:
     """``[replay]``: run on the draws pinned by a recorded trace instead of fresh ones."""
@@ -351,6 +380,7 @@ class Scenario:
     channel: ChannelConfig = field(default_factory=ChannelConfig, metadata=spec("[channel]"))
     leader: LeaderConfig = field(default_factory=LeaderConfig, metadata=spec("[leader]"))
     sim: SimConfig = field(default_factory=SimConfig, metadata=spec("[sim]"))
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig, metadata=spec("[zenoh]"))
     replay: ReplayConfig = field(default_factory=ReplayConfig, metadata=spec("[replay]"))
 
     def _check(self):

@@ -38,8 +38,8 @@ class SwarmHost:
     def discrete(self) -> bool:
         return getattr(self.physics, "discrete", False)
 
-    def receive(self, index: int, link: str, data: bytes, now: float) -> None:
-        self.cores[index].receive(link, data, now)
+    def receive(self, index: int, link: str, data: bytes, now: float) -> int:
+        return self.cores[index].receive(link, data, now)
 
     def _controls(self, now: float) -> list[Control]:
         return [c.control(now) for c in self.cores]
@@ -158,3 +158,12 @@ class QuadrotorPhysics:
         rates, acc, landed, thrust = b.body_rates, b.acceleration, b.landed, b.thrust_fraction
         return [Snapshot(pos[k].copy(), vel[k].copy(), q[k].copy(), eul[k].copy(), rates[k].copy(), acc[k].copy(),
                          bool(landed[k]), float(thrust[k])) for k in range(len(pos))]
+
+
+def free_tcp_port() -> int:
+    """A TCP port on loopback that is free right now (for a Zenoh rendezvous)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

@@ -61,10 +61,11 @@ class PaperPhysics:
         w = self._noise.take(self.slot)[idx]
         nxt = np.array([self.neighbour_state(k, self.slot) for k in range(self.count)]) if model.followers > 1 \
             else np.zeros_like(self.x)
-        ax = (model.a_self[idx] @ self.x[..., None])[..., 0]
-        if model.followers > 1:
-            ax += (model.a_next[idx] @ nxt[..., None])[..., 0]
-        self.x = ax + (model.b[idx] @ u[..., None])[..., 0] + model.plant_noise_std * w
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging model is a legitimate state
+            ax = (model.a_self[idx] @ self.x[..., None])[..., 0]
+            if model.followers > 1:
+                ax += (model.a_next[idx] @ nxt[..., None])[..., 0]
+            self.x = ax + (model.b[idx] @ u[..., None])[..., 0] + model.plant_noise_std * w
         self.slot += 1
         return self.snapshots(controls)
 

@@ -102,10 +102,10 @@ def odometry(now: float, s: Snapshot) -> Msg:
 def global_position_int(now: float, s: Snapshot, home: tuple[float, float, float], home_alt: float) -> Msg:
     lat, lon, alt = ned_to_geodetic(*s.position, *home)
     v = s.velocity
-    hdg = int(round(math.degrees(s.euler[2]) % 360.0 * 100)) % 36000
+    hdg = int(round(math.degrees(s.euler[2]) % 360.0 * 100)) % 36000 if math.isfinite(s.euler[2]) else 65535
     return Msg("GLOBAL_POSITION_INT", {
-        "time_boot_ms": _ms(now), "lat": int(round(lat * 1e7)), "lon": int(round(lon * 1e7)),
-        "alt": int(round(alt * 1000)), "relative_alt": int(round((alt - home_alt) * 1000)),
+        "time_boot_ms": _ms(now), "lat": _clip32(lat * 1e7), "lon": _clip32(lon * 1e7),
+        "alt": _clip32(alt * 1000), "relative_alt": _clip32((alt - home_alt) * 1000),
         "vx": _clip16(v[0] * 100), "vy": _clip16(v[1] * 100), "vz": _clip16(v[2] * 100), "hdg": hdg,
     })
 
@@ -113,11 +113,13 @@ def global_position_int(now: float, s: Snapshot, home: tuple[float, float, float
 def gps_raw_int(now: float, s: Snapshot, home: tuple[float, float, float]) -> Msg:
     lat, lon, alt = ned_to_geodetic(*s.position, *home)
     speed = float(np.hypot(s.velocity[0], s.velocity[1]))
-    cog = int(round(math.degrees(math.atan2(s.velocity[1], s.velocity[0])) % 360.0 * 100)) % 36000
+    heading = math.degrees(math.atan2(s.velocity[1], s.velocity[0])) if math.isfinite(speed) else float("nan")
+    cog = int(round(heading % 360.0 * 100)) % 36000 if math.isfinite(heading) else 65535
     return Msg("GPS_RAW_INT", {
-        "time_usec": _us(now), "fix_type": mav.GPS_FIX_TYPE_3D_FIX, "lat": int(round(lat * 1e7)),
-        "lon": int(round(lon * 1e7)), "alt": int(round(alt * 1000)), "eph": 100, "epv": 100,
-        "vel": min(int(round(speed * 100)), 65534), "cog": cog, "satellites_visible": 16,
+        "time_usec": _us(now), "fix_type": mav.GPS_FIX_TYPE_3D_FIX, "lat": _clip32(lat * 1e7),
+        "lon": _clip32(lon * 1e7), "alt": _clip32(alt * 1000), "eph": 100, "epv": 100,
+        "vel": _clip(speed * 100, 65534) if speed >= 0 or not math.isfinite(speed) else 0, "cog": cog,
+        "satellites_visible": 16,
     })
 
 
@@ -184,4 +186,15 @@ def _us(now: float) -> int:
 
 
 def _clip16(v: float) -> int:
-    return int(max(-32767, min(32767, round(v))))
+    return _clip(v, 32767)
+
+
+def _clip32(v: float) -> int:
+    """An int32 field: rounded and saturated (a diverging paper-model state must still encode)."""
+    return _clip(v, 2_147_483_647)
+
+
+def _clip(v: float, limit: int) -> int:
+    if not math.isfinite(v):
+        return limit if (math.isnan(v) or v > 0) else -limit
+    return int(max(-limit, min(limit, round(v))))

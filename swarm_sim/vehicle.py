@@ -118,9 +118,13 @@ class VehicleCore:
         self.gcs_heartbeat_at = -math.inf
 
     # -- input ------------------------------------------------------------------------------
-    def receive(self, link: str, data: bytes, now: float) -> None:
-        """Handle one datagram that arrived on ``link``; never raises on bad input."""
-        for msg in self.codec.decode(data):
+    def receive(self, link: str, data: bytes, now: float) -> int:
+        """Handle one datagram that arrived on ``link``; returns how many well-formed messages it held.
+
+        Never raises on bad input: what does not decode is counted in ``codec.stats.malformed``.
+        """
+        msgs = self.codec.decode(data)
+        for msg in msgs:
             if msg.get_srcSystem() == self.cfg.sysid and msg.get_srcComponent() == COMPID:
                 continue  # our own echo
             handler = _HANDLERS.get(msg.get_type())
@@ -128,6 +132,7 @@ class VehicleCore:
                 self.stats[f"unhandled {msg.get_type()}"] += 1
                 continue
             handler(self, link, msg, now)
+        return len(msgs)
 
     def _send(self, link: str, msg: Msg) -> None:
         self._out[link].append(self.codec.encode(msg))

@@ -324,3 +324,12 @@ def test_parameters_over_the_parameter_protocol():
     c.send(Msg("PARAM_SET", {"target_system": 1, "target_component": 1, "param_id": b"COM_OF_LOSS_T",
                              "param_value": -3.0, "param_type": mav.MAV_PARAM_TYPE_REAL32}))
     assert not [m for m in c.pump() if m.get_type() == "PARAM_VALUE"]
+
+
+def test_a_diverging_paper_state_still_encodes():
+    host, _ = host_for({"swarm": {"a_spectral_radius": None, "a_scale": 6.0}})  # grows ~28 dB/slot
+    c = Client(host)
+    run_for(host, 6.0, tick=0.02)  # 300 slots: the state overflows float64 to inf and NaN
+    assert not np.all(np.isfinite(host.physics.x))
+    c.pump()
+    assert c.of("GLOBAL_POSITION_INT") and c.of("HEARTBEAT")

@@ -1,0 +1,184 @@
+"""``swarm sim``: run SITL followers, several in this process or one process each.
+
+Processes this module starts, it stops: on Ctrl-C, SIGTERM, or when one child fails, every child
+gets SIGTERM, then SIGKILL after a grace period, by PID.
+"""
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from swarm_scenario.schema import Scenario
+from swarm_scenario.validate import ScenarioError
+
+from .host import build_host, parse_followers
+from .udp_shell import UdpSim
+
+GRACE_S = 3.0
+
+
+def check_ports(scenario: Scenario, source: str) -> None:
+    """Reject colliding port plans before anything binds."""
+    problems = scenario.sim.port_problems(scenario.swarm.followers)
+    if problems:
+        raise ScenarioError([(source, f"sim.{k}", r) for k, r in problems])
+
+
+def banner(scenario: Scenario, followers: list[int], out=sys.stdout) -> None:
+    sim = scenario.sim
+    for m in followers:
+        i = m - 1
+        line = (f"follower {m}: sysid {m} comp 1, {scenario.swarm.model} model, "
+                f"api udp {sim.bind}:{sim.api_local_base + i} -> {sim.host}:{sim.api_remote_base + i}")
+        if sim.gcs_link:
+            line += f", gcs udp {sim.bind}:{sim.gcs_local_base + i} -> {sim.host}:{sim.gcs_remote_port}"
+        print(line, file=out)
+    out.flush()
+
+
+def _neighbour_exchange(scenario: Scenario, followers: list[int]):
+    """Zenoh neighbour states for the paper model when this process hosts only some followers."""
+    from link.fabric import ZenohNeighbours, open_session
+
+    from .paper_model import initial_state
+
+    session = open_session(scenario.zenoh)
+    x0, _ = initial_state(scenario.swarm)
+    return session, ZenohNeighbours(session, scenario.zenoh.prefix, x0, [m - 1 for m in followers])
+
+
+async def _serve(scenario: Scenario, followers: list[int], duration: float | None) -> UdpSim:
+    session = neighbours = None
+    if scenario.swarm.model == "paper" and len(followers) < scenario.swarm.followers:
+        session, neighbours = _neighbour_exchange(scenario, followers)
+    try:
+        sim = await _serve_with(scenario, followers, duration, neighbours)
+        if neighbours is not None:
+            sim.neighbour_stats = (neighbours.received, neighbours.malformed)
+        return sim
+    finally:
+        if neighbours is not None:
+            neighbours.close()
+            session.close()
+
+
+async def _serve_with(scenario: Scenario, followers: list[int], duration: float | None, neighbours) -> UdpSim:
+    host = build_host(scenario, followers, neighbours=None if neighbours is None else neighbours.get)
+    publish = None
+    if neighbours is not None:
+        def publish(slot, x):
+            for k, m in enumerate(followers):
+                neighbours.publish(m - 1, slot, x[k])
+    sim = UdpSim(host, scenario.sim, followers, on_slot=publish)
+    try:
+        await sim.open()
+    except OSError as exc:
+        sim.close()
+        raise ScenarioError([("<sim>", "sim", f"cannot bind the followers' UDP ports ({exc}); another simulator "
+                                              "or PX4 may be using them: choose other bases")]) from None
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        await sim.run_realtime(stop, duration)
+    finally:
+        sim.close()
+    return sim
+
+
+def run_in_process(scenario: Scenario, followers: list[int], duration: float | None, quiet: bool = False) -> int:
+    if not quiet:
+        banner(scenario, followers)
+    sim = asyncio.run(_serve(scenario, followers, duration))
+    if not quiet:
+        for k, m in enumerate(followers):
+            core = sim.host.cores[k]
+            print(f"follower {m}: {core.codec.stats.datagrams_in} datagrams in, {core.codec.stats.malformed} malformed, "
+                  f"{core.stats['setpoints']} setpoints, {core.stats['commands']} commands, "
+                  f"mode {core.status.mode.name}, {'armed' if core.status.armed else 'disarmed'}")
+        stats = getattr(sim, "neighbour_stats", None)
+        if stats is not None:
+            print(f"neighbour states received over zenoh: {stats[0]} ({stats[1]} malformed)")
+    return 0
+
+
+def run_one_process_each(scenario_path: str, overrides: list[str], followers: list[int],
+                         duration: float | None) -> int:
+    """One child process per follower; this process only supervises them."""
+    children: dict[int, subprocess.Popen] = {}
+    stopping = False
+    from .host import free_tcp_port
+
+    rendezvous = f"tcp/127.0.0.1:{free_tcp_port()}"  # the paper model's neighbour states meet here
+
+    def stop_all(*_):
+        nonlocal stopping
+        stopping = True
+
+    old = {s: signal.signal(s, stop_all) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for m in followers:
+            cmd = [sys.executable, "-m", "groundstation.cli", "sim", scenario_path, "--followers", str(m)]
+            for o in overrides:
+                cmd += ["--set", o]
+            key = "zenoh.listen" if m == followers[0] else "zenoh.connect"
+            cmd += ["--set", f'{key}=["{rendezvous}"]']
+            if duration is not None:
+                cmd += ["--duration", str(duration)]
+            children[m] = subprocess.Popen(cmd, start_new_session=True)
+        print(f"started {len(children)} follower processes: "
+              + ", ".join(f"{m}: pid {p.pid}" for m, p in children.items()), flush=True)
+        failed = None
+        while not stopping:
+            for m, p in children.items():
+                code = p.poll()
+                if code is not None and (code != 0 or duration is None):
+                    failed = (m, code)
+                    break
+            if failed or all(p.poll() is not None for p in children.values()):
+                break
+            time.sleep(0.1)
+        if failed:
+            print(f"follower {failed[0]} (pid {children[failed[0]].pid}) exited with status {failed[1]}; "
+                  "stopping the others", file=sys.stderr)
+        return 1 if failed and failed[1] != 0 else 0
+    finally:
+        terminate(list(children.values()))
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def terminate(procs: list[subprocess.Popen], grace: float = GRACE_S) -> None:
+    """SIGTERM every live process, then SIGKILL what is left after ``grace`` seconds; reap them all."""
+    for p in procs:
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+    deadline = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait()
+
+
+def main(args, scenario: Scenario, overrides: list[str]) -> int:
+    check_ports(scenario, args.scenario)
+    try:
+        followers = parse_followers(args.followers, scenario.swarm.followers)
+    except ValueError as exc:
+        raise ScenarioError([("--followers", args.followers or "", str(exc))]) from None
+    if args.one_process_each and len(followers) > 1:
+        return run_one_process_each(args.scenario, overrides, followers, args.duration)
+    return run_in_process(scenario, followers, args.duration, quiet=args.quiet)

@@ -1,0 +1,99 @@
+"""Real sockets and processes for integration tests: free loopback ports, simulator processes stopped by PID."""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_udp_block(offsets: list[int], tries: int = 200) -> int:
+    """A base B such that every loopback UDP port B + offset can be bound right now."""
+    rng = random.Random(os.getpid() ^ int(time.time() * 1e6))
+    for _ in range(tries):
+        base = rng.randrange(20000, 30000 - max(offsets))
+        socks = []
+        try:
+            for off in offsets:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + off))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port block on loopback")
+
+
+def sim_ports(followers: int) -> dict:
+    """A [sim] port plan on free loopback ports for ``followers`` followers."""
+    offsets = [i for i in range(followers)] + [100 + i for i in range(followers)] + \
+              [200 + i for i in range(followers)] + [300]
+    b = free_udp_block(offsets)
+    return {"api_remote_base": b, "api_local_base": b + 100, "gcs_local_base": b + 200, "gcs_remote_port": b + 300}
+
+
+def toml_table(table: dict) -> str:
+    from swarm_scenario.load import dump_toml
+
+    return dump_toml(table)
+
+
+class Proc:
+    """A child process in its own session, always stopped (SIGTERM, then SIGKILL) by PID."""
+
+    def __init__(self, args: list[str], log: Path, env: dict | None = None):
+        self.log = log
+        self._fh = open(log, "wb")
+        self.p = subprocess.Popen(args, cwd=ROOT, stdout=self._fh, stderr=subprocess.STDOUT, start_new_session=True,
+                                  env={**os.environ, **(env or {})})
+
+    @property
+    def pid(self) -> int:
+        return self.p.pid
+
+    def alive(self) -> bool:
+        return self.p.poll() is None
+
+    def stop(self, grace: float = 5.0) -> int:
+        if self.p.poll() is None:
+            try:
+                os.killpg(self.p.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+            try:
+                self.p.wait(timeout=grace)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.p.pid, signal.SIGKILL)
+                self.p.wait()
+        self._fh.close()
+        return self.p.returncode
+
+    def output(self) -> str:
+        self._fh.flush()
+        return self.log.read_text(errors="replace")
+
+
+def swarm(*args: str) -> list[str]:
+    return [sys.executable, "-m", "groundstation.cli", *args]
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is dead
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+    return True
