@@ -1,0 +1,99 @@
+"""Quadrotor followers through the vehicle core (no sockets): takeoff, hold, offboard, failsafe, land, RTL."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mavwire import px4
+from mavwire.codec import mav
+from sim_helpers import NAN, Client, host_for, run_for, set_mode_params
+
+
+def quad(**sim):
+    host, sc = host_for({"swarm": {"model": "quadrotor"}, "sim": sim})
+    return host, Client(host), host.cores[0]
+
+
+def altitude(host) -> float:
+    return -float(host.physics.batch.position[0, 2])
+
+
+def test_sits_on_the_ground_until_armed_and_told_to_fly():
+    host, c, core = quad()
+    run_for(host, 2.0)
+    assert altitude(host) == pytest.approx(0.0, abs=1e-6) and core.status.landed
+    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mav.MAV_RESULT_ACCEPTED
+    run_for(host, 2.0)  # armed in Hold on the ground: idle, stays down
+    assert altitude(host) == pytest.approx(0.0, abs=1e-6) and core.status.armed
+
+
+def test_takeoff_to_mis_takeoff_alt_then_hold_then_land_and_auto_disarm():
+    host, c, core = quad()
+    assert c.result(mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # arm first
+    c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    assert c.result(mav.MAV_CMD_NAV_TAKEOFF, *([NAN] * 7)) == mav.MAV_RESULT_ACCEPTED
+    assert core.status.mode is px4.FlightMode.TAKEOFF
+    run_for(host, 10.0)
+    assert core.status.mode is px4.FlightMode.HOLD  # takeoff done
+    assert altitude(host) == pytest.approx(2.5, abs=0.15) and not core.status.landed
+    c.pump()
+    assert c.of("EXTENDED_SYS_STATE")[-1].landed_state == mav.MAV_LANDED_STATE_IN_AIR
+    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # in the air
+    run_for(host, 5.0)
+    assert altitude(host) == pytest.approx(2.5, abs=0.15)  # Hold holds
+    assert c.result(mav.MAV_CMD_NAV_LAND) == mav.MAV_RESULT_ACCEPTED
+    run_for(host, 8.0)
+    assert core.status.landed and altitude(host) == pytest.approx(0.0, abs=0.02)
+    run_for(host, 2.5)  # COM_DISARM_LAND = 2 s
+    assert not core.status.armed
+    assert [e.kind for e in core.events].count("disarmed") == 1
+
+
+def test_takeoff_altitude_from_param7_amsl_and_from_param_set():
+    host, c, core = quad()
+    c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    home_alt = core.cfg.home[2]
+    assert c.result(mav.MAV_CMD_NAV_TAKEOFF, *([NAN] * 6), home_alt + 4.0) == mav.MAV_RESULT_ACCEPTED
+    run_for(host, 10.0)
+    assert altitude(host) == pytest.approx(4.0, abs=0.15)
+
+
+def test_offboard_holds_the_last_setpoint_then_fails_safe_to_hold():
+    host, c, core = quad()
+    c.setpoint(2.0, 0.0, -3.0, type_mask=0x0C00 | 0b111111000)
+    c.result(mav.MAV_CMD_DO_SET_MODE, *set_mode_params(px4.FlightMode.OFFBOARD))
+    c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    run_for(host, 0.9)  # no new setpoint: the last one is held (zero-order hold)
+    assert core.status.mode is px4.FlightMode.OFFBOARD and altitude(host) > 0.2
+    run_for(host, 0.3)  # COM_OF_LOSS_T = 1 s passed
+    assert core.status.mode is px4.FlightMode.HOLD and core.status.failsafe
+    run_for(host, 8.0)
+    p = host.physics.batch.position[0]
+    assert not core.status.landed and np.all(np.isfinite(p))
+    here = p.copy()
+    run_for(host, 3.0)
+    assert np.linalg.norm(host.physics.batch.position[0] - here) < 0.2  # Hold keeps position
+
+
+def test_offboard_position_and_velocity_setpoints_are_tracked():
+    host, c, core = quad()
+    c.setpoint(3.0, -2.0, -4.0, type_mask=0x0C00 | 0b111111000)
+    c.result(mav.MAV_CMD_DO_SET_MODE, *set_mode_params(px4.FlightMode.OFFBOARD))
+    c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    run_for(host, 12.0, every=lambda now: c.setpoint(3.0, -2.0, -4.0, type_mask=0x0C00 | 0b111111000))
+    np.testing.assert_allclose(host.physics.batch.position[0], [3.0, -2.0, -4.0], atol=0.2)
+    # velocity only (NaN position): 1 m/s north
+    run_for(host, 4.0, every=lambda now: c.setpoint(vx=1.0, type_mask=0x0C00 | 0b111000111))
+    np.testing.assert_allclose(host.physics.batch.velocity[0], [1.0, 0.0, 0.0], atol=0.15)
+
+
+def test_rtl_flies_home_and_lands():
+    host, c, core = quad()
+    c.setpoint(6.0, 4.0, -5.0, type_mask=0x0C00 | 0b111111000)
+    c.result(mav.MAV_CMD_DO_SET_MODE, *set_mode_params(px4.FlightMode.OFFBOARD))
+    c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    run_for(host, 10.0, every=lambda now: c.setpoint(6.0, 4.0, -5.0, type_mask=0x0C00 | 0b111111000))
+    assert c.result(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH) == mav.MAV_RESULT_ACCEPTED
+    run_for(host, 30.0)
+    p = host.physics.batch.position[0]
+    assert np.hypot(p[0], p[1]) < 1.0 and core.status.landed
