@@ -66,14 +66,18 @@ async def _serve(scenario: Scenario, followers: list[int], duration: float | Non
             session.close()
 
 
+def _state_publisher(neighbours, followers: list[int]):
+    def publish(slot: int, x) -> None:
+        for k, m in enumerate(followers):
+            neighbours.publish(m - 1, slot, x[k])
+
+    return publish
+
+
 async def _serve_with(scenario: Scenario, followers: list[int], duration: float | None, neighbours) -> UdpSim:
     host = build_host(scenario, followers, neighbours=None if neighbours is None else neighbours.get)
-    publish = None
-    if neighbours is not None:
-        def publish(slot, x):
-            for k, m in enumerate(followers):
-                neighbours.publish(m - 1, slot, x[k])
-    sim = UdpSim(host, scenario.sim, followers, on_slot=publish)
+    sim = UdpSim(host, scenario.sim, followers,
+                 on_slot=None if neighbours is None else _state_publisher(neighbours, followers))
     try:
         await sim.open()
     except OSError as exc:
