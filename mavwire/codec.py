@@ -88,9 +88,12 @@ class Codec:
         Finite floats beyond float32's range become +-inf (pymavlink's struct packing would raise):
         a diverging simulation must still be able to say so on the wire.
         """
-        obj = message_class(msg.name)(**{k: _float32_safe(v) for k, v in msg.fields.items()})
+        cls = message_class(msg.name)
         self._mav.seq = self.seq
-        data = obj.pack(self._mav)
+        try:
+            data = cls(**msg.fields).pack(self._mav)
+        except OverflowError:  # rare: only then pay for the conversion
+            data = cls(**{k: _float32_safe(v) for k, v in msg.fields.items()}).pack(self._mav)
         self.seq = (self.seq + 1) & 0xFF
         self.stats.messages_out += 1
         self.stats.bytes_out += len(data)

@@ -97,3 +97,25 @@ def test_rtl_flies_home_and_lands():
     run_for(host, 30.0)
     p = host.physics.batch.position[0]
     assert np.hypot(p[0], p[1]) < 1.0 and core.status.landed
+
+
+def test_forced_disarm_in_the_air_is_accepted_and_the_vehicle_falls():
+    host, c, core = quad()
+    c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    c.result(mav.MAV_CMD_NAV_TAKEOFF)
+    run_for(host, 8.0)
+    assert altitude(host) > 2.0
+    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0) == mav.MAV_RESULT_ACCEPTED
+    assert not core.status.armed
+    run_for(host, 3.0)
+    assert altitude(host) == pytest.approx(0.0, abs=0.02)  # motors off: it falls
+
+
+def test_follower_lists():
+    from swarm_sim.host import parse_followers
+
+    assert parse_followers("1,3-5", 6) == [1, 3, 4, 5]
+    assert parse_followers(None, 3) == [1, 2, 3]
+    for bad in ("0", "2-1", "1,1", "7", "x"):
+        with pytest.raises(ValueError):
+            parse_followers(bad, 6)
