@@ -53,10 +53,27 @@ def cmd_run(args) -> int:
     from .engine import run, save_trace
     from .results import default_folder, write_results
 
-    scenario = load_scenario(args.scenario, _overrides(args))
+    overrides = _overrides(args)
+    scenario = load_scenario(args.scenario, overrides)
     if is_sweep_file(args.scenario):
         print(f"note: {args.scenario} is a sweep file; running its base scenario (`swarm sweep` runs the sweep)",
               file=sys.stderr)
+    if not args.in_process:
+        if args.record_trace is not None:
+            raise ScenarioError([("--record-trace", "", "traces are recorded by the in-process engine: add "
+                                                        "--in-process (replaying a trace works both ways)")])
+        from .launcher import run_distributed
+
+        code, folder = run_distributed(scenario, args.scenario, overrides, Path(args.out) if args.out else None,
+                                       args.results_root, one_process_each=args.one_process_each,
+                                       ports=args.ports, progress=not args.quiet, plots=not args.no_plots)
+        summary = json.loads((folder / "summary.json").read_text())
+        _print_summary(summary)
+        print(f"results: {folder}")
+        if not args.no_plots:
+            print(f"plots:   {folder / 'error_cost.png'}, {folder / 'delta.png'}, {folder / 'power.png'}")
+        print(f"tlogs:   {folder / 'tlogs'}")
+        return code
     result = run(scenario, record=args.record_trace is not None,
                  progress=None if args.quiet else _progress_printer(scenario.run.slots))
     if not args.quiet:
@@ -141,6 +158,21 @@ def cmd_sim(args) -> int:
     return runner.main(args, scenario, overrides)
 
 
+def cmd_link(args) -> int:
+    from link import emulator
+    from swarm_scenario.load import load_scenario
+
+    return emulator.main(args, load_scenario(args.scenario, _overrides(args)))
+
+
+def cmd_leader(args) -> int:
+    from swarm_scenario.load import load_scenario
+
+    from . import leader
+
+    return leader.main(args, load_scenario(args.scenario, _overrides(args)))
+
+
 def cmd_trace_record(args) -> int:
     from swarm_scenario.load import load_scenario
 
@@ -206,15 +238,21 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--seed", type=int, help="shorthand for --set run.seed=...")
             sp.add_argument("--slots", type=int, help="shorthand for --set run.slots=...")
 
-    r = sub.add_parser("run", help="run a scenario in process and write its results folder",
-                       description="Run a scenario (TOML) with the in-process engine; write per-slot CSVs, "
-                                   "summary.json and plots into a results folder.")
+    r = sub.add_parser("run", help="run a scenario: leader, channel emulator and followers as separate processes",
+                       description="Run a scenario (TOML): followers (swarm sim), channel emulator (swarm link) and "
+                                   "leader (swarm leader) as separate processes on loopback, or with --in-process the "
+                                   "in-process engine; write per-slot CSVs, summary.json and plots into a results "
+                                   "folder.")
     r.add_argument("scenario", help="scenario file (TOML)")
     scenario_flags(r)
-    r.add_argument("--in-process", action="store_true", help="use the in-process engine (the only engine so far)")
+    r.add_argument("--in-process", action="store_true", help="run the in-process engine instead of processes")
+    r.add_argument("--one-process-each", action="store_true", help="one OS process per follower")
+    r.add_argument("--ports", choices=("auto", "scenario"), default="auto",
+                   help="auto: free loopback ports (default); scenario: the scenario's [sim] and [link] ports")
     r.add_argument("--out", help="results folder (default: RESULTS_ROOT/<name>-<timestamp>)")
     r.add_argument("--results-root", default="results", help="where default results folders go (default: results)")
-    r.add_argument("--record-trace", metavar="PATH", help="also record every random draw into a trace (.npz)")
+    r.add_argument("--record-trace", metavar="PATH", help="also record every random draw into a trace (.npz; with "
+                                                              "--in-process)")
     r.add_argument("--replay", metavar="TRACE", help="replay the draws of a trace instead of drawing fresh ones")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -242,8 +280,31 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--one-process-each", action="store_true", help="one OS process per follower")
     sm.add_argument("--duration", type=float, help="stop after this many seconds (default: run until Ctrl-C)")
     sm.add_argument("--quiet", action="store_true", help="no banner and no exit statistics")
+    sm.add_argument("--distributed", action="store_true",
+                    help="part of a distributed run: follow the leader's start and the Zenoh slot clock")
     scenario_flags(sm, runs=False)
     sm.set_defaults(func=cmd_sim)
+
+    lk = sub.add_parser("link", help="run the channel emulator between the leader and the followers",
+                        description="The channel emulator: UDP endpoints where the PX4 instances would send (leader "
+                                    "side) and where the followers send (follower side), joined by Zenoh; applies "
+                                    "fading, zero-forcing, noise and losses to setpoints.")
+    lk.add_argument("scenario")
+    lk.add_argument("--side", choices=("both", "leader", "follower"), default="both",
+                    help="run both halves here (default), or one of them (the other on another host)")
+    scenario_flags(lk, runs=False)
+    lk.set_defaults(func=cmd_link)
+
+    ld = sub.add_parser("leader", help="run the leader (ground station) as its own process",
+                        description="The leader: discovers the followers by heartbeat, brings them into OFFBOARD, "
+                                    "then runs the scenario's policy slot by slot over MAVLink (setpoints) and Zenoh "
+                                    "(CSI, clock); writes a .tlog per follower.")
+    ld.add_argument("scenario")
+    ld.add_argument("--out", help="write the run's results folder here (tlogs in OUT/tlogs)")
+    ld.add_argument("--tlog-dir", help="where the .tlog files go (default OUT/tlogs)")
+    ld.add_argument("--no-plots", action="store_true")
+    scenario_flags(ld, runs=False)
+    ld.set_defaults(func=cmd_leader)
 
     rp = sub.add_parser("report", help="re-aggregate a finished (or partial) sweep folder: figure, report, claims",
                         description="Rebuild the figure, report.md and claims.json of a sweep from its sweep.csv.")

@@ -6,6 +6,8 @@ Per slot t (DESIGN.md section 4, collapsed into one process):
 2. CSI: ``Hhat = H`` or the pilot LS estimate;
 3. the leader's policy decides ``delta`` and ``u`` from ``x(t), r(t), Hhat``;
 4. the wire carries ``s = Hhat u``; the radio radiates ``z = Hhat^+ s`` (power ``||z||^2``);
+   with ``run.wire_float32`` what crosses MAVLink is rounded to float32 as it is on the wire: the
+   state the leader reads, ``s``, and the received ``uhat``;
 5. the loss model may drop a transmission; the receiver outputs ``H z + v`` (or noise / zero);
 6. the followers step eq. (2); the target steps ``r <- G r``; metrics are recorded.
 
@@ -24,10 +26,10 @@ import numpy as np
 from link import csi as csi_mod
 from link import radio
 from link.loss import LossProcess
-from swarm_scenario.draws import RecordingDraws, SeededDraws
-from swarm_scenario.schema import Scenario, SnrOutageLoss
-from swarm_scenario.trace import check_compatible, read_trace
-from swarm_sim.paper_model import PaperModel, build_paper_model, initial_state
+from link.slot_radio import SlotRadio
+from swarm_scenario.draws import RecordingDraws
+from swarm_scenario.schema import Scenario
+from swarm_sim.paper_model import PaperModel, paper_setup
 
 from .metrics import SlotLog
 from .policies import Observation, PolicyContext, make_policy
@@ -52,23 +54,20 @@ class Setup:
 
 def prepare(scenario: Scenario, *, record: bool = False, source: str = "scenario") -> Setup:
     """Build the model, draw source, policy context and loss process of a scenario."""
-    sw, ch = scenario.swarm, scenario.channel
-    trace_path = scenario.replay.trace
-    if trace_path is not None:
-        trace = read_trace(trace_path)
-        check_compatible(trace, sw.followers, ch.n_t, scenario.run.slots, source)
-        draws = trace.draws()
-        model_draws = draws.model()
-        x0, r0 = np.array(model_draws.x0), np.array(model_draws.r0)
-    else:
-        draws = SeededDraws(scenario.run.seed, sw.followers, ch.n_t)
-        x0, r0 = initial_state(sw)
+    ps = paper_setup(scenario, source)
+    draws = RecordingDraws(ps.draws, scenario.run.slots) if record else ps.draws
     if record:
-        draws = RecordingDraws(draws, scenario.run.slots)
-    model_draws = draws.model()
-    model = build_paper_model(sw, model_draws.a_raw, model_draws.b_raw)
-    loss = LossProcess(ch.loss, sw.followers)
-    ctx = PolicyContext(
+        draws.model()
+    loss = LossProcess(scenario.channel.loss, scenario.swarm.followers)
+    return Setup(scenario, ps.model, ps.x0, ps.r0, draws, policy_context(scenario, ps.model, loss),
+                 loss, ps.trace_path)
+
+
+def policy_context(scenario: Scenario, model: PaperModel, loss: LossProcess | None = None) -> PolicyContext:
+    """What a policy knows: the model, the channel's statistics and the leader's configuration."""
+    ch = scenario.channel
+    loss = loss or LossProcess(ch.loss, scenario.swarm.followers)
+    return PolicyContext(
         model=model,
         n_t=ch.n_t,
         noise_var=ch.noise_var,
@@ -77,7 +76,6 @@ def prepare(scenario: Scenario, *, record: bool = False, source: str = "scenario
         mean_delivery=loss.mean_delivery(),
         leader=scenario.leader,
     )
-    return Setup(scenario, model, x0, r0, draws, ctx, loss, trace_path)
 
 
 @dataclass
@@ -103,52 +101,62 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
     slots, m = cfg.run.slots, model.followers
     x, r = setup.x0.copy(), setup.r0.copy()
     log = SlotLog(slots, m, float(np.sum((x - r) ** 2)), cfg.run.divergence_factor)
-    noise_std = float(np.sqrt(ch.noise_var))
-    noise_always = not ch.noise_only_when_received
-    snr_needed = isinstance(ch.loss, SnrOutageLoss)
+    slot_radio = SlotRadio(ch, m, setup.loss)
     ranks = generic_ranks(model.b, ch.n_t)
+    wire = _f32 if cfg.run.wire_float32 else _same
     status = "completed"
     start = time.perf_counter()
     try:
         for t in range(slots):
             d = setup.draws.slot(t)
-            hhat = csi_mod.estimate(ch, d.fading, d.pilot_noise)
-            decision = policy.decide(Observation(t, x, r, hhat))
-            s = radio.wire_setpoint(hhat, decision.u)
-            z = radio.precode(hhat, s)
-            z[~decision.delta] = 0.0
-            power = radio.transmit_power(z)
-            snr = radio.received_snr(d.fading, z, ch.noise_var) if snr_needed else None
-            lost = setup.loss.step(d.loss_uniform, snr) & decision.delta
-            received = decision.delta & ~lost
-            uhat = radio.deliver(d.fading, z, noise_std * d.channel_noise, received, noise_always)
-            x = model.step(x, uhat, d.plant_noise)
+            hhat = slot_radio.begin(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
+            decision = policy.decide(Observation(t, wire(x), r, hhat))
+            out = slot_radio.deliver(wire(radio.wire_setpoint(hhat, decision.u)), decision.delta)
+            x = model.step(x, wire(out.uhat), d.plant_noise)
             r = model.target_step(r)
             err = x - r
             cost = float(np.sum(err * err))
-            if not log.record(t, cost, decision.delta, lost, power, theorem3_value(decision.delta, ranks)):
+            if not log.record(t, cost, decision.delta, out.lost, out.power,
+                              theorem3_value(decision.delta, ranks)):
                 break
             if progress is not None and (t + 1) % progress_every == 0:
                 progress(t + 1)
     except KeyboardInterrupt:
         status = "interrupted"
     wall = time.perf_counter() - start
+    summary = make_summary(cfg, model, log, status, wall, design_s, policy, setup.trace_path)
+    return RunResult(setup, log, summary, wall)
+
+
+def make_summary(cfg: Scenario, model: PaperModel, log: SlotLog, status: str, wall: float, design_s: float,
+                 policy=None, trace_path: str | None = None, engine: str = "in-process") -> dict:
+    """The run summary (summary.json) of a finished or stopped run."""
     alpha = theorem1_alpha(model.dense_a(), model.target_gain)
     summary = log.summary(status, Budget.from_config(cfg.leader.power).as_dict(), 1.0 / alpha, alpha)
     summary.update({
         "scenario": cfg.run.name,
         "policy": cfg.leader.policy,
         "seed": cfg.run.seed,
-        "followers": m,
-        "n_t": ch.n_t,
-        "replayed_trace": setup.trace_path,
+        "followers": model.followers,
+        "n_t": cfg.channel.n_t,
+        "engine": engine,
+        "replayed_trace": trace_path,
         "wall_time_s": wall,
         "policy_design_s": design_s,
         "slots_per_second": log.completed / wall if wall > 0 else None,
     })
-    if hasattr(policy, "queue"):
+    if policy is not None and hasattr(policy, "queue"):
         summary["power"]["virtual_queue_final"] = [float(v) for v in np.atleast_1d(policy.queue)]
-    return RunResult(setup, log, summary, wall)
+    return summary
+
+
+def _f32(a: np.ndarray) -> np.ndarray:
+    """What a float32 MAVLink field does to a float64 value."""
+    return a.astype(np.float32).astype(np.float64)
+
+
+def _same(a: np.ndarray) -> np.ndarray:
+    return a
 
 
 def with_overrides(scenario: Scenario, **sections) -> Scenario:

@@ -123,7 +123,9 @@ def _dbw(w: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
-_TOL = 1e-9
+#: Relative tolerance of the budget checks: the float32 wire (run.wire_float32) perturbs the radiated power
+#: by about 1e-7 relative to what the policy planned.
+_TOL = 1e-6
 
 
 def _within_average(budget: dict, avg_total: float, per_follower_avg: np.ndarray) -> bool | None:

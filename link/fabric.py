@@ -5,9 +5,17 @@ that must arrive is published RELIABLE with BLOCK congestion control (the defaul
 samples under load).  Payloads are fixed-layout little-endian binary, decoded with validation:
 a payload of the wrong size, or naming a follower outside the swarm, is counted as malformed and dropped.
 
-Keys (``P`` = ``zenoh.prefix``):
+Keys (``P`` = ``zenoh.prefix``; M followers, N_t antennas; all integers little-endian):
 
-    P/state/<m>     follower m's state after a slot: u64 slot, 9 x f64 state   (80 bytes)
+    P/state/<m>      follower m's state x_m(slot): u64 slot, 9 x f64                         (metrics, neighbours)
+    P/up/<m>         a datagram leader -> follower m, raw MAVLink bytes  (emulator leader side -> follower side)
+    P/down/<m>       a datagram follower m -> leader, raw MAVLink bytes  (emulator follower side -> leader side)
+    P/csi            u64 slot, M x 9 x N_t f64: the leader's CSI estimates Hhat_m(slot)
+    P/clock/leader   u64 slot, M x u8 delta: the leader is done with the slot (setpoints sent for delta = 1)
+    P/clock/link     u64 slot, M x u8 frames: the emulator delivered the slot (frames sent to each follower)
+    P/clock/sim      u64 slot, u64 telemetry time_usec, M x u8 hosted: a simulator stepped to ``slot``
+    P/radio          u64 slot, M x f64 radiated power, M x u8 lost: the radio's report of the slot
+    P/control        JSON: {"kind": "start" | "done" | "abort", ...}
 """
 from __future__ import annotations
 
@@ -43,10 +51,85 @@ def open_session(cfg: ZenohConfig, listen: list[str] | None = None, connect: lis
 
 
 def reliable_publisher(session, key: str):
+    """RELIABLE, BLOCK congestion control (never dropped), express (sent at once, not batched)."""
     import zenoh
 
     return session.declare_publisher(key, reliability=zenoh.Reliability.RELIABLE,
-                                     congestion_control=zenoh.CongestionControl.BLOCK)
+                                     congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+
+
+def subscribe(session, key: str, callback):
+    """A subscriber whose callback runs on Zenoh's own thread (no hand-off to a Python thread).
+
+    Callbacks here only decode a payload and store it, so they are quick and never block.
+    """
+    import zenoh
+
+    return session.declare_subscriber(key, zenoh.handlers.Callback(callback, indirect=False))
+
+
+U64 = struct.Struct("<Q")
+U64x2 = struct.Struct("<QQ")
+
+
+def encode_csi(slot: int, hhat: np.ndarray) -> bytes:
+    return U64.pack(slot) + np.ascontiguousarray(hhat, dtype="<f8").tobytes()
+
+
+def decode_csi(payload: bytes, followers: int, n_t: int) -> tuple[int, np.ndarray]:
+    n = followers * 9 * n_t
+    if len(payload) != 8 + 8 * n:
+        raise ValueError(f"CSI payload has {len(payload)} bytes, expected {8 + 8 * n}")
+    slot = U64.unpack_from(payload)[0]
+    return slot, np.frombuffer(payload, dtype="<f8", offset=8).reshape(followers, 9, n_t).astype(np.float64)
+
+
+def encode_flags(slot: int, flags: np.ndarray) -> bytes:
+    return U64.pack(slot) + np.asarray(flags, dtype=np.uint8).tobytes()
+
+
+def decode_flags(payload: bytes, followers: int) -> tuple[int, np.ndarray]:
+    if len(payload) != 8 + followers:
+        raise ValueError(f"flags payload has {len(payload)} bytes, expected {8 + followers}")
+    return U64.unpack_from(payload)[0], np.frombuffer(payload, dtype=np.uint8, offset=8).copy()
+
+
+def encode_sim_done(slot: int, time_usec: int, hosted: np.ndarray) -> bytes:
+    return U64x2.pack(slot, time_usec) + np.asarray(hosted, dtype=np.uint8).tobytes()
+
+
+def decode_sim_done(payload: bytes, followers: int) -> tuple[int, int, np.ndarray]:
+    if len(payload) != 16 + followers:
+        raise ValueError(f"sim clock payload has {len(payload)} bytes, expected {16 + followers}")
+    slot, usec = U64x2.unpack_from(payload)
+    return slot, usec, np.frombuffer(payload, dtype=np.uint8, offset=16).astype(bool)
+
+
+def encode_radio(slot: int, power: np.ndarray, lost: np.ndarray) -> bytes:
+    return U64.pack(slot) + np.asarray(power, dtype="<f8").tobytes() + np.asarray(lost, dtype=np.uint8).tobytes()
+
+
+def decode_radio(payload: bytes, followers: int) -> tuple[int, np.ndarray, np.ndarray]:
+    if len(payload) != 8 + 9 * followers:
+        raise ValueError(f"radio payload has {len(payload)} bytes, expected {8 + 9 * followers}")
+    slot = U64.unpack_from(payload)[0]
+    power = np.frombuffer(payload, dtype="<f8", count=followers, offset=8).astype(np.float64)
+    lost = np.frombuffer(payload, dtype=np.uint8, offset=8 + 8 * followers).astype(bool)
+    return slot, power, lost
+
+
+def encode_control(kind: str, **fields) -> bytes:
+    return json.dumps({"kind": kind, **fields}).encode()
+
+
+def decode_control(payload: bytes) -> dict:
+    try:
+        msg = json.loads(payload.decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"control payload is not JSON ({exc})") from None
+    if not isinstance(msg, dict) or msg.get("kind") not in ("start", "done", "abort"):
+        raise ValueError("control payload has no known kind")
+    return msg
 
 
 def encode_state(slot: int, x: np.ndarray) -> bytes:
@@ -83,7 +166,7 @@ class ZenohNeighbours:
         self._cond = threading.Condition()
         self._history = {m: {0: np.array(x0[m], dtype=float)} for m in range(len(x0))}
         self._publishers = {m: reliable_publisher(session, f"{prefix}/state/{m + 1}") for m in hosted}
-        self._sub = session.declare_subscriber(f"{prefix}/state/*", self._on_sample)
+        self._sub = subscribe(session, f"{prefix}/state/*", self._on_sample)
 
     def _on_sample(self, sample) -> None:
         try:
@@ -119,3 +202,86 @@ class ZenohNeighbours:
         for p in self._publishers.values():
             p.undeclare()
         self._sub.undeclare()
+
+
+class Missing(TimeoutError):
+    """A lockstep wait ran out: ``what`` names each missing participant or message."""
+
+    def __init__(self, what: list[str], slot: int, timeout: float):
+        self.what = what
+        self.slot = slot
+        super().__init__(f"slot {slot}: no {', '.join(what)} within {timeout:g} s")
+
+
+class SlotBoard:
+    """Values that other processes publish per slot, and waits that time out naming what is missing.
+
+    Filled from Zenoh callbacks (any thread), read by the process's lockstep loop.  ``abort`` wakes
+    every waiter: a participant that gave up says so on ``P/control`` and the others stop too.
+    """
+
+    def __init__(self):
+        self._cond = threading.Condition()
+        self._data: dict[tuple[str, int], object] = {}
+        self.aborted: dict | None = None
+        self.malformed = 0
+
+    def put(self, key: str, slot: int, value) -> None:
+        with self._cond:
+            self._data[(key, slot)] = value
+            self._cond.notify_all()
+
+    def abort(self, msg: dict) -> None:
+        with self._cond:
+            if self.aborted is None:
+                self.aborted = msg
+            self._cond.notify_all()
+
+    def update(self, key: str, slot: int, fn) -> None:
+        """Replace the value with ``fn(old or None)`` atomically."""
+        with self._cond:
+            self._data[(key, slot)] = fn(self._data.get((key, slot)))
+            self._cond.notify_all()
+
+    def get(self, key: str, slot: int, default=None):
+        with self._cond:
+            return self._data.get((key, slot), default)
+
+    def wait(self, keys: list[str], slot: int, timeout: float, describe=lambda k: k) -> dict:
+        """Block until every key has a value for ``slot``; raise :class:`Missing` (or Aborted) otherwise."""
+        def ready():
+            return self.aborted is not None or all((k, slot) in self._data for k in keys)
+
+        with self._cond:
+            ok = self._cond.wait_for(ready, timeout=timeout)
+            if self.aborted is not None:
+                raise Aborted(self.aborted)
+            if not ok:
+                raise Missing([describe(k) for k in keys if (k, slot) not in self._data], slot, timeout)
+            return {k: self._data[(k, slot)] for k in keys}
+
+    def wait_until(self, predicate, timeout: float, what: str, slot: int):
+        """Block until ``predicate()`` (called under the lock) is true."""
+        with self._cond:
+            ok = self._cond.wait_for(lambda: self.aborted is not None or predicate(), timeout=timeout)
+            if self.aborted is not None:
+                raise Aborted(self.aborted)
+            if not ok:
+                raise Missing([what], slot, timeout)
+
+    def notify(self) -> None:
+        with self._cond:
+            self._cond.notify_all()
+
+    def prune(self, before: int) -> None:
+        with self._cond:
+            for k in [k for k in self._data if k[1] < before]:
+                del self._data[k]
+
+
+class Aborted(RuntimeError):
+    """Another participant stopped the run (its ``abort`` message is ``.msg``)."""
+
+    def __init__(self, msg: dict):
+        self.msg = msg
+        super().__init__(f"{msg.get('who', 'a participant')} stopped the run: {msg.get('reason', '')}")

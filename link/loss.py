@@ -20,7 +20,11 @@ from swarm_scenario.schema import BernoulliLoss, GilbertElliottLoss, LossConfig,
 
 
 class LossProcess:
-    """Stateful but pure loss model: ``step(uniforms, snr) -> lost`` (M,) bool."""
+    """Stateful but pure loss model: ``step(uniforms, snr) -> lost`` (M,) bool, once per slot.
+
+    The distributed emulator calls the two halves of a step separately: :meth:`advance` at the start
+    of a slot, :meth:`lost` for each frame as it arrives.
+    """
 
     def __init__(self, cfg: LossConfig, followers: int):
         self.cfg = cfg
@@ -28,15 +32,27 @@ class LossProcess:
         self.bad = np.zeros(followers, dtype=bool)  # Gilbert-Elliott state
 
     def step(self, uniforms: np.ndarray, snr: np.ndarray | None = None) -> np.ndarray:
+        """One slot: :meth:`advance` the channel state, then :meth:`lost` for every follower."""
+        self.advance(uniforms)
+        return self.lost(uniforms, snr)
+
+    def advance(self, uniforms: np.ndarray) -> None:
+        """The per-slot state transition (Gilbert-Elliott only), from column 0 of the slot's draws."""
         cfg = self.cfg
-        if isinstance(cfg, NoLoss):
-            return np.zeros(self.followers, dtype=bool)
-        if isinstance(cfg, BernoulliLoss):
-            return uniforms[:, 1] < cfg.p
         if isinstance(cfg, GilbertElliottLoss):
             flip = np.where(self.bad, uniforms[:, 0] < cfg.p_bad_to_good, uniforms[:, 0] < cfg.p_good_to_bad)
             self.bad = self.bad ^ flip
-            return uniforms[:, 1] < np.where(self.bad, cfg.loss_bad, cfg.loss_good)
+
+    def lost(self, uniforms: np.ndarray, snr: np.ndarray | None = None, idx=slice(None)) -> np.ndarray:
+        """Whether a transmission this slot is lost, for followers ``idx`` (after :meth:`advance`)."""
+        cfg = self.cfg
+        u = uniforms[idx, 1]
+        if isinstance(cfg, NoLoss):
+            return np.zeros(np.shape(u), dtype=bool)
+        if isinstance(cfg, BernoulliLoss):
+            return u < cfg.p
+        if isinstance(cfg, GilbertElliottLoss):
+            return u < np.where(self.bad[idx], cfg.loss_bad, cfg.loss_good)
         if isinstance(cfg, SnrOutageLoss):
             if snr is None:
                 raise ValueError("snr_outage loss needs the slot's received SNR")

@@ -134,6 +134,10 @@ class SeededDraws:
     def stream(self, name: str) -> SlotStream:
         return self._streams[name]
 
+    def take(self, name: str, t: int) -> np.ndarray:
+        """Slot ``t`` of one stream (slots in order, as :meth:`SlotStream.take`)."""
+        return self._streams[name].take(t)
+
 
 class RecordingDraws:
     """Wraps a draw source and keeps a copy of everything it hands out, for a trace."""
@@ -181,3 +185,8 @@ class ArrayDraws:
         if t >= self.slots:
             raise IndexError(f"trace holds {self.slots} slots, slot {t} requested")
         return SlotDraws(**{n: self._arrays[n][t] for n in SLOT_STREAMS})
+
+    def take(self, name: str, t: int) -> np.ndarray:
+        if t >= self.slots:
+            raise IndexError(f"trace holds {self.slots} slots, slot {t} requested")
+        return self._arrays[name][t]

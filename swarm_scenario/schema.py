@@ -47,6 +47,15 @@ class RunConfig:
     divergence_factor: float = field(default=1e60, metadata=spec(
         "A run is stopped as diverged when its error cost exceeds this factor times max(initial cost, 1),"
         " or becomes non-finite.", gt=1.0))
+    wire_float32: bool = field(default=True, metadata=spec(
+        "Round what crosses MAVLink to float32, as the wire does: the leader's view of the state, the setpoint"
+        " fields and the received control vector (so the in-process engine and the distributed run agree)."))
+    clock: str = field(default="lockstep", metadata=spec(
+        "Distributed runs: 'lockstep' (a slot advances when every process is done with it) or 'realtime'"
+        " (slot_ms of wall clock).", choices=("lockstep", "realtime")))
+    lockstep_timeout_s: float = field(default=10.0, metadata=spec(
+        "Lockstep: how long a process waits for another before it names it missing and the run stops.",
+        unit="s", gt=0.0, le=3600.0))
 
 
 @dataclass(frozen=True)
@@ -207,6 +216,25 @@ class BaselineConfig:
 
 
 @dataclass(frozen=True)
+class ConnectionConfig:
+    """``[leader.connection]``: how the leader meets its followers."""
+
+    sysid: int = field(default=245, metadata=spec("The leader's MAVLink system id (MAVSDK's default).", ge=1,
+                                                  le=255))
+    compid: int = field(default=190, metadata=spec("The leader's MAVLink component id (MAV_COMP_ID_MISSIONPLANNER).",
+                                                   ge=1, le=255))
+    bind: str = field(default="127.0.0.1", metadata=spec("Address the leader listens on."))
+    discovery_timeout_s: float = field(default=30.0, metadata=spec(
+        "How long to wait for every follower's first heartbeat.", unit="s", gt=0.0, le=3600.0))
+    stream_before_offboard_s: float = field(default=1.0, metadata=spec(
+        "How long setpoints stream before OFFBOARD is requested (PX4 needs a live stream).", unit="s", ge=0.0,
+        le=60.0))
+    command_timeout_s: float = field(default=1.0, metadata=spec("Wait for a COMMAND_ACK before retrying.",
+                                                                unit="s", gt=0.0, le=60.0))
+    command_retries: int = field(default=5, metadata=spec("Retries of a command without an ACK.", ge=0, le=100))
+
+
+@dataclass(frozen=True)
 class LeaderConfig:
     """``[leader]``: which policy decides delta_m(t) and u_m(t), and its parameters."""
 
@@ -217,6 +245,7 @@ class LeaderConfig:
     paper: PaperPolicyConfig = field(default_factory=PaperPolicyConfig, metadata=spec("[leader.paper]"))
     semantic: SemanticPolicyConfig = field(default_factory=SemanticPolicyConfig, metadata=spec("[leader.semantic]"))
     baselines: BaselineConfig = field(default_factory=BaselineConfig, metadata=spec("[leader.baselines]"))
+    connection: ConnectionConfig = field(default_factory=ConnectionConfig, metadata=spec("[leader.connection]"))
 
 
 #: Telemetry streams a follower sends, with their default rates on the API link (Hz).
@@ -281,9 +310,10 @@ class SimConfig:
         unit="m", ge=0.0, le=10000.0))
     offboard_loss_timeout_s: float = field(default=1.0, metadata=spec(
         "COM_OF_LOSS_T: setpoints older than this count as lost.", unit="s", gt=0.0, le=60.0))
-    offboard_loss_action: str = field(default="hold", metadata=spec(
-        "Failsafe when offboard setpoints are lost: 'hold' (PX4's Hold), 'land', or 'none' (keep the last"
-        " setpoint; not PX4).", choices=("hold", "land", "none")))
+    offboard_loss_action: str | None = field(default=None, metadata=spec(
+        "Failsafe when offboard setpoints are lost: 'hold' (PX4's Hold), 'land', or 'none' (no failsafe; not"
+        " PX4). Unset: 'hold' for the quadrotor; 'none' for the paper model, whose silence (delta = 0) is an"
+        " input, not a lost link.", choices=("hold", "land", "none")))
     disarm_after_land_s: float = field(default=2.0, metadata=spec("COM_DISARM_LAND: auto-disarm delay after landing.",
                                                                   unit="s", ge=0.0, le=600.0))
     disarm_preflight_s: float = field(default=10.0, metadata=spec(
@@ -339,6 +369,31 @@ _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/.+$")
 
 
 @dataclass(frozen=True)
+class LinkConfig:
+    """``[link]``: the channel emulator between leader and followers (``swarm link``, docs/deploy.md).
+
+    Leader side: for follower m (instance i = m - 1) the emulator binds ``sim.api_local_base + i`` and
+    sends to ``sim.host : sim.api_remote_base + i``, exactly as that PX4 instance would, so the leader
+    cannot tell it from a vehicle.  Follower side: the followers send to ``follower_remote_base + i``
+    (where the emulator listens) from ``follower_local_base + i``.
+    """
+
+    follower_remote_base: int = field(default=24540, metadata=spec(
+        "Follower side: follower i's API link sends here + i (the emulator listens).", ge=1, le=65535))
+    follower_local_base: int = field(default=24580, metadata=spec(
+        "Follower side: follower i's API link listens here + i.", ge=1, le=65535))
+    follower_host: str = field(default="127.0.0.1", metadata=spec("Where the followers are (follower side)."))
+    leader_host: str = field(default="127.0.0.1", metadata=spec("Where the leader is (leader side)."))
+    command_loss: float = field(default=0.0, metadata=spec(
+        "Probability that a leader-to-follower message other than a setpoint is dropped.", ge=0.0, lt=1.0))
+    telemetry_loss: float = field(default=0.0, metadata=spec(
+        "Probability that a follower-to-leader datagram is dropped (default: telemetry arrives ideal).",
+        ge=0.0, lt=1.0))
+    telemetry_delay_ms: float = field(default=0.0, metadata=spec(
+        "Extra delay of follower-to-leader datagrams (real-time clock only).", unit="ms", ge=0.0, le=10000.0))
+
+
+@dataclass(frozen=True)
 class ZenohConfig:
     """``[zenoh]``: the fabric between processes (docs/deploy.md).
 
@@ -380,6 +435,7 @@ class Scenario:
     channel: ChannelConfig = field(default_factory=ChannelConfig, metadata=spec("[channel]"))
     leader: LeaderConfig = field(default_factory=LeaderConfig, metadata=spec("[leader]"))
     sim: SimConfig = field(default_factory=SimConfig, metadata=spec("[sim]"))
+    link: LinkConfig = field(default_factory=LinkConfig, metadata=spec("[link]"))
     zenoh: ZenohConfig = field(default_factory=ZenohConfig, metadata=spec("[zenoh]"))
     replay: ReplayConfig = field(default_factory=ReplayConfig, metadata=spec("[replay]"))
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from swarm_scenario.schema import Scenario
 
-from .paper_model import build_paper_model, initial_state
+from .paper_model import paper_setup
 from .physics import Control, Snapshot
 from .vehicle import VehicleConfig, VehicleCore
 
@@ -31,6 +31,7 @@ class SwarmHost:
         self.slot_s = slot_s
         self.now = now
         self.slot = 0
+        self.base = 0.0  # lockstep: simulation time of slot 0's start
         for core, snap in zip(cores, physics.snapshots()):
             core.observe(snap, now, 0.0)
 
@@ -50,9 +51,26 @@ class SwarmHost:
         for core, snap in zip(self.cores, snaps):
             core.observe(snap, now_after, dt)
 
+    def start_lockstep(self, now: float) -> None:
+        """Make ``now`` the start of slot 0 and queue the state of slot 0 (x(0))."""
+        self.base = now
+        self.now = now
+        self.slot = 0
+        for core in self.cores:
+            core.emit_state(now)
+
+    def idle(self, now: float) -> None:
+        """Before a lockstep run: time passes for the cores (heartbeats, streams), physics does not."""
+        self.now = max(self.now, now)
+        for core in self.cores:
+            core.emit_due(self.now)
+
+    def slot_time(self, slot: int) -> float:
+        return self.base + slot * self.slot_s
+
     def step_slot(self) -> None:
         """Lockstep: advance exactly one slot and queue that slot's telemetry."""
-        end = (self.slot + 1) * self.slot_s
+        end = self.base + (self.slot + 1) * self.slot_s
         if self.discrete:
             self._physics_step(self.slot_s, end)
         else:
@@ -107,19 +125,14 @@ def parse_followers(spec: str | None, count: int) -> list[int]:
 
 def build_host(scenario: Scenario, followers: list[int], now: float = 0.0, neighbours=None) -> SwarmHost:
     """The host of the given followers (1-based) of a scenario, with the scenario's physics."""
-    from swarm_scenario.draws import SeededDraws
-
     sw = scenario.swarm
     cores = [VehicleCore(VehicleConfig.for_follower(m, sw, scenario.sim), now) for m in followers]
     slot_s = scenario.run.slot_ms / 1000.0
     if sw.model == "paper":
         from .paper_physics import PaperPhysics
 
-        draws = SeededDraws(scenario.run.seed, sw.followers, scenario.channel.n_t, streams=())
-        md = draws.model()
-        model = build_paper_model(sw, md.a_raw, md.b_raw)
-        x0, _ = initial_state(sw)
-        physics = PaperPhysics(model, x0, [m - 1 for m in followers], scenario.run.seed, neighbours)
+        ps = paper_setup(scenario, streams=("plant_noise",))
+        physics = PaperPhysics(ps.model, ps.x0, [m - 1 for m in followers], ps.draws, neighbours)
     else:
         from .quadrotor import QuadrotorBatch, QuadrotorParams
 

@@ -141,3 +141,40 @@ def build_paper_model(cfg: SwarmConfig, a_raw: np.ndarray, b_raw: np.ndarray) ->
         target_gain=cfg.target_gain,
         plant_noise_std=float(np.sqrt(cfg.plant_noise_var)),
     )
+
+
+@dataclass(frozen=True)
+class PaperSetup:
+    """What every process of a run derives from its scenario: the model, x(0), r(0) and the draws."""
+
+    model: PaperModel
+    x0: np.ndarray  # (M, 9)
+    r0: np.ndarray  # (M, 9)
+    draws: object  # SeededDraws or ArrayDraws: .model(), .slot(t)
+    trace_path: str | None
+
+
+def paper_setup(scenario, source: str = "scenario", streams=None) -> PaperSetup:
+    """Model and draw source of a scenario: seeded, or replayed from ``replay.trace``.
+
+    The in-process engine, the followers, the emulator and the leader all call this, so they see the
+    same A, B, x(0), r(0) and per-slot draws.  ``streams`` limits a seeded source to the slot streams a
+    process needs (all by default).
+    """
+    from swarm_scenario.draws import SLOT_STREAMS, SeededDraws
+    from swarm_scenario.trace import check_compatible, read_trace
+
+    sw, ch = scenario.swarm, scenario.channel
+    if scenario.replay.trace is not None:
+        trace = read_trace(scenario.replay.trace)
+        check_compatible(trace, sw.followers, ch.n_t, scenario.run.slots, source)
+        draws = trace.draws()
+        md = draws.model()
+        x0, r0 = np.array(md.x0), np.array(md.r0)
+    else:
+        draws = SeededDraws(scenario.run.seed, sw.followers, ch.n_t, streams=SLOT_STREAMS if streams is None
+                            else tuple(streams))
+        md = draws.model()
+        x0, r0 = initial_state(sw)
+    model = build_paper_model(sw, md.a_raw, md.b_raw)
+    return PaperSetup(model, x0, r0, draws, scenario.replay.trace)

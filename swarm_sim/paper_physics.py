@@ -3,7 +3,7 @@
 One step is one slot of eq. (2): ``x_m <- a_self[m] x_m + a_next[m] x_{m+1} + B_m uhat_m + w_m``,
 with ``uhat_m`` the nine fields of the setpoint follower m received in that slot (zero if none,
 or if it is not armed in OFFBOARD: the paper's "no transmission").  The plant noise comes from
-the scenario's ``plant_noise`` stream, drawn whole (M, 9) every slot and sliced, so a follower
+the scenario's ``plant_noise`` stream (seeded, or a trace's), drawn whole (M, 9) every slot and sliced, so a follower
 hosted alone draws exactly what the in-process engine draws for it.  The neighbour state
 ``x_{m+1}`` comes from this process if it hosts follower m + 1, otherwise from ``neighbours``
 (a callable ``(follower index, slot) -> (9,) state``, e.g. over Zenoh).
@@ -16,7 +16,6 @@ from typing import Callable
 
 import numpy as np
 
-from swarm_scenario.draws import SlotStream, slot_shape
 from swarm_sim.paper_model import PaperModel
 
 from .physics import Control, Snapshot
@@ -29,14 +28,13 @@ class PaperPhysics:
 
     discrete = True
 
-    def __init__(self, model: PaperModel, x0: np.ndarray, hosted: list[int], seed: int,
+    def __init__(self, model: PaperModel, x0: np.ndarray, hosted: list[int], draws,
                  neighbours: Callable[[int, int], np.ndarray] | None = None):
         self.model = model
         self.hosted = list(hosted)
         self.count = len(self.hosted)
-        m = model.followers
         self.x = np.array(x0[self.hosted], dtype=float)  # (K, 9)
-        self._noise = SlotStream(seed, "plant_noise", slot_shape("plant_noise", m, 1))
+        self._draws = draws  # .take("plant_noise", slot) -> (M, 9): seeded or replayed from a trace
         self._neighbours = neighbours
         self._position_of = {g: k for k, g in enumerate(self.hosted)}
         self.slot = 0
@@ -58,7 +56,7 @@ class PaperPhysics:
         model = self.model
         idx = self.hosted
         u = np.array([c.raw if (c.raw is not None and c.armed) else (0.0,) * 9 for c in controls], dtype=float)
-        w = self._noise.take(self.slot)[idx]
+        w = self._draws.take("plant_noise", self.slot)[idx]
         nxt = np.array([self.neighbour_state(k, self.slot) for k in range(self.count)]) if model.followers > 1 \
             else np.zeros_like(self.x)
         with np.errstate(over="ignore", invalid="ignore"):  # a diverging model is a legitimate state

@@ -44,10 +44,10 @@ def _neighbour_exchange(scenario: Scenario, followers: list[int]):
     """Zenoh neighbour states for the paper model when this process hosts only some followers."""
     from link.fabric import ZenohNeighbours, open_session
 
-    from .paper_model import initial_state
+    from .paper_model import paper_setup
 
     session = open_session(scenario.zenoh)
-    x0, _ = initial_state(scenario.swarm)
+    x0 = paper_setup(scenario, streams=()).x0
     return session, ZenohNeighbours(session, scenario.zenoh.prefix, x0, [m - 1 for m in followers])
 
 
@@ -177,12 +177,77 @@ def terminate(procs: list[subprocess.Popen], grace: float = GRACE_S) -> None:
             p.wait()
 
 
+def run_distributed(scenario: Scenario, followers: list[int], quiet: bool = False) -> int:
+    """Followers of a ``swarm run``: real time until the leader's start, then the Zenoh slot clock."""
+    from link import fabric
+
+    from .lockstep_shell import LockstepSim
+
+    if scenario.run.clock != "lockstep":
+        print("sim: the real-time clock is not implemented for distributed runs yet", file=sys.stderr)
+        return 2
+    session = fabric.open_session(scenario.zenoh)
+    neighbours = None
+    if scenario.swarm.model == "paper" and len(followers) < scenario.swarm.followers:
+        from link.fabric import ZenohNeighbours
+
+        from .paper_model import paper_setup
+
+        x0 = paper_setup(scenario, streams=()).x0
+        neighbours = ZenohNeighbours(session, scenario.zenoh.prefix, x0, [m - 1 for m in followers],
+                                     wait_s=scenario.run.lockstep_timeout_s)
+    host = build_host(scenario, followers, neighbours=None if neighbours is None else neighbours.get)
+    sim = LockstepSim(scenario, host, followers, session, neighbours)
+    code = 0
+    try:
+        sim.open()
+    except OSError as exc:
+        print(f"sim: cannot bind the followers' UDP ports ({exc})", file=sys.stderr)
+        sim.close()
+        session.close()
+        return 2
+    stop = {"flag": False}
+
+    def on_signal(*_):
+        stop["flag"] = True
+        sim.board.abort({"who": "sim", "reason": "interrupted by a signal"})
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, on_signal)
+    import threading
+
+    udp = threading.Thread(target=sim.serve_udp, daemon=True)
+    udp.start()
+    if not quiet:
+        banner(scenario, followers)
+    try:
+        sim.prerun()
+        sim.run()
+        sim.board.wait_until(lambda: sim.board.get("done", 0) is not None, 30.0, "the leader's done", 0)
+    except fabric.Aborted as exc:
+        if not stop["flag"]:
+            print(f"sim: {exc}", file=sys.stderr)
+        code = 130 if stop["flag"] else 3
+    except (fabric.Missing, TimeoutError) as exc:
+        print(f"sim: {exc}", file=sys.stderr)
+        sim.abort(str(exc))
+        code = 3
+    finally:
+        sim.close()
+        if neighbours is not None:
+            neighbours.close()
+        session.close()
+    return code
+
+
 def main(args, scenario: Scenario, overrides: list[str]) -> int:
     check_ports(scenario, args.scenario)
     try:
         followers = parse_followers(args.followers, scenario.swarm.followers)
     except ValueError as exc:
         raise ScenarioError([("--followers", args.followers or "", str(exc))]) from None
+    if getattr(args, "distributed", False):
+        return run_distributed(scenario, followers, quiet=args.quiet)
     if args.one_process_each and len(followers) > 1:
         return run_one_process_each(args.scenario, overrides, followers, args.duration)
     return run_in_process(scenario, followers, args.duration, quiet=args.quiet)

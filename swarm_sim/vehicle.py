@@ -56,7 +56,8 @@ class VehicleConfig:
         """Follower m (1-based) of a scenario."""
         home = ned_to_geodetic(0.0, sim.spacing_m * (m - 1), 0.0, sim.home_lat_deg, sim.home_lon_deg, sim.home_alt_m)
         return cls(
-            sysid=m, model=swarm.model, home=home, offboard_loss_action=sim.offboard_loss_action,
+            sysid=m, model=swarm.model, home=home,
+            offboard_loss_action=sim.offboard_loss_action or ("none" if swarm.model == "paper" else "hold"),
             rates_hz=sim.rates.as_dict(), links=("api", "gcs") if sim.gcs_link else ("api",),
             params={"MIS_TAKEOFF_ALT": sim.takeoff_altitude_m, "COM_OF_LOSS_T": sim.offboard_loss_timeout_s,
                     "COM_DISARM_LAND": sim.disarm_after_land_s, "COM_DISARM_PRFLT": sim.disarm_preflight_s,
@@ -104,6 +105,7 @@ class VehicleCore:
         self.stats: Counter = Counter()
         self.setpoint: Setpoint | None = None
         self._last_setpoint = -math.inf
+        self.last_setpoint_stamp_ms: int | None = None  # time_boot_ms of the last accepted setpoint
         self._slot_raw: tuple | None = None
         self._hold = (0.0, 0.0, 0.0)
         self._takeoff_alt = 0.0
@@ -327,6 +329,7 @@ class VehicleCore:
         self.setpoint = Setpoint(tuple(pos), tuple(vel), tuple(acc), yaw_sp, yaw_rate_sp, raw)
         self._slot_raw = raw
         self._last_setpoint = now
+        self.last_setpoint_stamp_ms = m.time_boot_ms
         self.stats["setpoints"] += 1
 
     # -- other messages -----------------------------------------------------------------------

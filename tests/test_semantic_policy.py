@@ -148,7 +148,7 @@ def test_per_follower_peak_cap_holds_every_slot():
     sc = scenario({"leader": {"power": {"scope": "per_follower", "peak_dbw": -10.0, "average_dbw": None}},
                    "run": {"slots": 150}})
     res = run(sc)
-    assert res.log.power.max() <= 0.1 * (1 + 1e-9)
+    assert res.log.power.max() <= 0.1 * (1 + 1e-6)  # float32 wire rounding
     assert res.log.power.max() > 0.09  # it binds
     assert res.summary["power"]["within_peak_budget"] is True
 
@@ -158,7 +158,7 @@ def test_total_peak_cap_holds_every_slot():
                    "run": {"slots": 150}})
     res = run(sc)
     totals = res.log.power.sum(axis=1)
-    assert totals.max() <= 10 ** -0.5 * (1 + 1e-9) and totals.max() > 0.9 * 10 ** -0.5
+    assert totals.max() <= 10 ** -0.5 * (1 + 1e-6) and totals.max() > 0.9 * 10 ** -0.5
 
 
 @pytest.mark.parametrize("scope", ["total", "per_follower"])

@@ -114,7 +114,7 @@ def test_modes_we_cannot_run_and_unknown_modes():
 
 
 def test_offboard_loss_falls_back_to_hold_after_com_of_loss_t():
-    host, _ = host_for()
+    host, _ = host_for({"sim": {"offboard_loss_action": "hold"}})
     c = Client(host)
     armed_in_offboard(c)
     run_for(host, 0.9)
@@ -144,8 +144,16 @@ def test_offboard_loss_action_land_and_none():
     assert host.cores[0].status.mode is px4.FlightMode.OFFBOARD
 
 
+def test_paper_followers_take_silence_as_zero_input_not_as_a_lost_link():
+    host, _ = host_for()  # paper model, offboard_loss_action unset
+    c = Client(host)
+    armed_in_offboard(c)
+    run_for(host, 3.0)
+    assert host.cores[0].status.mode is px4.FlightMode.OFFBOARD and not host.cores[0].status.failsafe
+
+
 def test_setpoints_keep_offboard_alive():
-    host, _ = host_for()
+    host, _ = host_for({"sim": {"offboard_loss_action": "hold"}})
     c = Client(host)
     armed_in_offboard(c)
     run_for(host, 5.0, every=lambda now: c.setpoint() if int(now * 100) % 20 == 0 else None)

@@ -1,0 +1,139 @@
+"""Metrics of a distributed run, gathered from Zenoh into the results format of the in-process engine.
+
+Per slot t it needs: the leader's delta (``P/clock/leader``), the radio's report (``P/radio``:
+radiated power, losses) and the true state of every follower after the slot (``P/state/<m>``,
+float64, published by the simulators).  It records slots in order as they complete, so what it holds
+at any moment is a valid prefix of the run; :meth:`Collector.result` turns it into the same
+``RunResult`` (per-slot log and summary) that :func:`groundstation.engine.run` returns.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from link import fabric
+from swarm_scenario.schema import Scenario
+from swarm_sim.paper_model import PaperModel
+
+from .metrics import SlotLog
+from .stability import generic_ranks, theorem3_value
+
+
+@dataclass
+class DistributedSetup:
+    """Stands in for the engine's Setup where the results writer needs it."""
+
+    scenario: Scenario
+    model: PaperModel
+    trace_path: str | None
+
+
+@dataclass
+class DistributedResult:
+    setup: DistributedSetup
+    log: SlotLog
+    summary: dict
+    wall_time_s: float
+
+
+class Collector:
+    """Assembles the per-slot metrics of a distributed run (see module docstring)."""
+
+    def __init__(self, scenario: Scenario, session, model: PaperModel, x0: np.ndarray, r0: np.ndarray,
+                 trace_path: str | None = None):
+        self.sc = scenario
+        self.model = model
+        self.m = scenario.swarm.followers
+        self.trace_path = trace_path
+        self.log = SlotLog(scenario.run.slots, self.m, float(np.sum((x0 - r0) ** 2)), scenario.run.divergence_factor)
+        self.ranks = generic_ranks(model.b, scenario.channel.n_t)
+        self._r = np.array(r0, dtype=float)
+        self._lock = threading.Lock()
+        self._delta: dict[int, np.ndarray] = {}
+        self._radio: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._states: dict[int, dict[int, np.ndarray]] = {}
+        self.stopped = False  # diverged: nothing more is recorded
+        self.malformed = 0
+        self.started_at = time.perf_counter()
+        p = scenario.zenoh.prefix
+        self._subs = [
+            fabric.subscribe(session, f"{p}/clock/leader", self._on_delta),
+            fabric.subscribe(session, f"{p}/radio", self._on_radio),
+            fabric.subscribe(session, f"{p}/state/*", self._on_state),
+        ]
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+
+    @property
+    def completed(self) -> int:
+        return self.log.completed
+
+    def _on_delta(self, sample) -> None:
+        try:
+            slot, delta = fabric.decode_flags(sample.payload.to_bytes(), self.m)
+        except ValueError:
+            self.malformed += 1
+            return
+        with self._lock:
+            self._delta[slot] = delta.astype(bool)
+            self._advance()
+
+    def _on_radio(self, sample) -> None:
+        try:
+            slot, power, lost = fabric.decode_radio(sample.payload.to_bytes(), self.m)
+        except ValueError:
+            self.malformed += 1
+            return
+        with self._lock:
+            self._radio[slot] = (power, lost)
+            self._advance()
+
+    def _on_state(self, sample) -> None:
+        try:
+            m = int(str(sample.key_expr).rsplit("/", 1)[1]) - 1
+            slot, x = fabric.decode_state(sample.payload.to_bytes())
+            if not 0 <= m < self.m:
+                raise ValueError("follower out of range")
+        except (ValueError, IndexError):
+            self.malformed += 1
+            return
+        with self._lock:
+            self._states.setdefault(slot, {})[m] = x
+            self._advance()
+
+    def _advance(self) -> None:
+        """Record every slot whose three parts are all here, in order (caller holds the lock)."""
+        while not self.stopped and self.log.completed < self.log.slots:
+            t = self.log.completed
+            states = self._states.get(t + 1)
+            if t not in self._delta or t not in self._radio or states is None or len(states) < self.m:
+                return
+            x = np.array([states[m] for m in range(self.m)])
+            self._r = self.model.target_step(self._r)
+            err = x - self._r
+            power, lost = self._radio.pop(t)
+            delta = self._delta.pop(t)
+            self._states.pop(t, None)
+            if not self.log.record(t, float(np.sum(err * err)), delta, lost, power, theorem3_value(delta, self.ranks)):
+                self.stopped = True
+
+    def wait_for(self, slots: int, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.log.completed >= slots or self.stopped:
+                return True
+            time.sleep(0.01)
+        return False
+
+    def result(self, status: str, engine: str = "distributed") -> DistributedResult:
+        from .engine import make_summary
+
+        with self._lock:
+            wall = time.perf_counter() - self.started_at
+            summary = make_summary(self.sc, self.model, self.log, status, wall, 0.0, None, self.trace_path, engine)
+        return DistributedResult(DistributedSetup(self.sc, self.model, self.trace_path), self.log, summary, wall)

@@ -1,0 +1,218 @@
+"""``swarm run``: followers, channel emulator and leader as separate processes, and the results they make.
+
+The launcher
+
+1. picks a port plan on free loopback ports (so two runs on one machine never collide) and a Zenoh
+   prefix of its own, and opens the first Zenoh peer (listening on a free port; the children connect
+   to it - peer to peer, no router, no multicast);
+2. starts ``swarm sim --distributed`` (all followers in one process, or one each), ``swarm link`` and
+   ``swarm leader`` as child processes in their own sessions;
+3. gathers the run's metrics from Zenoh (:class:`~groundstation.collector.Collector`) and shows progress;
+4. when the leader is done - or any child fails, or Ctrl-C / SIGTERM arrives - stops every child it
+   started (SIGTERM, then SIGKILL after a grace period, by PID) and writes the results folder of the
+   in-process engine's format: complete, or partial and marked so (``summary.json`` ``status``).
+
+Port plan (instance i = m - 1): the leader listens on L + i, the emulator's leader side binds L + 100 + i
+(where PX4 instance i would send from), the followers send to F + i (the emulator's follower side) from
+F + 100 + i.  ``--ports scenario`` uses the scenario's ports instead (e.g. PX4's standard ones).
+"""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from link import fabric
+from swarm_scenario.schema import Scenario
+from swarm_sim.paper_model import paper_setup
+from swarm_sim.runner import terminate
+
+from .collector import Collector
+from .results import default_folder, write_results
+
+
+def _free_block(offsets: list[int], rng: random.Random) -> int:
+    for _ in range(500):
+        base = rng.randrange(20000, 60000 - max(offsets))
+        socks = []
+        try:
+            for off in offsets:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + off))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free block of UDP ports on loopback")
+
+
+def _free_tcp() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Child:
+    name: str
+    proc: subprocess.Popen
+    log: Path
+
+    def tail(self, lines: int = 5) -> str:
+        try:
+            text = self.log.read_text(errors="replace").strip().splitlines()
+        except FileNotFoundError:
+            return ""
+        return "\n".join("    " + ln for ln in text[-lines:])
+
+
+def plan(scenario: Scenario, ports: str, folder: Path) -> tuple[list[str], dict[str, list[str]], str]:
+    """Common overrides, per-child overrides, and the Zenoh endpoint the launcher listens on."""
+    m = scenario.swarm.followers
+    rng = random.Random(os.getpid() ^ time.time_ns())
+    zport = _free_tcp()
+    endpoint = f"tcp/127.0.0.1:{zport}"
+    prefix = f"{scenario.zenoh.prefix}/{scenario.run.name}-{os.getpid()}-{rng.randrange(1 << 30):x}"
+    common = [f'zenoh.prefix="{prefix}"', f'zenoh.connect=["{endpoint}"]', 'zenoh.listen=["tcp/127.0.0.1:0"]']
+    if ports == "scenario":
+        lr, ll = scenario.sim.api_remote_base, scenario.sim.api_local_base
+        fr, fl = scenario.link.follower_remote_base, scenario.link.follower_local_base
+    else:
+        lr = _free_block([i for i in range(m)] + [100 + i for i in range(m)], rng)
+        ll = lr + 100
+        fr = _free_block([i for i in range(m)] + [100 + i for i in range(m)], rng)
+        fl = fr + 100
+    leader_side = [f"sim.api_remote_base={lr}", f"sim.api_local_base={ll}"]
+    follower_side = [f"link.follower_remote_base={fr}", f"link.follower_local_base={fl}"]
+    per = {
+        "sim": [f"sim.api_remote_base={fr}", f"sim.api_local_base={fl}", "sim.gcs_link=false"],
+        "link": leader_side + follower_side,
+        "leader": leader_side,
+    }
+    return common, per, endpoint
+
+
+def _spawn(name: str, args: list[str], folder: Path) -> Child:
+    log = folder / "logs" / f"{name}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    fh = open(log, "wb")
+    proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", *args], stdout=fh, stderr=subprocess.STDOUT,
+                            start_new_session=True)
+    fh.close()
+    return Child(name, proc, log)
+
+
+def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str], folder: Path | None,
+                    results_root: str, one_process_each: bool = False, ports: str = "auto",
+                    progress: bool = True, plots: bool = True) -> tuple[int, Path]:
+    """Run a scenario as separate processes; returns (exit status, results folder)."""
+    folder = folder or default_folder(results_root, scenario.run.name)
+    folder.mkdir(parents=True, exist_ok=True)
+    common, per, endpoint = plan(scenario, ports, folder)
+    zcfg = scenario.zenoh
+    session = fabric.open_session(zcfg, listen=[endpoint], connect=[])
+    prefix = common[0].split("=", 1)[1].strip('"')
+    from dataclasses import replace
+
+    sc = replace(scenario, zenoh=replace(scenario.zenoh, prefix=prefix))
+    ps = paper_setup(sc, streams=())
+    collector = Collector(sc, session, ps.model, ps.x0, ps.r0, ps.trace_path)
+    control = fabric.reliable_publisher(session, f"{prefix}/control")
+
+    def sets(name: str) -> list[str]:
+        out = []
+        for o in overrides + common + per[name]:
+            out += ["--set", o]
+        return out
+
+    children: list[Child] = []
+    status, code, failure = "completed", 0, None
+    interrupted = {"flag": False}
+
+    def on_signal(*_):
+        interrupted["flag"] = True
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    started = time.monotonic()
+    try:
+        if one_process_each:
+            for m in range(1, scenario.swarm.followers + 1):
+                children.append(_spawn(f"sim-{m}", ["sim", scenario_path, "--distributed", "--quiet",
+                                                     "--followers", str(m), *sets("sim")], folder))
+        else:
+            children.append(_spawn("sim", ["sim", scenario_path, "--distributed", "--quiet", *sets("sim")], folder))
+        children.append(_spawn("link", ["link", scenario_path, *sets("link")], folder))
+        leader = _spawn("leader", ["leader", scenario_path, "--tlog-dir", str(folder / "tlogs"), *sets("leader")],
+                        folder)
+        children.append(leader)
+        print(f"run {scenario.run.name}: {len(children)} processes ("
+              + ", ".join(f"{c.name} pid {c.proc.pid}" for c in children) + f"), logs in {folder / 'logs'}",
+              flush=True)
+        total = scenario.run.slots
+        shown = -1
+        while True:
+            if interrupted["flag"]:
+                status, code, failure = "interrupted", 130, "interrupted"
+                break
+            dead = [c for c in children if c.proc.poll() is not None]
+            if leader in dead:
+                if leader.proc.returncode != 0:
+                    status, code = "failed", 3
+                    failure = f"the leader (pid {leader.proc.pid}) exited with status {leader.proc.returncode}"
+                break
+            bad = [c for c in dead if c.proc.returncode != 0]
+            if bad:  # a follower process or the emulator failed (exiting 0 after the leader's done is fine)
+                c = bad[0]
+                status, code = "failed", 3
+                failure = f"{c.name} (pid {c.proc.pid}) exited with status {c.proc.returncode}"
+                break
+            if progress and collector.completed != shown:
+                shown = collector.completed
+                width = 30
+                k = int(width * shown / max(total, 1))
+                sys.stderr.write(f"\r[{'#' * k}{'.' * (width - k)}] {shown}/{total} slots")
+                sys.stderr.flush()
+            time.sleep(0.05)
+        if status == "completed":
+            collector.wait_for(total, 5.0)
+            if collector.stopped:
+                status = "diverged"
+            elif collector.completed < total:
+                status, code = "failed", 3
+                failure = f"the leader finished but only {collector.completed} of {total} slots were reported"
+    finally:
+        if progress:
+            sys.stderr.write("\n")
+        if failure is not None:
+            control.put(fabric.encode_control("abort", who="launcher", reason=failure))
+        # the others finish on the leader's "done"; give them a moment, then stop what is left
+        deadline = time.monotonic() + (3.0 if failure is None else 0.5)
+        while time.monotonic() < deadline and any(c.proc.poll() is None for c in children):
+            time.sleep(0.05)
+        terminate([c.proc for c in children])
+        for s, h in old.items():
+            signal.signal(s, h)
+        if failure is not None:
+            print(f"run stopped: {failure}", file=sys.stderr)
+            for c in children:
+                if c.tail():
+                    print(f"  {c.name} (exit {c.proc.returncode}):\n{c.tail()}", file=sys.stderr)
+        result = collector.result(status)
+        result.summary["processes"] = {c.name: {"pid": c.proc.pid, "exit": c.proc.returncode} for c in children}
+        result.summary["wall_time_s"] = time.monotonic() - started
+        if failure is not None:
+            result.summary["stopped_because"] = failure
+        collector.close()
+        control.undeclare()
+        session.close()
+        write_results(folder, result, plots=plots)
+    return code, folder

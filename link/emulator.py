@@ -1,0 +1,322 @@
+"""``swarm link``: the channel emulator between the leader and the followers (DESIGN.md section 3).
+
+Two halves joined by Zenoh, so they can run on different hosts (``--side leader|follower|both``):
+
+- **leader side**: for follower m (instance i = m - 1) a UDP socket bound to ``sim.api_local_base + i``
+  that sends to ``link.leader_host : sim.api_remote_base + i`` - exactly what PX4 instance i does, so the
+  leader cannot tell it from a vehicle.  Datagrams from the leader go to Zenoh ``P/up/<m>``; datagrams
+  from ``P/down/<m>`` go to the leader.
+- **follower side**: for follower m a UDP socket bound to ``link.follower_remote_base + i`` (where the
+  follower's API link sends), talking to the follower's ``link.follower_local_base + i``.  Follower
+  datagrams go to ``P/down/<m>`` (ideal by default; ``link.telemetry_loss`` drops some).  Datagrams from
+  ``P/up/<m>`` go to the follower, with the channel applied to SET_POSITION_TARGET_LOCAL_NED once the run
+  has started: per slot the side draws H_m(t) and the pilot noise, publishes the CSI estimate on
+  ``P/csi``, waits for the leader's slot report (which followers it served), and radiates the slot's
+  setpoints through :class:`~link.slot_radio.SlotRadio` (zero-forcing from the CSI estimate, receiver
+  noise, the loss model); the follower receives the setpoint fields replaced by ``H z + v``.  Other
+  messages pass through (``link.command_loss`` drops some).
+
+Counters per follower link: frames in / out each way, setpoints dropped by policy (delta = 0), dropped
+by the channel, malformed.
+"""
+from __future__ import annotations
+
+import selectors
+import socket
+import sys
+import threading
+import time
+from collections import Counter, defaultdict
+
+import numpy as np
+
+from mavwire.codec import Codec, Msg, mav
+from swarm_scenario.schema import Scenario
+from swarm_sim.paper_model import paper_setup
+
+from . import fabric
+from .slot_radio import SlotRadio
+
+SETPOINT = "SET_POSITION_TARGET_LOCAL_NED"
+FIELDS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz")
+
+
+class UdpPort:
+    """A bound UDP socket that answers the peer it hears (default peer until then)."""
+
+    def __init__(self, bind: tuple[str, int], default_peer: tuple[str, int]):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        self.sock.bind(bind)
+        self.sock.setblocking(False)
+        self.peer = default_peer
+
+    def send(self, data: bytes) -> bool:
+        try:
+            self.sock.sendto(data, self.peer)
+            return True
+        except OSError:
+            return False
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class Emulator:
+    """Both halves (or one) of the channel emulator for the followers of a scenario."""
+
+    def __init__(self, scenario: Scenario, session, side: str = "both"):
+        self.sc = scenario
+        self.session = session
+        self.side = side
+        self.m = scenario.swarm.followers
+        self.prefix = scenario.zenoh.prefix
+        self.counters: dict[int, Counter] = defaultdict(Counter)
+        self.board = fabric.SlotBoard()
+        self._rng = np.random.default_rng(scenario.run.seed ^ 0x5EED)  # for the optional non-setpoint losses
+        self._stop = threading.Event()
+        self._sel = selectors.DefaultSelector()
+        self._ports: dict[tuple[str, int], UdpPort] = {}
+        self._pubs: dict[str, object] = {}
+        self._subs: list = []
+        self._codecs: dict[tuple[int, int], Codec] = {}
+        self._decoder = Codec(0, 0)
+        self.started = False
+        self.run_slots = scenario.run.slots
+        self._pending: dict[tuple[int, int], object] = {}  # (slot, m) -> the leader's setpoint message
+        self._lock = threading.Lock()
+
+    # -- setup ------------------------------------------------------------------------------
+    def open(self) -> None:
+        sim, link = self.sc.sim, self.sc.link
+        p = self.prefix
+        for k in range(self.m):
+            mm = k + 1
+            if self.side in ("leader", "both"):
+                port = UdpPort((sim.bind, sim.api_local_base + k), (link.leader_host, sim.api_remote_base + k))
+                self._register(("leader", mm), port)
+                self._pubs[f"up/{mm}"] = fabric.reliable_publisher(self.session, f"{p}/up/{mm}")
+                self._subs.append(fabric.subscribe(self.session, 
+                    f"{p}/down/{mm}", lambda s, mm=mm: self._to_leader(mm, s.payload.to_bytes())))
+            if self.side in ("follower", "both"):
+                port = UdpPort((sim.bind, link.follower_remote_base + k),
+                               (link.follower_host, link.follower_local_base + k))
+                self._register(("follower", mm), port)
+                self._pubs[f"down/{mm}"] = fabric.reliable_publisher(self.session, f"{p}/down/{mm}")
+                self._subs.append(fabric.subscribe(self.session, 
+                    f"{p}/up/{mm}", lambda s, mm=mm: self._to_follower(mm, s.payload.to_bytes())))
+        if self.side in ("follower", "both"):
+            for key in ("csi", "radio", "clock/link"):
+                self._pubs[key] = fabric.reliable_publisher(self.session, f"{p}/{key}")
+            self._subs.append(fabric.subscribe(self.session, f"{p}/clock/leader", self._on_leader_clock))
+        self._pubs["control"] = fabric.reliable_publisher(self.session, f"{p}/control")
+        self._subs.append(fabric.subscribe(self.session, f"{p}/control", self._on_control))
+
+    def _register(self, key, port: UdpPort) -> None:
+        self._ports[key] = port
+        self._sel.register(port.sock, selectors.EVENT_READ, key)
+
+    def close(self) -> None:
+        self._stop.set()
+        for sub in self._subs:
+            sub.undeclare()
+        for pub in self._pubs.values():
+            pub.undeclare()
+        for port in self._ports.values():
+            self._sel.unregister(port.sock)
+            port.close()
+        self._ports.clear()
+
+    # -- UDP side ---------------------------------------------------------------------------
+    def pump_udp(self, timeout: float = 0.05) -> None:
+        """Read every datagram that is waiting on the emulator's sockets (one select)."""
+        for key, _ in self._sel.select(timeout):
+            port = self._ports.get(key.data)
+            if port is None:
+                continue
+            while True:
+                try:
+                    data, addr = port.sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break
+                side, m = key.data
+                port.peer = addr
+                if side == "leader":
+                    self.counters[m]["leader frames in"] += 1
+                    self._pubs[f"up/{m}"].put(data)
+                else:
+                    self.counters[m]["follower frames in"] += 1
+                    if self._drop(self.sc.link.telemetry_loss):
+                        self.counters[m]["telemetry dropped"] += 1
+                        continue
+                    self._pubs[f"down/{m}"].put(data)
+
+    def serve_udp_forever(self) -> None:
+        while not self._stop.is_set():
+            self.pump_udp()
+
+    def _drop(self, p: float) -> bool:
+        return p > 0 and self._rng.random() < p
+
+    # -- Zenoh side -------------------------------------------------------------------------
+    def _to_leader(self, m: int, data: bytes) -> None:
+        port = self._ports.get(("leader", m))
+        if port is not None and port.send(data):
+            self.counters[m]["leader frames out"] += 1
+
+    def _to_follower(self, m: int, data: bytes) -> None:
+        """A datagram from the leader for follower m: setpoints of a running slot go to the radio."""
+        port = self._ports[("follower", m)]
+        msgs = self._decoder.decode(data)
+        if not msgs:
+            self.counters[m]["malformed"] += 1
+            return
+        passthrough = b""
+        for msg in msgs:
+            if msg.get_type() == SETPOINT and self.started:
+                slot = int(round(msg.time_boot_ms / self.sc.run.slot_ms))
+                with self._lock:
+                    self._pending[(slot, m)] = msg
+                self.board.notify()
+                continue
+            if msg.get_type() != SETPOINT and self._drop(self.sc.link.command_loss):
+                self.counters[m]["commands dropped"] += 1
+                continue
+            passthrough += bytes(msg.get_msgbuf())
+        if passthrough and port.send(passthrough):
+            self.counters[m]["follower frames out"] += 1
+
+    def _on_control(self, sample) -> None:
+        try:
+            msg = fabric.decode_control(sample.payload.to_bytes())
+        except ValueError:
+            self.board.malformed += 1
+            return
+        if msg["kind"] == "start":
+            self.run_slots = int(msg.get("slots", self.run_slots))
+            self.board.put("start", 0, msg)
+        elif msg["kind"] == "abort":
+            self.board.abort(msg)
+        elif msg["kind"] == "done":
+            self.board.put("done", 0, msg)
+
+    def _on_leader_clock(self, sample) -> None:
+        try:
+            slot, delta = fabric.decode_flags(sample.payload.to_bytes(), self.m)
+        except ValueError:
+            self.board.malformed += 1
+            return
+        self.board.put("leader", slot, delta.astype(bool))
+
+    # -- the radio, slot by slot (follower side) ----------------------------------------------
+    def _codec_for(self, sysid: int, compid: int) -> Codec:
+        c = self._codecs.get((sysid, compid))
+        if c is None:
+            c = self._codecs[(sysid, compid)] = Codec(sysid, compid)
+        return c
+
+    def _frame(self, m: int, slot: int, uhat: np.ndarray, original) -> bytes:
+        if original is not None:
+            fields = {f: getattr(original, f) for f in original.get_fieldnames()}
+            codec = self._codec_for(original.get_srcSystem(), original.get_srcComponent())
+        else:  # noise with no transmission (eq. 3 as printed): the receiver still outputs v
+            fields = {"time_boot_ms": int(round(slot * self.sc.run.slot_ms)), "target_system": m,
+                      "target_component": 1, "coordinate_frame": mav.MAV_FRAME_LOCAL_NED, "type_mask": 0x0C00,
+                      "yaw": 0.0, "yaw_rate": 0.0}
+            c = self.sc.leader.connection
+            codec = self._codec_for(c.sysid, c.compid)
+        fields.update({f: float(v) for f, v in zip(FIELDS, uhat)})
+        return codec.encode(Msg(SETPOINT, fields))
+
+    def run_lockstep(self) -> None:
+        """Follower side: wait for start, then radiate every slot the leader reports, in order."""
+        sc, m_count = self.sc, self.m
+        timeout = sc.run.lockstep_timeout_s
+        self.board.wait_until(lambda: self.board.get("start", 0) is not None, timeout=max(timeout, 600.0),
+                              what="the leader's start", slot=0)
+        self.started = True
+        setup = paper_setup(sc, streams=("fading", "pilot_noise", "channel_noise", "loss_uniform"))
+        radio = SlotRadio(sc.channel, m_count)
+        who = {"leader": "the leader's slot report"}
+        for t in range(self.run_slots):
+            d = {n: setup.draws.take(n, t) for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform")}
+            hhat = radio.begin(d["fading"], d["pilot_noise"], d["channel_noise"], d["loss_uniform"])
+            self._pubs["csi"].put(fabric.encode_csi(t, hhat))
+            delta = self.board.wait(["leader"], t, timeout, lambda k: who[k])["leader"]
+            need = [m for m in range(m_count) if delta[m]]
+            self.board.wait_until(lambda: all((t, m + 1) in self._pending for m in need), timeout,
+                                  "the leader's setpoint for follower(s) " + ", ".join(
+                                      str(m + 1) for m in need if (t, m + 1) not in self._pending), t)
+            s = np.zeros((m_count, 9))
+            with self._lock:
+                frames = {m: self._pending.pop((t, m + 1)) for m in need}
+            for m, msg in frames.items():
+                s[m] = [getattr(msg, f) for f in FIELDS]
+            out = radio.deliver(s, delta)
+            self._pubs["clock/link"].put(fabric.encode_flags(t, out.sent))  # before the frames: see the leader
+            for m in range(m_count):
+                c = self.counters[m + 1]
+                if not delta[m]:
+                    c["dropped by policy"] += 1
+                elif out.lost[m]:
+                    c["dropped by channel"] += 1
+                if out.sent[m] and self._ports[("follower", m + 1)].send(self._frame(m + 1, t, out.uhat[m],
+                                                                                   frames.get(m))):
+                    c["follower frames out"] += 1
+            self._pubs["radio"].put(fabric.encode_radio(t, out.power, out.lost))
+            self.board.prune(t - 2)
+
+    def abort(self, reason: str) -> None:
+        self._pubs["control"].put(fabric.encode_control("abort", who="link", reason=reason))
+
+    def report(self, out=sys.stdout) -> None:
+        for m in sorted(self.counters):
+            c = self.counters[m]
+            print(f"link {m}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())), file=out)
+        out.flush()
+
+
+def main(args, scenario: Scenario) -> int:
+    """``swarm link``: run the emulator until the run is done, aborted, or Ctrl-C."""
+    import signal
+
+    session = fabric.open_session(scenario.zenoh)
+    emu = Emulator(scenario, session, side=args.side)
+    try:
+        emu.open()
+    except OSError as exc:
+        emu.close()
+        session.close()
+        print(f"error: cannot bind the emulator's UDP ports ({exc})", file=sys.stderr)
+        return 2
+    print(f"link: {scenario.swarm.followers} followers, side {args.side}, clock {scenario.run.clock}, "
+          f"zenoh prefix {scenario.zenoh.prefix}", flush=True)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: (stop.set(), emu.board.abort({"who": "link", "reason": "signal"})))
+    udp = threading.Thread(target=emu.serve_udp_forever, daemon=True)
+    udp.start()
+    code = 0
+    try:
+        if args.side in ("follower", "both") and scenario.run.clock == "lockstep":
+            emu.run_lockstep()
+            emu.board.wait_until(lambda: emu.board.get("done", 0) is not None or stop.is_set(), timeout=30.0,
+                                 what="the leader's done", slot=emu.run_slots)
+        else:
+            while not stop.is_set() and emu.board.aborted is None and emu.board.get("done", 0) is None:
+                time.sleep(0.1)
+    except fabric.Aborted as exc:
+        if exc.msg.get("who") != "link":
+            print(f"link: {exc}", file=sys.stderr)
+            code = 3
+    except fabric.Missing as exc:
+        print(f"link: {exc}", file=sys.stderr)
+        emu.abort(str(exc))
+        code = 3
+    finally:
+        emu.close()
+        emu.report()
+        session.close()
+    return code

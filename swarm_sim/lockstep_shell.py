@@ -1,0 +1,184 @@
+"""Followers in a distributed lockstep run: UDP sockets plus the Zenoh slot clock (a thin shell).
+
+Before the leader's ``start`` the followers live in real time without physics (heartbeats, streams,
+commands: the leader brings them into OFFBOARD).  At ``start`` slot 0 begins: the host queues x(0) and
+publishes it; then, slot after slot, the shell waits for the emulator's report that slot t was
+delivered (``P/clock/link``) and for the setpoints it announced, steps the host one slot, sends that
+slot's telemetry, and publishes the true states (``P/state/<m>``, float64, for metrics and neighbours)
+and ``P/clock/sim``.  Every wait has ``run.lockstep_timeout_s``; a timeout names what is missing and
+publishes an abort, and an abort from anyone else ends this process too.
+"""
+from __future__ import annotations
+
+import selectors
+import socket
+import threading
+import time
+
+import numpy as np
+
+from link import fabric
+from swarm_scenario.schema import Scenario
+
+from .host import SwarmHost
+from .udp_shell import Peer
+
+
+class LockstepSim:
+    """A host of followers driven by the Zenoh slot clock."""
+
+    def __init__(self, scenario: Scenario, host: SwarmHost, followers: list[int], session, neighbours=None):
+        self.sc = scenario
+        self.host = host
+        self.followers = followers
+        self.session = session
+        self.neighbours = neighbours
+        self.m = scenario.swarm.followers
+        self.prefix = scenario.zenoh.prefix
+        self.board = fabric.SlotBoard()
+        self.lock = threading.RLock()
+        self._stop = threading.Event()
+        self._sel = selectors.DefaultSelector()
+        self._socks: dict[tuple[int, str], socket.socket] = {}
+        self.peers: dict[tuple[int, str], Peer] = {}
+        self._t0 = time.monotonic()
+        self._pubs = {}
+        self._subs = []
+        self.hosted = np.zeros(self.m, dtype=np.uint8)
+        self.hosted[[m - 1 for m in followers]] = 1
+
+    def now(self) -> float:
+        return time.monotonic() - self._t0
+
+    def open(self) -> None:
+        sim = self.sc.sim
+        for k, m in enumerate(self.followers):
+            i = m - 1
+            for link in self.host.cores[k].cfg.links:
+                local = sim.api_local_base + i if link == "api" else sim.gcs_local_base + i
+                remote = (sim.host, sim.api_remote_base + i if link == "api" else sim.gcs_remote_port)
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+                s.bind((sim.bind, local))
+                s.setblocking(False)
+                self._socks[(k, link)] = s
+                self.peers[(k, link)] = Peer(remote)
+                self._sel.register(s, selectors.EVENT_READ, (k, link))
+        p = self.prefix
+        self._pubs["clock/sim"] = fabric.reliable_publisher(self.session, f"{p}/clock/sim")
+        self._pubs["control"] = fabric.reliable_publisher(self.session, f"{p}/control")
+        if self.neighbours is None:
+            self._pubs.update({m: fabric.reliable_publisher(self.session, f"{p}/state/{m}") for m in self.followers})
+        self._subs.append(fabric.subscribe(self.session, f"{p}/clock/link", self._on_link_clock))
+        self._subs.append(fabric.subscribe(self.session, f"{p}/control", self._on_control))
+
+    def close(self) -> None:
+        self._stop.set()
+        for sub in self._subs:
+            sub.undeclare()
+        for pub in self._pubs.values():
+            pub.undeclare()
+        for s in self._socks.values():
+            self._sel.unregister(s)
+            s.close()
+        self._socks.clear()
+
+    # -- Zenoh ------------------------------------------------------------------------------
+    def _on_link_clock(self, sample) -> None:
+        try:
+            slot, frames = fabric.decode_flags(sample.payload.to_bytes(), self.m)
+        except ValueError:
+            self.board.malformed += 1
+            return
+        self.board.put("link", slot, frames.astype(bool))
+
+    def _on_control(self, sample) -> None:
+        try:
+            msg = fabric.decode_control(sample.payload.to_bytes())
+        except ValueError:
+            self.board.malformed += 1
+            return
+        if msg["kind"] == "abort":
+            self.board.abort(msg)
+        else:
+            self.board.put(msg["kind"], 0, msg)
+
+    # -- UDP --------------------------------------------------------------------------------
+    def pump(self, timeout: float) -> None:
+        for key, _ in self._sel.select(timeout):
+            k, link = key.data
+            s = self._socks.get((k, link))
+            while s is not None:
+                try:
+                    data, addr = s.recvfrom(65535)
+                except (BlockingIOError, InterruptedError, OSError):
+                    break
+                with self.lock:
+                    now = self.host.now if self.board.get("start", 0) is not None else self.now()
+                    good = self.host.receive(k, link, data, now)
+                if good:
+                    self.peers[(k, link)].heard(addr, self.now())
+        self.board.notify()
+
+    def flush(self) -> None:
+        with self.lock:
+            out = self.host.outbox()
+        for k, link, data in out:
+            try:
+                self._socks[(k, link)].sendto(data, self.peers[(k, link)].address)
+            except (OSError, KeyError):
+                pass
+
+    def serve_udp(self) -> None:
+        while not self._stop.is_set():
+            self.pump(0.05)
+
+    # -- the run ----------------------------------------------------------------------------
+    def prerun(self, tick: float = 0.01) -> None:
+        """Real time without physics until the leader says start."""
+        while self.board.get("start", 0) is None:
+            if self.board.aborted is not None:
+                raise fabric.Aborted(self.board.aborted)
+            with self.lock:
+                self.host.idle(self.now())
+            self.flush()
+            time.sleep(tick)
+
+    def publish_slot(self, slot: int) -> None:
+        x = getattr(self.host.physics, "x", None)
+        if x is None:
+            x = self.host.physics.batch.state9()
+        for k, m in enumerate(self.followers):
+            if self.neighbours is not None:
+                self.neighbours.publish(m - 1, slot, x[k])
+            else:
+                self._pubs[m].put(fabric.encode_state(slot, x[k]))
+        usec = int(self.host.slot_time(slot) * 1e6)
+        self._pubs["clock/sim"].put(fabric.encode_sim_done(slot, usec, self.hosted))
+
+    def run(self) -> None:
+        timeout = self.sc.run.lockstep_timeout_s
+        slots = int(self.board.get("start", 0).get("slots", self.sc.run.slots))
+        with self.lock:
+            self.host.start_lockstep(self.now())
+        self.publish_slot(0)
+        self.flush()
+        slot_ms = self.sc.run.slot_ms
+        for t in range(slots):
+            frames = self.board.wait(["link"], t, timeout, lambda k: "the emulator's slot report")["link"]
+            need = [k for k, m in enumerate(self.followers) if frames[m - 1]]
+            stamp = int(round(t * slot_ms))
+
+            def arrived() -> bool:
+                return all(self.host.cores[k].last_setpoint_stamp_ms == stamp for k in need)
+
+            self.board.wait_until(arrived, timeout, "the emulator's setpoint for follower(s) " + ", ".join(
+                str(self.followers[k]) for k in need if self.host.cores[k].last_setpoint_stamp_ms != stamp), t)
+            with self.lock:
+                self.host.step_slot()
+            self.publish_slot(t + 1)  # the clock report before the telemetry: the leader needs both
+            self.flush()
+            self.board.prune(t - 2)
+
+    def abort(self, reason: str) -> None:
+        self._pubs["control"].put(fabric.encode_control("abort", who="sim", reason=reason))

@@ -1,0 +1,173 @@
+"""The distributed stack: leader, channel emulator and followers as separate processes (real sockets, Zenoh)."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import SMALL, scenario
+from groundstation.engine import run
+from net_helpers import ROOT, Proc, pid_alive, swarm, toml_table
+from swarm_scenario.load import merge
+
+RUN = merge(SMALL, {"run": {"name": "dist", "slots": 80, "seed": 11, "lockstep_timeout_s": 5.0},
+                    "zenoh": {"prefix": "test/dist"}})
+
+
+def write_scenario(tmp_path, extra=None) -> Path:
+    table = merge(RUN, extra or {})
+    path = tmp_path / "dist.toml"
+    path.write_text(toml_table(table))
+    return path
+
+
+def launch(tmp_path, path, *args, name="run") -> Proc:
+    return Proc(swarm("run", str(path), "--out", str(tmp_path / "out"), "--no-plots", *args), tmp_path / f"{name}.log")
+
+
+def read_out(tmp_path):
+    out = tmp_path / "out"
+    summary = json.loads((out / "summary.json").read_text())
+    cost = np.array([float(r["error_cost"]) for r in csv.DictReader((out / "slots.csv").open())])
+    delta = np.loadtxt(out / "delta.csv", delimiter=",", skiprows=1, ndmin=2)[:, 1:]
+    return summary, cost, delta
+
+
+def wait_slots(p: Proc, n: int, timeout: float = 90.0) -> None:
+    """Wait until the launcher's progress bar shows at least ``n`` slots done."""
+    import re
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        done = [int(x) for x in re.findall(r"\] (\d+)/\d+ slots", p.output())]
+        if done and max(done) >= n:
+            return
+        assert p.alive(), p.output()
+        time.sleep(0.1)
+    raise AssertionError(f"fewer than {n} slots after {timeout} s:\n{p.output()}")
+
+
+def launched_pids(p: Proc) -> dict[str, int]:
+    pids = {}
+    line = next((ln for ln in p.output().splitlines() if " processes (" in ln), "")
+    for part in line.split("(", 1)[-1].split(","):
+        words = part.split()
+        if len(words) >= 3 and words[1] == "pid":
+            pids[words[0]] = int(words[2].rstrip(")"))
+    return pids
+
+
+def child_pids(summary) -> list[int]:
+    return [p["pid"] for p in summary["processes"].values()]
+
+
+@pytest.mark.parametrize("policy", ["semantic", "paper", "triggered_lqr"])
+def test_distributed_lockstep_equals_the_in_process_engine(tmp_path, policy):
+    path = write_scenario(tmp_path, {"leader": {"policy": policy}})
+    p = launch(tmp_path, path)
+    assert p.p.wait(timeout=180) == 0, p.output()
+    summary, cost, delta = read_out(tmp_path)
+    engine = run(scenario({"leader": {"policy": policy}}, base=RUN))
+    assert summary["status"] == "completed" and summary["slots_completed"] == 80
+    np.testing.assert_array_equal(delta, engine.log.delta)  # the same delta for every follower and slot
+    np.testing.assert_array_equal(cost, engine.log.cost)  # bit for bit: the engine models the float32 wire
+    assert summary["average_error_cost"] == engine.summary["average_error_cost"]
+    assert summary["power"]["average_w"] == pytest.approx(engine.summary["power"]["average_w"], rel=1e-12)
+    assert not any(pid_alive(pid) for pid in child_pids(summary)), "a child process outlived the run"
+    tlogs = sorted((tmp_path / "out" / "tlogs").glob("*.tlog"))
+    assert len(tlogs) == 4
+
+
+def test_tlogs_read_with_pymavlink(tmp_path):
+    from pymavlink import mavutil
+
+    path = write_scenario(tmp_path, {"run": {"slots": 20}})
+    p = launch(tmp_path, path)
+    assert p.p.wait(timeout=120) == 0, p.output()
+    log = mavutil.mavlink_connection(str(tmp_path / "out" / "tlogs" / "follower-2.tlog"))
+    kinds = {}
+    while True:
+        m = log.recv_match()
+        if m is None:
+            break
+        kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
+    assert kinds.get("ODOMETRY", 0) >= 21 and kinds.get("SET_POSITION_TARGET_LOCAL_NED", 0) >= 20
+    assert kinds.get("COMMAND_ACK", 0) >= 2 and kinds.get("HEARTBEAT", 0) >= 1
+
+
+def test_replaying_a_trace_distributed_matches_the_engine(tmp_path):
+    from groundstation.engine import save_trace
+
+    trace = tmp_path / "t.npz"
+    rec = run(scenario({"run": {"slots": 40}}, base=RUN), record=True)
+    save_trace(rec, trace)
+    path = write_scenario(tmp_path, {"run": {"slots": 40, "seed": 999}, "replay": {"trace": str(trace)}})
+    p = launch(tmp_path, path)
+    assert p.p.wait(timeout=120) == 0, p.output()
+    summary, cost, delta = read_out(tmp_path)
+    np.testing.assert_array_equal(cost, rec.log.cost)
+    np.testing.assert_array_equal(delta, rec.log.delta)
+
+
+@pytest.mark.parametrize("victim", ["sim", "link", "leader"])
+def test_kill_minus_nine_ends_the_run_with_a_partial_result_and_no_orphans(tmp_path, victim):
+    path = write_scenario(tmp_path, {"run": {"slots": 100000, "lockstep_timeout_s": 3.0}})
+    p = launch(tmp_path, path)
+    out = tmp_path / "out"
+    wait_slots(p, 20)
+    pids = launched_pids(p)
+    os.kill(pids[victim], signal.SIGKILL)
+    code = p.p.wait(timeout=60)
+    text = p.output()
+    assert code != 0
+    assert "run stopped" in text and victim in text.split("run stopped", 1)[1], text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed" and 0 < summary["slots_completed"] < 100000
+    rows = list(csv.DictReader((out / "slots.csv").open()))
+    assert len(rows) == summary["slots_completed"] + 1
+    time.sleep(0.5)
+    assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
+
+
+def test_a_stalled_participant_is_named_and_the_run_stops(tmp_path):
+    path = write_scenario(tmp_path, {"run": {"slots": 100000, "lockstep_timeout_s": 2.0}})
+    p = launch(tmp_path, path)
+    wait_slots(p, 20)
+    sim_pid = launched_pids(p)["sim"]
+    os.kill(sim_pid, signal.SIGSTOP)  # alive but stuck
+    try:
+        code = p.p.wait(timeout=60)
+    finally:
+        try:
+            os.kill(sim_pid, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+    text = p.output() + (tmp_path / "out" / "logs" / "leader.log").read_text()
+    assert code != 0
+    assert "simulator step of follower(s)" in text or "ODOMETRY of follower(s)" in text, text
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["slots_completed"] > 0
+    time.sleep(0.5)
+    assert not pid_alive(sim_pid)
+
+
+def test_ctrl_c_stops_everything_and_keeps_the_slots_so_far(tmp_path):
+    path = write_scenario(tmp_path, {"run": {"slots": 100000}})
+    p = launch(tmp_path, path)
+    out = tmp_path / "out"
+    wait_slots(p, 20)
+    pids = launched_pids(p)
+    os.killpg(p.pid, signal.SIGINT)  # Ctrl-C reaches the launcher's whole process group
+    code = p.p.wait(timeout=60)
+    assert code == 130, p.output()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted" and summary["slots_completed"] >= 20
+    time.sleep(0.5)
+    assert not any(pid_alive(pid) for pid in pids.values())
