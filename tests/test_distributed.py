@@ -5,7 +5,6 @@ import csv
 import json
 import os
 import signal
-import sys
 import time
 from pathlib import Path
 
@@ -14,7 +13,7 @@ import pytest
 
 from conftest import SMALL, scenario
 from groundstation.engine import run
-from net_helpers import ROOT, Proc, pid_alive, swarm, toml_table
+from net_helpers import Proc, pid_alive, swarm, toml_table
 from swarm_scenario.load import merge
 
 RUN = merge(SMALL, {"run": {"name": "dist", "slots": 80, "seed": 11, "lockstep_timeout_s": 5.0},
