@@ -63,7 +63,11 @@ class Collector:
             fabric.subscribe(session, f"{p}/clock/leader", self._on_delta),
             fabric.subscribe(session, f"{p}/radio", self._on_radio),
             fabric.subscribe(session, f"{p}/state/*", self._on_state),
+            fabric.subscribe(session, f"{p}/timing", self._on_timing),
+            fabric.subscribe(session, f"{p}/timing/sim", self._on_step_timing),
         ]
+        self.record_times: list[float] = []
+        self._timing: dict[int, tuple[float, bool]] = {}
 
     def close(self) -> None:
         for s in self._subs:
@@ -93,6 +97,27 @@ class Collector:
             self._radio[slot] = (power, lost)
             self._advance()
 
+    def _on_timing(self, sample) -> None:
+        try:
+            slot, late, missed = fabric.decode_timing(sample.payload.to_bytes())
+        except ValueError:
+            self.malformed += 1
+            return
+        with self._lock:
+            if slot < self.log.completed:  # already recorded: fill in
+                self.log.lateness[slot], self.log.missed[slot] = late, missed
+            else:
+                self._timing[slot] = (late, missed)
+
+    def _on_step_timing(self, sample) -> None:
+        try:
+            slot, late, _ = fabric.decode_timing(sample.payload.to_bytes())
+        except ValueError:
+            self.malformed += 1
+            return
+        if 0 <= slot < self.log.slots:
+            self.log.step_lateness[slot] = late
+
     def _on_state(self, sample) -> None:
         try:
             m = int(str(sample.key_expr).rsplit("/", 1)[1]) - 1
@@ -119,8 +144,12 @@ class Collector:
             power, lost = self._radio.pop(t)
             delta = self._delta.pop(t)
             self._states.pop(t, None)
+            timing = self._timing.pop(t, None)
+            if timing is not None:
+                self.log.lateness[t], self.log.missed[t] = timing
             if not self.log.record(t, float(np.sum(err * err)), delta, lost, power, theorem3_value(delta, self.ranks)):
                 self.stopped = True
+            self.record_times.append(time.perf_counter())
 
     def wait_for(self, slots: int, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -136,4 +165,7 @@ class Collector:
         with self._lock:
             wall = time.perf_counter() - self.started_at
             summary = make_summary(self.sc, self.model, self.log, status, wall, 0.0, None, self.trace_path, engine)
+            rt = self.record_times
+            if len(rt) > 20:  # the run's own pace, without start-up: slots 10 .. last
+                summary["slots_per_second"] = (len(rt) - 11) / (rt[-1] - rt[10])
         return DistributedResult(DistributedSetup(self.sc, self.model, self.trace_path), self.log, summary, wall)

@@ -96,7 +96,7 @@ class LeaderProcess:
             self._socks.append(s)
             self._sel.register(s, selectors.EVENT_READ, k)
         p = self.sc.zenoh.prefix
-        for key in ("clock/leader", "control"):
+        for key in ("clock/leader", "control", "timing"):
             self._pubs[key] = fabric.reliable_publisher(self.session, f"{p}/{key}")
         self._subs += [fabric.subscribe(self.session, f"{p}/csi", self._on_csi),
                        fabric.subscribe(self.session, f"{p}/clock/sim", self._on_sim_clock),
@@ -286,6 +286,65 @@ class LeaderProcess:
         self._wait_sim(slots, timeout)  # the state after the last slot is out
         return "completed"
 
+    def run_realtime(self, slots: int) -> str:
+        """Slots of wall clock from ``t0``: at each slot's start act on what has arrived by then.
+
+        The leader waits for slot t's states and CSI until ``sim.realtime_tick_ms`` before the slot ends;
+        what is missing then is taken from the newest data it has (counted as stale).  A decision sent
+        after its slot ended is a deadline miss: its setpoints land in the next slot.
+        """
+        sc = self.sc
+        slot_s = sc.run.slot_ms / 1000.0
+        margin = min(sc.sim.realtime_tick_ms / 1000.0, slot_s / 2)
+        time.sleep(0.2)  # let the last keep-alive setpoints drain
+        t0 = time.time() + 0.5
+        self._pubs["control"].put(fabric.encode_control("start", slots=slots, t0=t0))
+        every = max(1, slots // 20)
+        threshold = sc.run.divergence_factor * max(float(np.sum((self.setup.x0 - self.setup.r0) ** 2)), 1.0)
+        self.stale = 0
+        hhat = None
+        for t in range(slots):
+            start = t0 + t * slot_s
+            wait = start - time.time()
+            if wait > 0:
+                time.sleep(wait)
+            if self.board.aborted is not None:
+                raise fabric.Aborted(self.board.aborted)
+            views = self.core.views
+
+            def ready():
+                stamps = self.board.get("sim", t)
+                return (stamps is not None and len(stamps) == self.m and self.board.get("csi", t) is not None
+                        and all(views[k].odometry_usec == stamps[k] for k in range(self.m)))
+
+            try:
+                self.board.wait_until(ready, max(0.0, start + slot_s - margin - time.time()), "inputs", t)
+            except fabric.Missing:
+                self.stale += 1
+            hhat = self.board.get("csi", t, hhat)
+            with self.lock:
+                if hhat is None or any(v.state is None for v in views):  # nothing to act on: a silent slot
+                    delta, frames = np.zeros(self.m, dtype=bool), {}
+                    self.core.skip(t)
+                else:
+                    x = self.core.observation(t, hhat).x
+                    cost = float(np.sum((x - self.core.r) ** 2))
+                    if t > 0 and (not math.isfinite(cost) or cost > threshold):
+                        return "diverged"
+                    decision, frames = self.core.decide(t, hhat)
+                    delta = decision.delta
+            self._pubs["clock/leader"].put(fabric.encode_flags(t, delta))
+            for k, f in frames.items():
+                self.send(k, f)
+            sent = time.time()
+            self._pubs["timing"].put(fabric.encode_timing(t, sent - start, sent > start + slot_s))
+            self.decisions.append(delta.copy())
+            self.board.prune(t - 3)
+            if (t + 1) % every == 0 or t + 1 == slots:
+                print(f"progress {t + 1}/{slots}", file=self.out, flush=True)
+        time.sleep(max(0.0, t0 + slots * slot_s - time.time()) + slot_s)
+        return "completed"
+
     def _wait_sim(self, t: int, timeout: float) -> dict:
         def covered():
             stamps = self.board.get("sim", t)
@@ -356,10 +415,11 @@ def main(args, scenario: Scenario) -> int:
     try:
         leader.discover()
         leader.bring_up()
-        if scenario.run.clock != "lockstep":
-            raise SetupError("the real-time clock is not implemented for distributed runs yet; use clock = "
-                             "'lockstep'")
-        status = leader.run_lockstep(scenario.run.slots)
+        if scenario.run.clock == "lockstep":
+            status = leader.run_lockstep(scenario.run.slots)
+        else:
+            status = leader.run_realtime(scenario.run.slots)
+            print(f"leader: {leader.stale} slots decided on stale inputs", file=leader.out, flush=True)
         leader.done()
     except (SetupError, fabric.Missing) as exc:
         print(f"leader: {exc}", file=sys.stderr, flush=True)

@@ -130,6 +130,11 @@ class LeaderCore:
         x = np.array([v.state for v in self.views])
         return Observation(t, x, self.r.copy(), hhat)
 
+    def skip(self, t: int) -> None:
+        """A slot without a decision (real time, no inputs yet): nothing is sent; the target moves on."""
+        self.r = self.model.target_step(self.r)
+        self.slot = t + 1
+
     def decide(self, t: int, hhat: np.ndarray) -> tuple[Decision, dict[int, bytes]]:
         """The policy's decision for slot t and the setpoint datagram of each follower with delta = 1."""
         decision = self.policy.decide(self.observation(t, hhat))

@@ -41,6 +41,9 @@ class SlotLog:
         self.lost = np.zeros((slots, followers), dtype=np.uint8)
         self.power = np.zeros((slots, followers))
         self.theorem3 = np.full(slots, np.nan)
+        self.lateness = np.full(slots, np.nan)  # real time: how late the leader's decision went out, s
+        self.missed = np.zeros(slots, dtype=np.uint8)  # real time: the decision missed its slot
+        self.step_lateness = np.full(slots, np.nan)  # real time: how late the followers' physics stepped, s
         self.completed = 0
         self.threshold = divergence_factor * max(initial_cost, 1.0)
         self.diverged_at: int | None = None
@@ -101,6 +104,7 @@ class SlotLog:
                 "within_average_budget": _within_average(budget, avg_total, per_follower_avg),
                 "within_peak_budget": _within_peak(budget, total_power, power),
             },
+            "timing": _timing(self.lateness[:n], self.missed[:n], self.step_lateness[:n]),
             "theorem3": {
                 "reading": "identity matrices, minimal masks (docs/paper-notes.md)",
                 "value_min": _nanfloat(np.nanmin(self.theorem3[:n])) if n else None,
@@ -111,6 +115,20 @@ class SlotLog:
             },
         }
         return out
+
+
+def _timing(lateness: np.ndarray, missed: np.ndarray, step: np.ndarray) -> dict:
+    known = lateness[np.isfinite(lateness)]
+    if not known.size:
+        return {"clock": "lockstep or in-process", "deadline_misses": 0}
+    out = {"clock": "realtime", "deadline_misses": int(missed.sum())}
+    for name, values in (("leader_decision", known), ("slot_step", step[np.isfinite(step)])):
+        if values.size:
+            ms = values * 1e3
+            out.update({f"{name}_lateness_ms_p50": float(np.percentile(ms, 50)),
+                        f"{name}_lateness_ms_p99": float(np.percentile(ms, 99)),
+                        f"{name}_lateness_ms_max": float(ms.max())})
+    return out
 
 
 def _nanfloat(v) -> float | None:

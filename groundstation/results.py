@@ -3,8 +3,9 @@
 Layout (every file written atomically: a temporary file in the folder, then ``os.replace``)::
 
     scenario.toml   the scenario as run (all defaults filled in), replayable with `swarm run`
-    slots.csv       slot, error_cost, power_w, transmissions, lost, theorem3 (one row per slot;
-                    row 0 is the initial state, before any slot)
+    slots.csv       slot, error_cost, power_w, transmissions, lost, theorem3, lateness_ms,
+                    deadline_missed (one row per slot; row 0 is the initial state, before any
+                    slot; the last two only in distributed real-time runs)
     delta.csv       slot, then delta of each follower (0/1), one row per slot
     power.csv       slot, then each follower's radiated power ||z_m||^2 in W
     summary.json    the run summary (written last; its ``status`` says completed, diverged or
@@ -54,9 +55,12 @@ def slot_tables(log: SlotLog) -> dict[str, str]:
     lost = np.concatenate([[0], (log.lost[:n] & log.delta[:n]).sum(axis=1)])
     power = np.concatenate([[0.0], log.power[:n].sum(axis=1)])
     th3 = np.concatenate([[np.nan], log.theorem3[:n]])
-    slots = _csv(["slot", "error_cost", "power_w", "transmissions", "lost", "theorem3"],
-                 [slot0, log.cost[: n + 1], power, tx, lost, th3],
-                 ["%d", "%.17g", "%.17g", "%d", "%d", "%.6g"])
+    late = np.concatenate([[np.nan], log.lateness[:n] * 1e3])
+    missed = np.concatenate([[0], log.missed[:n]])
+    slots = _csv(["slot", "error_cost", "power_w", "transmissions", "lost", "theorem3", "lateness_ms",
+                  "deadline_missed"],
+                 [slot0, log.cost[: n + 1], power, tx, lost, th3, late, missed],
+                 ["%d", "%.17g", "%.17g", "%d", "%d", "%.6g", "%.4f", "%d"])
     slot = np.arange(n)
     followers = [f"f{i + 1}" for i in range(m)]
     delta = _csv(["slot", *followers], [slot, *log.delta[:n].T], ["%d"] * (m + 1))

@@ -82,6 +82,7 @@ class Emulator:
         self._codecs: dict[tuple[int, int], Codec] = {}
         self._decoder = Codec(0, 0)
         self.started = False
+        self.realtime: RealtimeRadio | None = None
         self.run_slots = scenario.run.slots
         self._pending: dict[tuple[int, int], object] = {}  # (slot, m) -> the leader's setpoint message
         self._lock = threading.Lock()
@@ -176,6 +177,9 @@ class Emulator:
         passthrough = b""
         for msg in msgs:
             if msg.get_type() == SETPOINT and self.started:
+                if self.realtime is not None:
+                    self.realtime.frame(m, msg)
+                    continue
                 slot = int(round(msg.time_boot_ms / self.sc.run.slot_ms))
                 with self._lock:
                     self._pending[(slot, m)] = msg
@@ -268,6 +272,15 @@ class Emulator:
             self._pubs["radio"].put(fabric.encode_radio(t, out.power, out.lost))
             self.board.prune(t - 2)
 
+    def run_realtime(self) -> None:
+        """Follower side, real time: slots of wall clock from the leader's start time ``t0``."""
+        self.board.wait_until(lambda: self.board.get("start", 0) is not None, 600.0, "the leader's start", 0)
+        msg = self.board.get("start", 0)
+        rt = RealtimeRadio(self, float(msg["t0"]))
+        self.realtime = rt
+        self.started = True
+        rt.run(self.run_slots)
+
     def abort(self, reason: str) -> None:
         self._pubs["control"].put(fabric.encode_control("abort", who="link", reason=reason))
 
@@ -276,6 +289,85 @@ class Emulator:
             c = self.counters[m]
             print(f"link {m}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())), file=out)
         out.flush()
+
+
+class RealtimeRadio:
+    """The radio in real time: each slot begins on the wall clock; frames are radiated as they arrive.
+
+    A setpoint is radiated in the slot it arrives in (a late one lands in the next slot: counted); with
+    noise in every slot, a follower that received nothing by the end of a slot gets the noise alone.
+    """
+
+    def __init__(self, emu: Emulator, t0: float):
+        self.emu = emu
+        self.t0 = t0
+        self.slot_s = emu.sc.run.slot_ms / 1000.0
+        self.radio = SlotRadio(emu.sc.channel, emu.m)
+        self.lock = threading.Lock()
+        self.slot = -1
+        self.power = np.zeros(emu.m)
+        self.lost = np.zeros(emu.m, dtype=bool)
+        self.sent = np.zeros(emu.m, dtype=bool)
+        self.late = 0
+
+    def frame(self, m: int, msg) -> None:
+        emu = self.emu
+        with self.lock:
+            if self.slot < 0:
+                return
+            stamp_slot = int(round(msg.time_boot_ms / emu.sc.run.slot_ms))
+            if stamp_slot < self.slot:
+                self.late += 1
+                emu.counters[m]["late setpoints (next slot)"] += 1
+            s_m = np.array([getattr(msg, f) for f in FIELDS], dtype=float)
+            uhat, power, lost = self.radio.deliver_one(m - 1, s_m)
+            self.power[m - 1] += power
+            if lost:
+                self.lost[m - 1] = True
+                emu.counters[m]["dropped by channel"] += 1
+                return
+            self.sent[m - 1] = True
+            data = emu._frame(m, self.slot, uhat, msg)
+        if emu._ports[("follower", m)].send(data):
+            emu.counters[m]["follower frames out"] += 1
+
+    def _close_slot(self) -> None:
+        emu = self.emu
+        t = self.slot
+        noise_frames = []
+        with self.lock:
+            if self.radio.noise_always:
+                for k in np.nonzero(~self.sent)[0]:
+                    noise_frames.append((int(k) + 1, emu._frame(int(k) + 1, t, self.radio.noise_only(int(k)), None)))
+                    self.sent[k] = True
+            report = (fabric.encode_radio(t, self.power, self.lost), fabric.encode_flags(t, self.sent))
+        for m, data in noise_frames:
+            emu._ports[("follower", m)].send(data)
+        emu._pubs["radio"].put(report[0])
+        emu._pubs["clock/link"].put(report[1])
+
+    def run(self, slots: int) -> None:
+        emu = self.emu
+        setup = paper_setup(emu.sc, streams=("fading", "pilot_noise", "channel_noise", "loss_uniform"))
+        for t in range(slots):
+            boundary = self.t0 + t * self.slot_s
+            delay = boundary - time.time()
+            if delay > 0:
+                time.sleep(delay)
+            if emu.board.aborted is not None:
+                raise fabric.Aborted(emu.board.aborted)
+            d = [setup.draws.take(n, t) for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform")]
+            if self.slot >= 0:
+                self._close_slot()
+            with self.lock:
+                hhat = self.radio.begin_realtime(*d)
+                self.slot = t
+                self.power = np.zeros(emu.m)
+                self.lost = np.zeros(emu.m, dtype=bool)
+                self.sent = np.zeros(emu.m, dtype=bool)
+            emu._pubs["csi"].put(fabric.encode_csi(t, hhat))
+        time.sleep(max(0.0, self.t0 + slots * self.slot_s - time.time()))
+        self._close_slot()
 
 
 def main(args, scenario: Scenario) -> int:
@@ -302,6 +394,10 @@ def main(args, scenario: Scenario) -> int:
     try:
         if args.side in ("follower", "both") and scenario.run.clock == "lockstep":
             emu.run_lockstep()
+            emu.board.wait_until(lambda: emu.board.get("done", 0) is not None or stop.is_set(), timeout=30.0,
+                                 what="the leader's done", slot=emu.run_slots)
+        elif args.side in ("follower", "both"):
+            emu.run_realtime()
             emu.board.wait_until(lambda: emu.board.get("done", 0) is not None or stop.is_set(), timeout=30.0,
                                  what="the leader's done", slot=emu.run_slots)
         else:

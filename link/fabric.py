@@ -15,6 +15,8 @@ Keys (``P`` = ``zenoh.prefix``; M followers, N_t antennas; all integers little-e
     P/clock/link     u64 slot, M x u8 frames: the emulator delivered the slot (frames sent to each follower)
     P/clock/sim      u64 slot, u64 telemetry time_usec, M x u8 hosted: a simulator stepped to ``slot``
     P/radio          u64 slot, M x f64 radiated power, M x u8 lost: the radio's report of the slot
+    P/timing         u64 slot, f64 lateness s, u8 missed: real time, when the leader's decision went out
+    P/timing/sim     the same layout: real time, how late a simulator stepped the slot (its clock's jitter)
     P/control        JSON: {"kind": "start" | "done" | "abort", ...}
 """
 from __future__ import annotations
@@ -116,6 +118,20 @@ def decode_radio(payload: bytes, followers: int) -> tuple[int, np.ndarray, np.nd
     power = np.frombuffer(payload, dtype="<f8", count=followers, offset=8).astype(np.float64)
     lost = np.frombuffer(payload, dtype=np.uint8, offset=8 + 8 * followers).astype(bool)
     return slot, power, lost
+
+
+TIMING = struct.Struct("<QdB")
+
+
+def encode_timing(slot: int, lateness: float, missed: bool) -> bytes:
+    return TIMING.pack(slot, lateness, int(missed))
+
+
+def decode_timing(payload: bytes) -> tuple[int, float, bool]:
+    if len(payload) != TIMING.size:
+        raise ValueError(f"timing payload has {len(payload)} bytes, expected {TIMING.size}")
+    slot, late, missed = TIMING.unpack(payload)
+    return slot, late, bool(missed)
 
 
 def encode_control(kind: str, **fields) -> bytes:

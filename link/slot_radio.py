@@ -50,6 +50,36 @@ class SlotRadio:
         self._slot = (fading, hhat, channel_noise, loss_uniform)
         return hhat
 
+    def begin_realtime(self, fading, pilot_noise, channel_noise, loss_uniform) -> np.ndarray:
+        """Real time: like :meth:`begin`, and the loss model's state moves on now (frames come one by one)."""
+        hhat = self.begin(fading, pilot_noise, channel_noise, loss_uniform)
+        self.loss.advance(loss_uniform)
+        return hhat
+
+    def deliver_one(self, m: int, s_m: np.ndarray) -> tuple[np.ndarray | None, float, bool]:
+        """Real time: radiate one follower's setpoint fields now, in the current slot.
+
+        Returns (receiver output or None if lost, radiated power, lost).
+        """
+        if self._slot is None:
+            raise RuntimeError("deliver_one() before begin_realtime()")
+        fading, hhat, channel_noise, uniforms = self._slot
+        z = radio.precode(hhat[m:m + 1], s_m[None, :])
+        power = float(radio.transmit_power(z)[0])
+        snr = radio.received_snr(fading[m:m + 1], z, self.cfg.noise_var) if isinstance(self.cfg.loss, SnrOutageLoss) \
+            else None
+        lost = bool(self.loss.lost(uniforms, snr, idx=slice(m, m + 1))[0])
+        if lost:
+            return None, power, True
+        return fading[m] @ z[0] + self.noise_std * channel_noise[m], power, False
+
+    def noise_only(self, m: int) -> np.ndarray:
+        """Real time, noise in every slot: what follower m's receiver outputs without a frame."""
+        return self.noise_std * self._slot[2][m]
+
+    def end_realtime(self) -> None:
+        self._slot = None
+
     def deliver(self, s: np.ndarray, delta: np.ndarray) -> Delivery:
         """Radiate the wire setpoints ``s`` (M, 9) of the followers with ``delta`` (M,) for this slot."""
         if self._slot is None:

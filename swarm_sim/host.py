@@ -84,8 +84,8 @@ class SwarmHost:
         """Real time: bring physics and telemetry up to ``now``."""
         if now > self.now:
             if self.discrete:
-                while (self.slot + 1) * self.slot_s <= now:
-                    self._physics_step(self.slot_s, (self.slot + 1) * self.slot_s)
+                while self.base + (self.slot + 1) * self.slot_s <= now:
+                    self._physics_step(self.slot_s, self.base + (self.slot + 1) * self.slot_s)
                     self.slot += 1
                 self.now = now
             else:

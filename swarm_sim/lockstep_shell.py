@@ -66,6 +66,7 @@ class LockstepSim:
                 self._sel.register(s, selectors.EVENT_READ, (k, link))
         p = self.prefix
         self._pubs["clock/sim"] = fabric.reliable_publisher(self.session, f"{p}/clock/sim")
+        self._pubs["timing/sim"] = fabric.reliable_publisher(self.session, f"{p}/timing/sim")
         self._pubs["control"] = fabric.reliable_publisher(self.session, f"{p}/control")
         if self.neighbours is None:
             self._pubs.update({m: fabric.reliable_publisher(self.session, f"{p}/state/{m}") for m in self.followers})
@@ -179,6 +180,49 @@ class LockstepSim:
             self.publish_slot(t + 1)  # the clock report before the telemetry: the leader needs both
             self.flush()
             self.board.prune(t - 2)
+
+    def run_realtime(self) -> list[float]:
+        """Real time from the leader's start time: physics on the wall clock, each slot's state at its end.
+
+        Returns the lateness of every slot step (seconds after its scheduled wall-clock time).
+        """
+        msg = self.board.get("start", 0)
+        slots = int(msg.get("slots", self.sc.run.slots))
+        t0 = float(msg["t0"])
+        tick = self.sc.sim.realtime_tick_ms / 1000.0
+        slot_s = self.sc.run.slot_ms / 1000.0
+        delay = t0 - time.time()
+        if delay > 0:
+            time.sleep(delay)
+        with self.lock:
+            base = self.host.now
+            self.host.start_lockstep(base)
+        self.publish_slot(0)
+        self.flush()
+        lateness = []
+        done = 0
+        while done < slots:
+            if self.board.aborted is not None:
+                raise fabric.Aborted(self.board.aborted)
+            wall = time.time()
+            due = min(slots, int((wall - t0) / slot_s))  # slot boundaries passed
+            with self.lock:
+                if self.host.discrete:
+                    self.host.advance(base + due * slot_s)
+                else:
+                    self.host.advance(base + (wall - t0))
+            while done < due:
+                done += 1
+                lateness.append(wall - (t0 + done * slot_s))
+                self._pubs["timing/sim"].put(fabric.encode_timing(done - 1, lateness[-1], lateness[-1] > slot_s))
+                with self.lock:
+                    for core in self.host.cores:
+                        core.emit_state(base + done * slot_s)
+                self.publish_slot(done)
+            self.flush()
+            nxt = t0 + (done + 1) * slot_s
+            time.sleep(max(0.0, min(tick, nxt - time.time())))
+        return lateness
 
     def abort(self, reason: str) -> None:
         self._pubs["control"].put(fabric.encode_control("abort", who="sim", reason=reason))

@@ -12,6 +12,8 @@ import subprocess
 import sys
 import time
 
+import numpy as np
+
 from swarm_scenario.schema import Scenario
 from swarm_scenario.validate import ScenarioError
 
@@ -183,9 +185,6 @@ def run_distributed(scenario: Scenario, followers: list[int], quiet: bool = Fals
 
     from .lockstep_shell import LockstepSim
 
-    if scenario.run.clock != "lockstep":
-        print("sim: the real-time clock is not implemented for distributed runs yet", file=sys.stderr)
-        return 2
     session = fabric.open_session(scenario.zenoh)
     neighbours = None
     if scenario.swarm.model == "paper" and len(followers) < scenario.swarm.followers:
@@ -222,7 +221,14 @@ def run_distributed(scenario: Scenario, followers: list[int], quiet: bool = Fals
         banner(scenario, followers)
     try:
         sim.prerun()
-        sim.run()
+        if scenario.run.clock == "lockstep":
+            sim.run()
+        else:
+            late = np.array(sim.run_realtime()) * 1e3
+            if late.size:
+                print(f"sim: slot steps late by p50 {np.percentile(late, 50):.3f} ms, p99 {np.percentile(late, 99):.3f}"
+                      f" ms, max {late.max():.3f} ms; {int(np.sum(late > scenario.run.slot_ms))} steps more than a "
+                      "slot late", flush=True)
         sim.board.wait_until(lambda: sim.board.get("done", 0) is not None, 30.0, "the leader's done", 0)
     except fabric.Aborted as exc:
         if not stop["flag"]:

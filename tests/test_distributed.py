@@ -170,3 +170,16 @@ def test_ctrl_c_stops_everything_and_keeps_the_slots_so_far(tmp_path):
     assert summary["status"] == "interrupted" and summary["slots_completed"] >= 20
     time.sleep(0.5)
     assert not any(pid_alive(pid) for pid in pids.values())
+
+
+def test_realtime_clock_runs_and_reports_its_timing(tmp_path):
+    path = write_scenario(tmp_path, {"run": {"clock": "realtime", "slots": 150}})
+    p = launch(tmp_path, path)
+    assert p.p.wait(timeout=120) == 0, p.output()
+    summary, cost, delta = read_out(tmp_path)
+    assert summary["status"] == "completed" and summary["slots_completed"] == 150
+    timing = summary["timing"]
+    assert timing["clock"] == "realtime" and "slot_step_lateness_ms_p99" in timing
+    assert "leader_decision_lateness_ms_p50" in timing and timing["deadline_misses"] >= 0
+    rows = list(csv.DictReader((tmp_path / "out" / "slots.csv").open()))
+    assert rows[5]["lateness_ms"] not in ("", "nan")
