@@ -339,6 +339,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command in ("sim", "link", "leader", "run"):
+        # Several threads (sockets, Zenoh callbacks, the slot loop) hand work to each other every slot; a
+        # thread woken by another waits for the GIL up to the switch interval (5 ms by default).
+        sys.setswitchinterval(0.0002)
     from .policies import BaselineDesignError
 
     try:

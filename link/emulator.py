@@ -1,6 +1,7 @@
 """``swarm link``: the channel emulator between the leader and the followers (DESIGN.md section 3).
 
-Two halves joined by Zenoh, so they can run on different hosts (``--side leader|follower|both``):
+Two halves joined by Zenoh, so they can run on different hosts (``--side leader|follower|both``; with
+``both`` in one process the halves hand datagrams to each other directly):
 
 - **leader side**: for follower m (instance i = m - 1) a UDP socket bound to ``sim.api_local_base + i``
   that sends to ``link.leader_host : sim.api_remote_base + i`` - exactly what PX4 instance i does, so the
@@ -96,16 +97,18 @@ class Emulator:
             if self.side in ("leader", "both"):
                 port = UdpPort((sim.bind, sim.api_local_base + k), (link.leader_host, sim.api_remote_base + k))
                 self._register(("leader", mm), port)
-                self._pubs[f"up/{mm}"] = fabric.reliable_publisher(self.session, f"{p}/up/{mm}")
-                self._subs.append(fabric.subscribe(self.session, 
-                    f"{p}/down/{mm}", lambda s, mm=mm: self._to_leader(mm, s.payload.to_bytes())))
             if self.side in ("follower", "both"):
                 port = UdpPort((sim.bind, link.follower_remote_base + k),
                                (link.follower_host, link.follower_local_base + k))
                 self._register(("follower", mm), port)
+            if self.side == "leader":  # the other half is elsewhere: cross the fabric
+                self._pubs[f"up/{mm}"] = fabric.reliable_publisher(self.session, f"{p}/up/{mm}")
+                self._subs.append(fabric.subscribe(
+                    self.session, f"{p}/down/{mm}", lambda s, mm=mm: self._to_leader(mm, s.payload.to_bytes())))
+            elif self.side == "follower":
                 self._pubs[f"down/{mm}"] = fabric.reliable_publisher(self.session, f"{p}/down/{mm}")
-                self._subs.append(fabric.subscribe(self.session, 
-                    f"{p}/up/{mm}", lambda s, mm=mm: self._to_follower(mm, s.payload.to_bytes())))
+                self._subs.append(fabric.subscribe(
+                    self.session, f"{p}/up/{mm}", lambda s, mm=mm: self._to_follower(mm, s.payload.to_bytes())))
         if self.side in ("follower", "both"):
             for key in ("csi", "radio", "clock/link"):
                 self._pubs[key] = fabric.reliable_publisher(self.session, f"{p}/{key}")
@@ -146,13 +149,19 @@ class Emulator:
                 port.peer = addr
                 if side == "leader":
                     self.counters[m]["leader frames in"] += 1
-                    self._pubs[f"up/{m}"].put(data)
+                    if self.side == "both":  # both halves here: hand over directly
+                        self._to_follower(m, data)
+                    else:
+                        self._pubs[f"up/{m}"].put(data)
                 else:
                     self.counters[m]["follower frames in"] += 1
                     if self._drop(self.sc.link.telemetry_loss):
                         self.counters[m]["telemetry dropped"] += 1
                         continue
-                    self._pubs[f"down/{m}"].put(data)
+                    if self.side == "both":
+                        self._to_leader(m, data)
+                    else:
+                        self._pubs[f"down/{m}"].put(data)
 
     def serve_udp_forever(self) -> None:
         while not self._stop.is_set():
