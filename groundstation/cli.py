@@ -173,6 +173,25 @@ def cmd_leader(args) -> int:
     return leader.main(args, load_scenario(args.scenario, _overrides(args)))
 
 
+def cmd_router(args) -> int:
+    """A Zenoh router-mode session (for hosts without zenohd): routes between clients and peers."""
+    import signal
+    import threading
+
+    from link import fabric
+    from swarm_scenario.schema import ZenohConfig
+
+    cfg = ZenohConfig(mode="router", listen=tuple(args.listen), connect=tuple(args.connect or ()))
+    session = fabric.open_session(cfg)
+    print(f"router: {session.info.zid()} listening on {', '.join(args.listen)}", flush=True)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    stop.wait()
+    session.close()
+    return 0
+
+
 def cmd_trace_record(args) -> int:
     from swarm_scenario.load import load_scenario
 
@@ -305,6 +324,14 @@ def build_parser() -> argparse.ArgumentParser:
     ld.add_argument("--no-plots", action="store_true")
     scenario_flags(ld, runs=False)
     ld.set_defaults(func=cmd_leader)
+
+    ro = sub.add_parser("router", help="run a Zenoh router (instead of zenohd) for runs across hosts",
+                        description="A Zenoh session in router mode that routes between the processes of a run "
+                                    "(docs/deploy.md). Stops on Ctrl-C / SIGTERM.")
+    ro.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
+                    help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    ro.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to connect to")
+    ro.set_defaults(func=cmd_router)
 
     rp = sub.add_parser("report", help="re-aggregate a finished (or partial) sweep folder: figure, report, claims",
                         description="Rebuild the figure, report.md and claims.json of a sweep from its sweep.csv.")

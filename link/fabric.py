@@ -35,7 +35,8 @@ def session_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: l
     """A ``zenoh.Config`` from the scenario's [zenoh] section (arguments override its endpoints)."""
     import zenoh
 
-    listen = list(listen if listen is not None else (cfg.listen or ("tcp/127.0.0.1:0",)))
+    default_listen = () if cfg.mode == "client" else ("tcp/127.0.0.1:0",)  # clients do not listen
+    listen = list(listen if listen is not None else (cfg.listen or default_listen))
     connect = list(connect if connect is not None else (cfg.connect or ()))
     conf = {
         "mode": cfg.mode,
