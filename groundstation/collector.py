@@ -1,7 +1,7 @@
 """Metrics of a distributed run, gathered from Zenoh into the results format of the in-process engine.
 
 Per slot t it needs: the leader's delta (``P/clock/leader``), the radio's report (``P/radio``:
-radiated power, losses) and the true state of every follower after the slot (``P/state/<m>``,
+radiated power, losses) and the true state of every follower after the slot (``P/states``,
 float64, published by the simulators).  It records slots in order as they complete, so what it holds
 at any moment is a valid prefix of the run; :meth:`Collector.result` turns it into the same
 ``RunResult`` (per-slot log and summary) that :func:`groundstation.engine.run` returns.
@@ -62,7 +62,7 @@ class Collector:
         self._subs = [
             fabric.subscribe(session, f"{p}/clock/leader", self._on_delta),
             fabric.subscribe(session, f"{p}/radio", self._on_radio),
-            fabric.subscribe(session, f"{p}/state/*", self._on_state),
+            fabric.subscribe(session, f"{p}/states", self._on_state),
             fabric.subscribe(session, f"{p}/timing", self._on_timing),
             fabric.subscribe(session, f"{p}/timing/sim", self._on_step_timing),
         ]
@@ -120,15 +120,16 @@ class Collector:
 
     def _on_state(self, sample) -> None:
         try:
-            m = int(str(sample.key_expr).rsplit("/", 1)[1]) - 1
-            slot, x = fabric.decode_state(sample.payload.to_bytes())
-            if not 0 <= m < self.m:
+            slot, followers, x = fabric.decode_states(sample.payload.to_bytes())
+            if any(not 1 <= m <= self.m for m in followers):
                 raise ValueError("follower out of range")
-        except (ValueError, IndexError):
+        except ValueError:
             self.malformed += 1
             return
         with self._lock:
-            self._states.setdefault(slot, {})[m] = x
+            got = self._states.setdefault(slot, {})
+            for m, xm in zip(followers, x):
+                got[m - 1] = xm
             self._advance()
 
     def _advance(self) -> None:

@@ -7,7 +7,7 @@ a payload of the wrong size, or naming a follower outside the swarm, is counted 
 
 Keys (``P`` = ``zenoh.prefix``; M followers, N_t antennas; all integers little-endian):
 
-    P/state/<m>      follower m's state x_m(slot): u64 slot, 9 x f64                         (metrics, neighbours)
+    P/states         true states after a slot: u64 slot, u32 K, K x (u32 m, 9 x f64)   (metrics, neighbours)
     P/up/<m>         a datagram leader -> follower m, raw MAVLink bytes  (emulator leader side -> follower side)
     P/down/<m>       a datagram follower m -> leader, raw MAVLink bytes  (emulator follower side -> leader side)
     P/csi            u64 slot, M x 9 x N_t f64: the leader's CSI estimates Hhat_m(slot)
@@ -149,16 +149,27 @@ def decode_control(payload: bytes) -> dict:
     return msg
 
 
-def encode_state(slot: int, x: np.ndarray) -> bytes:
-    return STATE.pack(slot, *(float(v) for v in x))
+_STATES_HEAD = struct.Struct("<QI")
+_STATE_ROW = np.dtype([("m", "<u4"), ("x", "<f8", (9,))])
 
 
-def decode_state(payload: bytes) -> tuple[int, np.ndarray]:
-    """``(slot, x)``; raises ValueError on a malformed payload."""
-    if len(payload) != STATE.size:
-        raise ValueError(f"state payload has {len(payload)} bytes, expected {STATE.size}")
-    slot, *x = STATE.unpack(payload)
-    return slot, np.array(x)
+def encode_states(slot: int, followers: list[int], x: np.ndarray) -> bytes:
+    """The states of the followers a process hosts (1-based numbers, (K, 9) float64), in one payload."""
+    rows = np.zeros(len(followers), dtype=_STATE_ROW)
+    rows["m"] = followers
+    rows["x"] = x
+    return _STATES_HEAD.pack(slot, len(followers)) + rows.tobytes()
+
+
+def decode_states(payload: bytes) -> tuple[int, list[int], np.ndarray]:
+    """``(slot, followers (1-based), states (K, 9))``; raises ValueError on a malformed payload."""
+    if len(payload) < _STATES_HEAD.size:
+        raise ValueError("states payload too short")
+    slot, k = _STATES_HEAD.unpack_from(payload)
+    if len(payload) != _STATES_HEAD.size + k * _STATE_ROW.itemsize:
+        raise ValueError(f"states payload of {len(payload)} bytes does not hold {k} states")
+    rows = np.frombuffer(payload, dtype=_STATE_ROW, offset=_STATES_HEAD.size)
+    return slot, [int(m) for m in rows["m"]], rows["x"].astype(np.float64)
 
 
 HISTORY = 8
@@ -167,7 +178,7 @@ HISTORY = 8
 class ZenohNeighbours:
     """Neighbour states of the paper model's ring, exchanged over Zenoh.
 
-    ``publish(m, slot, x)`` after each slot (x = the state at the start of ``slot``);
+    ``publish(slot, x)`` after each slot (the hosted followers' states at the start of ``slot``);
     ``get(m, slot)`` returns follower m's state at ``slot`` (0-based m).  In real time it returns the
     newest state received up to that slot (or the initial state); with ``wait_s`` (lockstep) it waits
     up to that long for exactly ``slot``.  The last few slots of every follower are kept, so a
@@ -182,28 +193,30 @@ class ZenohNeighbours:
         self.received = 0
         self._cond = threading.Condition()
         self._history = {m: {0: np.array(x0[m], dtype=float)} for m in range(len(x0))}
-        self._publishers = {m: reliable_publisher(session, f"{prefix}/state/{m + 1}") for m in hosted}
-        self._sub = subscribe(session, f"{prefix}/state/*", self._on_sample)
+        self.hosted = list(hosted)
+        self._publisher = reliable_publisher(session, f"{prefix}/states")
+        self._sub = subscribe(session, f"{prefix}/states", self._on_sample)
 
     def _on_sample(self, sample) -> None:
         try:
-            m = int(str(sample.key_expr).rsplit("/", 1)[1]) - 1
-            slot, x = decode_state(sample.payload.to_bytes())
-            if m not in self._history:  # non-finite states pass: a diverging paper model is a legitimate state
-                raise ValueError(f"follower {m + 1} is not in this swarm")
-        except (ValueError, IndexError):
+            slot, followers, x = decode_states(sample.payload.to_bytes())
+            if any(m - 1 not in self._history for m in followers):
+                raise ValueError("a follower outside this swarm")
+        except ValueError:  # non-finite states pass: a diverging paper model is a legitimate state
             self.malformed += 1
             return
         with self._cond:
-            self.received += 1
-            hist = self._history[m]
-            hist[slot] = x
-            for old in sorted(hist)[:-HISTORY]:
-                del hist[old]
+            self.received += len(followers)
+            for m, xm in zip(followers, x):
+                hist = self._history[m - 1]
+                hist[slot] = xm
+                for old in sorted(hist)[:-HISTORY]:
+                    del hist[old]
             self._cond.notify_all()
 
-    def publish(self, m: int, slot: int, x: np.ndarray) -> None:
-        self._publishers[m].put(encode_state(slot, x))
+    def publish(self, slot: int, x: np.ndarray) -> None:
+        """The hosted followers' states (K, 9) at ``slot``."""
+        self._publisher.put(encode_states(slot, [m + 1 for m in self.hosted], x))
 
     def get(self, m: int, slot: int) -> np.ndarray:
         with self._cond:
@@ -216,8 +229,7 @@ class ZenohNeighbours:
             return hist[max(usable) if usable else min(hist)].copy()
 
     def close(self) -> None:
-        for p in self._publishers.values():
-            p.undeclare()
+        self._publisher.undeclare()
         self._sub.undeclare()
 
 

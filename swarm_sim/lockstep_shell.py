@@ -4,7 +4,7 @@ Before the leader's ``start`` the followers live in real time without physics (h
 commands: the leader brings them into OFFBOARD).  At ``start`` slot 0 begins: the host queues x(0) and
 publishes it; then, slot after slot, the shell waits for the emulator's report that slot t was
 delivered (``P/clock/link``) and for the setpoints it announced, steps the host one slot, sends that
-slot's telemetry, and publishes the true states (``P/state/<m>``, float64, for metrics and neighbours)
+slot's telemetry, and publishes the true states (``P/states``, float64, for metrics and neighbours)
 and ``P/clock/sim``.  Every wait has ``run.lockstep_timeout_s``; a timeout names what is missing and
 publishes an abort, and an abort from anyone else ends this process too.
 """
@@ -69,7 +69,7 @@ class LockstepSim:
         self._pubs["timing/sim"] = fabric.reliable_publisher(self.session, f"{p}/timing/sim")
         self._pubs["control"] = fabric.reliable_publisher(self.session, f"{p}/control")
         if self.neighbours is None:
-            self._pubs.update({m: fabric.reliable_publisher(self.session, f"{p}/state/{m}") for m in self.followers})
+            self._pubs["states"] = fabric.reliable_publisher(self.session, f"{p}/states")
         self._subs.append(fabric.subscribe(self.session, f"{p}/clock/link", self._on_link_clock))
         self._subs.append(fabric.subscribe(self.session, f"{p}/control", self._on_control))
 
@@ -149,11 +149,10 @@ class LockstepSim:
         x = getattr(self.host.physics, "x", None)
         if x is None:
             x = self.host.physics.batch.state9()
-        for k, m in enumerate(self.followers):
-            if self.neighbours is not None:
-                self.neighbours.publish(m - 1, slot, x[k])
-            else:
-                self._pubs[m].put(fabric.encode_state(slot, x[k]))
+        if self.neighbours is not None:
+            self.neighbours.publish(slot, x)
+        else:
+            self._pubs["states"].put(fabric.encode_states(slot, self.followers, x))
         usec = int(self.host.slot_time(slot) * 1e6)
         self._pubs["clock/sim"].put(fabric.encode_sim_done(slot, usec, self.hosted))
 

@@ -70,8 +70,7 @@ async def _serve(scenario: Scenario, followers: list[int], duration: float | Non
 
 def _state_publisher(neighbours, followers: list[int]):
     def publish(slot: int, x) -> None:
-        for k, m in enumerate(followers):
-            neighbours.publish(m - 1, slot, x[k])
+        neighbours.publish(slot, x)
 
     return publish
 

@@ -183,3 +183,15 @@ def test_realtime_clock_runs_and_reports_its_timing(tmp_path):
     assert "leader_decision_lateness_ms_p50" in timing and timing["deadline_misses"] >= 0
     rows = list(csv.DictReader((tmp_path / "out" / "slots.csv").open()))
     assert rows[5]["lateness_ms"] not in ("", "nan")
+
+
+def test_one_process_per_follower_couples_the_ring_over_zenoh_exactly(tmp_path):
+    """Each follower in its own process: x_{m+1} comes over Zenoh, and the run still equals the engine."""
+    path = write_scenario(tmp_path, {"run": {"slots": 40}})
+    p = launch(tmp_path, path, "--one-process-each")
+    assert p.p.wait(timeout=180) == 0, p.output()
+    summary, cost, delta = read_out(tmp_path)
+    assert len([n for n in summary["processes"] if n.startswith("sim-")]) == 4
+    engine = run(scenario({"run": {"slots": 40}}, base=RUN))
+    np.testing.assert_array_equal(cost, engine.log.cost)
+    np.testing.assert_array_equal(delta, engine.log.delta)
