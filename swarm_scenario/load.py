@@ -90,11 +90,15 @@ def read_toml(path: str | os.PathLike) -> dict:
 
 
 def _resolve_trace(obj, path: Path):
-    trace = obj.replay.trace
-    if trace is None:
-        return obj
-    resolved = str((path.parent / trace).resolve()) if not os.path.isabs(trace) else trace
-    return dataclasses.replace(obj, replay=dataclasses.replace(obj.replay, trace=resolved))
+    """Make the scenario's file references (replay.trace, swarm.matrices) absolute, relative to its file."""
+    def absolute(ref: str) -> str:
+        return ref if os.path.isabs(ref) else str((path.parent / ref).resolve())
+
+    if obj.replay.trace is not None:
+        obj = dataclasses.replace(obj, replay=dataclasses.replace(obj.replay, trace=absolute(obj.replay.trace)))
+    if obj.swarm.matrices is not None:
+        obj = dataclasses.replace(obj, swarm=dataclasses.replace(obj.swarm, matrices=absolute(obj.swarm.matrices)))
+    return obj
 
 
 def load_scenario(path: str | os.PathLike, overrides: Iterable[str] = ()) -> Scenario:

@@ -77,6 +77,9 @@ class SwarmConfig:
     r0: float | tuple[float, ...] = field(default=100.0, metadata=spec(
         "Initial target r_m(0) of every follower: one value for all 9 entries, or 9 values.", length=STATE_DIM))
     target_gain: float = field(default=1.0, metadata=spec("Target transition G = target_gain * I (the paper: 1).", gt=0.0))
+    matrices: str | None = field(default=None, metadata=spec(
+        "Path of an .npz with the model's blocks a_self, a_next, b (each (M, 9, 9)) instead of random draws,"
+        " e.g. written by `swarm identify`; relative to the scenario file."))
 
     def _check(self):
         if self.a_scale is not None and self.a_spectral_radius is not None:

@@ -176,5 +176,35 @@ def paper_setup(scenario, source: str = "scenario", streams=None) -> PaperSetup:
                             else tuple(streams))
         md = draws.model()
         x0, r0 = initial_state(sw)
-    model = build_paper_model(sw, md.a_raw, md.b_raw)
+    if sw.matrices is not None:
+        model = load_matrices(sw, source)
+    else:
+        model = build_paper_model(sw, md.a_raw, md.b_raw)
     return PaperSetup(model, x0, r0, draws, scenario.replay.trace)
+
+
+def load_matrices(sw: SwarmConfig, source: str = "scenario") -> PaperModel:
+    """The model from ``swarm.matrices`` (an .npz with a_self, a_next, b, each (M, 9, 9)), validated."""
+    from swarm_scenario.validate import ScenarioError
+
+    def bad(reason: str):
+        return ScenarioError([(source, "swarm.matrices", f"{sw.matrices}: {reason}")])
+
+    try:
+        with np.load(sw.matrices, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in ("a_self", "a_next", "b") if k in z.files}
+    except FileNotFoundError:
+        raise bad("file not found") from None
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is reported, never a traceback
+        raise bad(f"not a readable .npz ({type(exc).__name__}: {exc})") from None
+    for k in ("a_self", "a_next", "b"):
+        if k not in arrays:
+            raise bad(f"array {k!r} missing")
+        a = arrays[k]
+        if a.shape != (sw.followers, STATE_DIM, STATE_DIM) or a.dtype.kind != "f":
+            raise bad(f"{k} has shape {a.shape} ({a.dtype}), expected ({sw.followers}, 9, 9) floats")
+        if not np.all(np.isfinite(a)):
+            raise bad(f"{k} has non-finite entries")
+    return PaperModel(a_self=arrays["a_self"].astype(float), a_next=arrays["a_next"].astype(float),
+                      b=arrays["b"].astype(float), target_gain=sw.target_gain,
+                      plant_noise_std=float(np.sqrt(sw.plant_noise_var)))

@@ -65,3 +65,22 @@ def test_initial_state_broadcasts():
 def test_dense_ring_of_single_follower_is_the_block():
     a = raw(1)[0]
     np.testing.assert_array_equal(dense_ring(a, np.zeros_like(a)), a[0])
+
+
+def test_matrices_file_replaces_the_random_model(tmp_path):
+    from conftest import scenario
+    from swarm_sim.paper_model import paper_setup
+    from swarm_scenario.validate import ScenarioError
+
+    rng = np.random.default_rng(0)
+    a, b = 0.1 * rng.standard_normal((4, 9, 9)), rng.standard_normal((4, 9, 9))
+    path = tmp_path / "m.npz"
+    np.savez(path, a_self=a, a_next=np.zeros_like(a), b=b)
+    ps = paper_setup(scenario({"swarm": {"matrices": str(path)}}))
+    np.testing.assert_array_equal(ps.model.a_self, a) and np.testing.assert_array_equal(ps.model.b, b)
+    assert not ps.model.a_next.any()
+    np.savez(tmp_path / "bad.npz", a_self=a[:2], a_next=a[:2], b=b[:2])
+    for bad in (tmp_path / "bad.npz", tmp_path / "none.npz"):
+        with pytest.raises(ScenarioError) as info:
+            paper_setup(scenario({"swarm": {"matrices": str(bad)}}))
+        assert info.value.problems[0][1] == "swarm.matrices"
