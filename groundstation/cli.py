@@ -317,13 +317,24 @@ def build_parser() -> argparse.ArgumentParser:
     ld = sub.add_parser("leader", help="run the leader (ground station) as its own process",
                         description="The leader: discovers the followers by heartbeat, brings them into OFFBOARD, "
                                     "then runs the scenario's policy slot by slot over MAVLink (setpoints) and Zenoh "
-                                    "(CSI, clock); writes a .tlog per follower.")
+                                    "(CSI, clock); writes a .tlog per follower. With flying followers (PX4 SITL, "
+                                    "hardware, swarm sim quadrotors): preflight checks, takeoff, wall-clock slots on "
+                                    "their telemetry, and land or hold at the end (docs/px4.md).")
     ld.add_argument("scenario")
     ld.add_argument("--out", help="write the run's results folder here (tlogs in OUT/tlogs)")
     ld.add_argument("--tlog-dir", help="where the .tlog files go (default OUT/tlogs)")
     ld.add_argument("--no-plots", action="store_true")
+    ld.add_argument("--connect", action="append", metavar="URL",
+                    help="a MAVLink connection, repeatable: udpin://HOST:PORT, udpout://HOST:PORT, udp://:PORT "
+                         "(MAVSDK style), tcp://HOST:PORT, serial:/dev/ttyUSB0:57600; one per vehicle or one shared "
+                         "by several (told apart by system id). Default: udpin on sim.api_remote_base + i, "
+                         "PX4 instance i's API port")
     scenario_flags(ld, runs=False)
     ld.set_defaults(func=cmd_leader)
+
+    from . import identify
+
+    identify.add_parser(sub)
 
     ro = sub.add_parser("router", help="run a Zenoh router (instead of zenohd) for runs across hosts",
                         description="A Zenoh session in router mode that routes between the processes of a run "

@@ -11,6 +11,10 @@ Per slot t (DESIGN.md section 4, collapsed into one process):
 5. the loss model may drop a transmission; the receiver outputs ``H z + v`` (or noise / zero);
 6. the followers step eq. (2); the target steps ``r <- G r``; metrics are recorded.
 
+Followers that fly (``swarm.model = "quadrotor"``) hold their last received setpoint (zero-order hold)
+and are stepped by the nonlinear quadrotor physics of :mod:`swarm_sim.quadrotor_plant` (no plant noise;
+the leader's policy still plans with its linear model).
+
 The same core functions (``swarm_sim.paper_model``, ``link.*``, ``groundstation.policies``)
 serve the distributed processes, which is what makes the two agree.
 """
@@ -35,6 +39,7 @@ from .metrics import SlotLog
 from .policies import Observation, PolicyContext, make_policy
 from .policies.base import Budget
 from .policies.paper import theorem1_alpha
+from .policies.semantic_hold import initial_hold
 from .stability import generic_ranks, theorem3_value
 
 
@@ -70,11 +75,12 @@ def policy_context(scenario: Scenario, model: PaperModel, loss: LossProcess | No
     return PolicyContext(
         model=model,
         n_t=ch.n_t,
-        noise_var=ch.noise_var,
+        noise_var=0.0 if ch.medium == "direct" else ch.noise_var,
         noise_only_when_received=ch.noise_only_when_received,
         csi=csi_mod.csi_stats(ch),
-        mean_delivery=loss.mean_delivery(),
+        mean_delivery=1.0 if ch.medium == "direct" else loss.mean_delivery(),
         leader=scenario.leader,
+        slot_s=scenario.run.slot_ms / 1000.0,
     )
 
 
@@ -101,9 +107,16 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
     slots, m = cfg.run.slots, model.followers
     x, r = setup.x0.copy(), setup.r0.copy()
     log = SlotLog(slots, m, float(np.sum((x - r) ** 2)), cfg.run.divergence_factor)
-    slot_radio = SlotRadio(ch, m, setup.loss)
+    slot_radio = SlotRadio(ch, m, setup.loss, hold=model.hold_input)
     ranks = generic_ranks(model.b, ch.n_t)
     wire = _f32 if cfg.run.wire_float32 else _same
+    held = initial_hold(x) if model.hold_input else None  # what followers that hold a setpoint keep
+    plant = None
+    if cfg.swarm.model == "quadrotor":  # the nonlinear vehicles, not the leader's linear model
+        from swarm_sim.quadrotor_plant import QuadrotorPlant
+
+        plant = QuadrotorPlant(x, cfg.run.slot_ms / 1000.0)
+        x = plant.state()
     status = "completed"
     start = time.perf_counter()
     try:
@@ -112,7 +125,11 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
             hhat = slot_radio.begin(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
             decision = policy.decide(Observation(t, wire(x), r, hhat))
             out = slot_radio.deliver(wire(radio.wire_setpoint(hhat, decision.u)), decision.delta)
-            x = model.step(x, wire(out.uhat), d.plant_noise)
+            uhat = wire(out.uhat)
+            if held is not None:  # zero-order hold: a follower that got nothing flies the last setpoint
+                held = np.where(out.sent[:, None], uhat, held)
+                uhat = held
+            x = model.step(x, uhat, d.plant_noise) if plant is None else plant.step(uhat)
             r = model.target_step(r)
             err = x - r
             cost = float(np.sum(err * err))

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import selectors
-import socket
 import struct
 import sys
 import threading
@@ -33,14 +32,32 @@ from mavwire.codec import mav
 from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import paper_setup
 
+from mavwire.codec import Codec
+
+from .connections import Connection, default_urls, open_all
 from .engine import policy_context
+from . import leader_flight
 from .leader_core import LeaderCore
+from .leader_flight import SetupError
 
 _TLOG_TIME = struct.Struct(">Q")
 
 
-class SetupError(RuntimeError):
-    """The leader could not bring the followers up (names the follower and the step)."""
+def split_frames(data: bytes) -> list[bytes]:
+    """Whole MAVLink 1/2 frames of a datagram we built (lengths from the headers; a signed v2 frame is 13 longer)."""
+    out, i = [], 0
+    while i < len(data):
+        magic = data[i]
+        if magic == 0xFD and i + 3 <= len(data):
+            n = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+        elif magic == 0xFE and i + 2 <= len(data):
+            n = 8 + data[i + 1]
+        else:
+            out.append(data[i:])
+            break
+        out.append(data[i:i + n])
+        i += n
+    return out
 
 
 class Tlog:
@@ -55,8 +72,11 @@ class Tlog:
             self.fh.write(stamp + bytes(m.get_msgbuf()))
 
     def write_raw(self, frames: bytes) -> None:
-        """Our own sent datagram: one or more whole MAVLink frames, logged without decoding."""
-        self.fh.write(_TLOG_TIME.pack(int(time.time() * 1e6)) + frames)
+        """Our own sent datagram: one or more whole MAVLink frames, logged without decoding, each with its stamp
+        (pymavlink reads one frame per stamp)."""
+        stamp = _TLOG_TIME.pack(int(time.time() * 1e6))
+        for frame in split_frames(frames):
+            self.fh.write(stamp + frame)
 
     def close(self) -> None:
         self.fh.flush()
@@ -66,7 +86,8 @@ class Tlog:
 class LeaderProcess:
     """Sockets, Zenoh and the run loop around a :class:`LeaderCore`."""
 
-    def __init__(self, scenario: Scenario, session, tlog_dir: Path | None, out=sys.stdout):
+    def __init__(self, scenario: Scenario, session, tlog_dir: Path | None, out=sys.stdout,
+                 urls: list[str] | None = None):
         self.sc = scenario
         self.session = session
         self.out = out
@@ -78,23 +99,24 @@ class LeaderProcess:
         self.lock = threading.RLock()
         self._stop = threading.Event()
         self._sel = selectors.DefaultSelector()
-        self._socks: list[socket.socket] = []
-        self._peers: list[tuple[str, int] | None] = [None] * self.m
+        self.urls = urls or default_urls(scenario)
+        self.conns: list[Connection] = []
+        self._decoders: list[Codec] = []
+        self._conn_of: list[Connection | None] = [None] * self.m  # where follower k was heard
         self._tlogs = [Tlog(tlog_dir / f"follower-{k + 1}.tlog") for k in range(self.m)] if tlog_dir else None
         self._pubs = {}
         self._subs = []
         self.decisions: list[np.ndarray] = []
+        self.vehicle_log = None  # the slot log of a run with flying vehicles (run_vehicles)
 
     # -- setup ------------------------------------------------------------------------------
     def open(self) -> None:
-        sim, c = self.sc.sim, self.sc.leader.connection
-        for k in range(self.m):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
-            s.bind((c.bind, sim.api_remote_base + k))
-            s.setblocking(False)
-            self._socks.append(s)
-            self._sel.register(s, selectors.EVENT_READ, k)
+        self.conns = open_all(self.urls)
+        for i, conn in enumerate(self.conns):
+            self._decoders.append(Codec(0, 0))
+            self._sel.register(conn, selectors.EVENT_READ, i)
+        if self.session is None:
+            return
         p = self.sc.zenoh.prefix
         for key in ("clock/leader", "control", "timing"):
             self._pubs[key] = fabric.reliable_publisher(self.session, f"{p}/{key}")
@@ -108,9 +130,9 @@ class LeaderProcess:
             sub.undeclare()
         for pub in self._pubs.values():
             pub.undeclare()
-        for s in self._socks:
-            self._sel.unregister(s)
-            s.close()
+        for conn in self.conns:
+            self._sel.unregister(conn)
+            conn.close()
         if self._tlogs:
             for t in self._tlogs:
                 t.close()
@@ -149,18 +171,22 @@ class LeaderProcess:
     def pump(self, timeout: float) -> None:
         now = time.monotonic()
         for key, _ in self._sel.select(timeout):
-            k = key.data
-            while True:
-                try:
-                    data, addr = self._socks[k].recvfrom(65535)
-                except (BlockingIOError, InterruptedError, OSError):
-                    break
+            conn, decoder = self.conns[key.data], self._decoders[key.data]
+            try:
+                chunks = conn.read()
+            except ConnectionError as exc:
+                self.board.abort({"who": "leader", "reason": str(exc)})
+                continue
+            for data, addr in chunks:
+                msgs = decoder.decode_stream(data) if conn.ep.stream else decoder.decode(data)
                 with self.lock:
-                    msgs = self.core.receive(k, data, now)
-                if msgs:
-                    self._peers[k] = self._peers[k] or addr
+                    routed = self.core.receive(msgs, now)
+                for k, got in routed.items():
+                    conn.heard(self.core.views[k].sysid, addr)
+                    if self._conn_of[k] is None:
+                        self._conn_of[k] = conn
                     if self._tlogs:
-                        self._tlogs[k].write(msgs)
+                        self._tlogs[k].write(got)
         self.board.notify()
 
     def serve_udp(self) -> None:
@@ -168,12 +194,8 @@ class LeaderProcess:
             self.pump(0.05)
 
     def send(self, k: int, data: bytes) -> None:
-        peer = self._peers[k]
-        if peer is None:
-            return
-        try:
-            self._socks[k].sendto(data, peer)
-        except OSError:
+        conn = self._conn_of[k]
+        if conn is None or not conn.send(data, self.core.views[k].sysid):
             return
         if self._tlogs:
             self._tlogs[k].write_raw(data)
@@ -345,6 +367,125 @@ class LeaderProcess:
         time.sleep(max(0.0, t0 + slots * slot_s - time.time()) + slot_s)
         return "completed"
 
+    def run_vehicles(self, slots: int):
+        """Vehicles that fly on their own clock (PX4 SITL, hardware, ``swarm sim`` quadrotors): returns (status, log).
+
+        Slots are wall-clock time from the first one; each slot the leader reads the newest telemetry of
+        every vehicle (in the shared frame), takes the slot's CSI (``channel.medium = "mimo"``: from the
+        emulator in front of the vehicles, which it starts with ``start``; ``"direct"``: H = I), decides,
+        and sends.  It measures the run itself: the error cost of the states it observes (seen one slot
+        later), its deltas (keep-alives included) and the radiated power ``||u||^2`` of each transmission.
+        A vehicle whose heartbeat stops for ``leader.flight.heartbeat_timeout_s`` is marked lost and gets
+        nothing until it is heard again; a vehicle seen out of OFFBOARD is counted (``offboard_lost``).
+        """
+        from .metrics import SlotLog
+        from .stability import generic_ranks, theorem3_value
+
+        sc = self.sc
+        slot_s = sc.run.slot_ms / 1000.0
+        mimo = sc.channel.medium != "direct"
+        margin = min(sc.sim.realtime_tick_ms / 1000.0, slot_s / 2)
+        hb_timeout = sc.leader.flight.heartbeat_timeout_s
+        views = self.core.views
+        with self.lock:
+            self.core.offsets = leader_flight.home_offsets(self)
+            self.core.r = self.core.r.copy()
+            x0 = self.core.observation(0, np.zeros((self.m, 9, sc.channel.n_t))).x
+        log = SlotLog(slots, self.m, float(np.sum((x0 - self.core.r) ** 2)), sc.run.divergence_factor)
+        self.vehicle_log = log  # kept when the run ends early (Ctrl-C, a lost link): the slots so far
+        ranks = generic_ranks(self.core.model.b, sc.channel.n_t)
+        hhat = None if mimo else np.broadcast_to(np.eye(9), (self.m, 9, 9)).copy()
+        every = max(1, slots // 20)
+        self.offboard_lost = np.zeros(self.m, dtype=int)
+        self.stale = 0
+        t0 = time.time() + (0.5 if mimo else 0.0)
+        if mimo:
+            self._pubs["control"].put(fabric.encode_control("start", slots=slots, t0=t0))
+        pending = None  # (slot, delta, power, lateness): recorded when the next slot's state is seen
+        for t in range(slots + 1):
+            start = t0 + t * slot_s
+            wait = start - time.time()
+            if wait > 0:
+                time.sleep(wait)
+            if self.board.aborted is not None:
+                raise fabric.Aborted(self.board.aborted)
+            now = time.monotonic()
+            with self.lock:
+                self._check_vehicles(now, hb_timeout)
+                obs = self.core.observation(t, np.zeros((self.m, 9, sc.channel.n_t)))
+            cost = float(np.sum((obs.x - self.core.r) ** 2))
+            if pending is not None:
+                pt, pdelta, ppower, plate = pending
+                if not log.record(pt, cost, pdelta, np.zeros(self.m, dtype=bool), ppower,
+                                  theorem3_value(pdelta, ranks)):
+                    return "diverged", log
+                log.lateness[pt] = plate
+                log.missed[pt] = plate > slot_s
+            if t == slots:
+                break
+            if all(v.lost for v in views):
+                raise SetupError("every vehicle is lost")
+            if mimo:
+                try:
+                    self.board.wait_until(lambda: self.board.get("csi", t) is not None,
+                                          max(0.0, start + slot_s - margin - time.time()), "CSI", t)
+                except fabric.Missing:
+                    self.stale += 1
+                hhat = self.board.get("csi", t, hhat)
+                if hhat is None:
+                    hhat = np.broadcast_to(np.eye(9, sc.channel.n_t), (self.m, 9, sc.channel.n_t)).copy()
+            with self.lock:
+                decision, frames = self.core.decide(t, hhat)
+                alive = np.array([not v.lost for v in views])
+            delta = decision.delta & alive
+            for k, f in frames.items():
+                if delta[k]:
+                    self.send(k, f)
+            if mimo:
+                self._pubs["clock/leader"].put(fabric.encode_flags(t, delta))
+                self.board.prune(t - 3)
+            late = time.time() - start
+            power = np.where(delta, np.sum(decision.u * decision.u, axis=1), 0.0)
+            pending = (t, delta.copy(), power, late)
+            self.decisions.append(delta.copy())
+            if (t + 1) % every == 0 or t + 1 == slots:
+                print(f"progress {t + 1}/{slots}", file=self.out, flush=True)
+        return "completed", log
+
+    def _check_vehicles(self, now: float, hb_timeout: float) -> None:
+        """Mark vehicles lost / back by their heartbeat, and count slots a vehicle is seen out of OFFBOARD."""
+        for k, v in enumerate(self.core.views):
+            if not v.lost and now - v.heartbeat_at > hb_timeout:
+                v.lost = True
+                print(f"leader: vehicle {v.sysid} lost (no heartbeat for {hb_timeout:g} s)", file=self.out, flush=True)
+            elif v.lost and now - v.heartbeat_at < hb_timeout:
+                v.lost = False
+                print(f"leader: vehicle {v.sysid} heard again", file=self.out, flush=True)
+            if not v.lost and not v.in_offboard:
+                if self.offboard_lost[k] == 0:
+                    print(f"leader: vehicle {v.sysid} is out of OFFBOARD", file=self.out, flush=True)
+                self.offboard_lost[k] += 1
+
+    def vehicle_result(self, status: str, log, report: dict | None, wall: float):
+        """The results of a run with flying vehicles (what the leader measured itself)."""
+        from .collector import DistributedResult, DistributedSetup
+        from .engine import make_summary
+        from .metrics import SlotLog
+
+        sc = self.sc
+        if log is None:  # the run never started: an empty log
+            log = SlotLog(sc.run.slots, self.m, 0.0, sc.run.divergence_factor)
+        summary = make_summary(sc, self.core.model, log, status, wall, 0.0, None, None, engine="vehicles")
+        policy = self.core.policy
+        summary["vehicles"] = {
+            "sysids": [v.sysid for v in self.core.views],
+            "offboard_lost_slots": [int(n) for n in getattr(self, "offboard_lost", np.zeros(self.m, dtype=int))],
+            "keepalives": int(getattr(policy, "keepalives", 0)),
+            "stale_slots": int(getattr(self, "stale", 0)),
+            "final": {str(k): v for k, v in (report or {}).items()},
+        }
+        return DistributedResult(DistributedSetup(sc, self.core.model, None), log, summary, wall)
+
     def _wait_sim(self, t: int, timeout: float) -> dict:
         def covered():
             stamps = self.board.get("sim", t)
@@ -378,28 +519,42 @@ class LeaderProcess:
 
 
 def main(args, scenario: Scenario) -> int:
-    """``swarm leader``: bring the followers up, run the slots, stop; results via ``--out``."""
+    """``swarm leader``: bring the followers up, run the slots, stop; results via ``--out``.
+
+    Followers of the paper model run on the slot clock of the simulators (Zenoh); followers that fly
+    run on their own clock: preflight, takeoff, :meth:`LeaderProcess.run_vehicles`, and the exit action
+    (land / hold) whatever ends the run.  Zenoh is opened only when something speaks it: the
+    simulators' clock, or the emulator's CSI (``channel.medium = "mimo"``).
+    """
     import signal
 
     from .collector import Collector
     from .results import write_results
 
+    flying = leader_flight.flies(scenario)
     out_dir = Path(args.out) if args.out else None
     tlog_dir = Path(args.tlog_dir) if args.tlog_dir else (out_dir / "tlogs" if out_dir else None)
     if tlog_dir:
         tlog_dir.mkdir(parents=True, exist_ok=True)
-    session = fabric.open_session(scenario.zenoh)
-    leader = LeaderProcess(scenario, session, tlog_dir)
+    urls = list(args.connect) if getattr(args, "connect", None) else None
+    if urls:
+        from .connections import parse_url
+
+        for url in urls:
+            parse_url(url)  # a bad URL is a ScenarioError naming it, before anything opens
+    session = fabric.open_session(scenario.zenoh) if (not flying or scenario.channel.medium != "direct") else None
+    leader = LeaderProcess(scenario, session, tlog_dir, urls=urls)
     collector = None
-    if out_dir is not None:
+    if out_dir is not None and not flying:
         ps = leader.setup
         collector = Collector(scenario, session, ps.model, ps.x0, ps.r0, ps.trace_path)
     try:
         leader.open()
     except OSError as exc:
         leader.close()
-        session.close()
-        print(f"error: cannot bind the leader's UDP ports ({exc})", file=sys.stderr)
+        if session is not None:
+            session.close()
+        print(f"error: cannot open the leader's MAVLink connections ({exc})", file=sys.stderr)
         return 2
     interrupted = threading.Event()
 
@@ -411,34 +566,57 @@ def main(args, scenario: Scenario) -> int:
         signal.signal(sig, on_signal)
     udp = threading.Thread(target=leader.serve_udp, daemon=True)
     udp.start()
-    status, code = "completed", 0
+    status, code, log, started, report = "completed", 0, None, time.perf_counter(), None
+    farewell = ("done", None)  # what the other processes hear at the end: done, or abort with a reason
     try:
         leader.discover()
+        if flying and scenario.leader.flight.preflight:
+            leader_flight.preflight(leader, scenario.leader.connection.discovery_timeout_s)
         leader.bring_up()
-        if scenario.run.clock == "lockstep":
+        altitude = leader_flight.takeoff_altitude(scenario)
+        if flying and altitude > 0:
+            leader_flight.takeoff(leader, altitude, scenario.leader.flight.takeoff_timeout_s)
+        started = time.perf_counter()
+        if flying:
+            status, log = leader.run_vehicles(scenario.run.slots)
+        elif scenario.run.clock == "lockstep":
             status = leader.run_lockstep(scenario.run.slots)
         else:
             status = leader.run_realtime(scenario.run.slots)
+        if scenario.run.clock == "realtime" or flying:
             print(f"leader: {leader.stale} slots decided on stale inputs", file=leader.out, flush=True)
-        leader.done()
     except (SetupError, fabric.Missing) as exc:
         print(f"leader: {exc}", file=sys.stderr, flush=True)
-        leader.abort(str(exc))
+        farewell = ("abort", str(exc))
         status, code = "failed", 3
     except fabric.Aborted as exc:
         if interrupted.is_set():
-            leader.abort("interrupted by a signal")
+            farewell = ("abort", "interrupted by a signal")
             status, code = "interrupted", 130
         else:
             print(f"leader: {exc}", file=sys.stderr, flush=True)
+            farewell = (None, None)  # someone else aborted: everyone knows
             status, code = "failed", 3
     finally:
+        if flying:  # before the farewell: an emulator in front of the vehicles forwards the landing
+            action = leader_flight.exit_action(scenario)
+            print(f"leader: run {status}; exit action: {action}", file=leader.out, flush=True)
+            report = leader_flight.leave(leader, action, scenario.leader.flight.exit_timeout_s)
+        if session is not None and farewell[0] == "done":
+            leader.done()
+        elif session is not None and farewell[0] == "abort":
+            leader.abort(farewell[1])
         if collector is not None:
             collector.wait_for(len(leader.decisions), 2.0)
             result = collector.result(status)
             collector.close()
             write_results(out_dir, result, plots=not getattr(args, "no_plots", False))
             print(f"results: {out_dir}", flush=True)
+        elif out_dir is not None and flying:
+            result = leader.vehicle_result(status, log or leader.vehicle_log, report, time.perf_counter() - started)
+            write_results(out_dir, result, plots=not getattr(args, "no_plots", False))
+            print(f"results: {out_dir}", flush=True)
         leader.close()
-        session.close()
+        if session is not None:
+            session.close()
     return code

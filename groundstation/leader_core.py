@@ -23,6 +23,7 @@ from .policies import Decision, Observation, make_policy
 
 POSITION_ONLY = 0x0C00 | 0b111111000  # x, y, z used; velocity, acceleration, yaw, yaw rate ignored
 ALL_NINE = 0x0C00  # the paper model's nine fields; yaw and yaw rate ignored
+NINE_AND_YAW = 0x0800  # flying followers: the nine fields and yaw = 0 (north, as the hover model assumes)
 #: time_boot_ms of the keep-alive setpoints streamed before the run: never a slot's stamp (t * slot_ms),
 #: so neither the emulator nor a follower takes a keep-alive for slot 0's setpoint.
 KEEPALIVE_STAMP = 0xFFFFFFFF
@@ -38,8 +39,14 @@ class FollowerView:
     armed: bool = False
     acks: dict = field(default_factory=dict)  # command -> last MAV_RESULT
     odometry_usec: int | None = None
-    state: np.ndarray | None = None  # (9,) from the last ODOMETRY: position, NED velocity, body rates
+    state: np.ndarray | None = None  # (9,) position, NED velocity, body rates: ODOMETRY, else LPN + ATTITUDE
     landed_state: int | None = None
+    home: tuple[float, float, float] | None = None  # lat deg, lon deg, alt m (HOME_POSITION)
+    sensors_health: int | None = None  # SYS_STATUS
+    sensors_present: int | None = None
+    lost: bool = False
+    _lpn: tuple | None = None  # (position, velocity) from LOCAL_POSITION_NED, when there is no ODOMETRY
+    _rates: np.ndarray | None = None
 
     @property
     def in_offboard(self) -> bool:
@@ -54,7 +61,11 @@ class LeaderCore:
         self.m = scenario.swarm.followers
         c = scenario.leader.connection
         self.codecs = [Codec(c.sysid, c.compid) for _ in range(self.m)]
-        self.views = [FollowerView(k + 1) for k in range(self.m)]
+        sysids = list(c.sysids) if c.sysids is not None else list(range(1, self.m + 1))
+        self.views = [FollowerView(sysid) for sysid in sysids]
+        self.index = {sysid: k for k, sysid in enumerate(sysids)}
+        #: each vehicle's home in the shared frame (M, 3): positions are shifted by it in and out
+        self.offsets = np.zeros((self.m, 3))
         self.model = model
         self.policy = make_policy(ctx)
         self.r = np.array(r0, dtype=float)
@@ -63,34 +74,52 @@ class LeaderCore:
         self.foreign = 0  # messages from system ids that are not the expected follower
 
     # -- input ------------------------------------------------------------------------------
-    def receive(self, k: int, data: bytes, now: float) -> list:
-        """Decode a datagram from follower k's link; returns the messages (for the tlog)."""
-        codec = self.codecs[k]
-        before = codec.stats.malformed
-        msgs = codec.decode(data)
-        self.malformed += codec.stats.malformed - before
-        view = self.views[k]
+    def receive(self, msgs: list, now: float) -> dict[int, list]:
+        """Route decoded messages to their followers by system id; returns {follower index: messages}.
+
+        Messages from system ids that are not followers of this scenario, or from components other
+        than the autopilot (1), are counted in ``foreign`` and ignored.
+        """
+        routed: dict[int, list] = {}
         for msg in msgs:
-            if msg.get_srcSystem() != view.sysid or msg.get_srcComponent() != 1:
+            k = self.index.get(msg.get_srcSystem())
+            if k is None or msg.get_srcComponent() != 1:
                 self.foreign += 1
                 continue
-            kind = msg.get_type()
-            if kind == "HEARTBEAT":
-                view.heartbeat_at = now
-                view.custom_mode = msg.custom_mode
-                view.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-            elif kind == "COMMAND_ACK":
-                view.acks[msg.command] = msg.result
-            elif kind == "ODOMETRY":
-                q = np.array(msg.q, dtype=float)
-                v_body = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
-                v_ned = _body_to_ned(q, v_body)
-                view.state = np.array([msg.x, msg.y, msg.z, *v_ned, msg.rollspeed, msg.pitchspeed, msg.yawspeed],
-                                      dtype=float)
-                view.odometry_usec = msg.time_usec
-            elif kind == "EXTENDED_SYS_STATE":
-                view.landed_state = msg.landed_state
-        return msgs
+            routed.setdefault(k, []).append(msg)
+            self._update(self.views[k], msg, now)
+        return routed
+
+    @staticmethod
+    def _update(view: FollowerView, msg, now: float) -> None:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            view.heartbeat_at = now
+            view.custom_mode = msg.custom_mode
+            view.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        elif kind == "COMMAND_ACK":
+            view.acks[msg.command] = msg.result
+        elif kind == "ODOMETRY":
+            q = np.array(msg.q, dtype=float)
+            v_ned = _body_to_ned(q, np.array([msg.vx, msg.vy, msg.vz], dtype=float))
+            view.state = np.array([msg.x, msg.y, msg.z, *v_ned, msg.rollspeed, msg.pitchspeed, msg.yawspeed],
+                                  dtype=float)
+            view.odometry_usec = msg.time_usec
+        elif kind == "EXTENDED_SYS_STATE":
+            view.landed_state = msg.landed_state
+        elif kind == "HOME_POSITION":
+            view.home = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
+        elif kind == "SYS_STATUS":
+            view.sensors_health = msg.onboard_control_sensors_health
+            view.sensors_present = msg.onboard_control_sensors_present
+        elif kind == "LOCAL_POSITION_NED":
+            view._lpn = (np.array([msg.x, msg.y, msg.z]), np.array([msg.vx, msg.vy, msg.vz]))
+            if view.odometry_usec is None and view._rates is not None:  # no ODOMETRY from this vehicle
+                view.state = np.concatenate([*view._lpn, view._rates])
+        elif kind == "ATTITUDE":
+            view._rates = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed], dtype=float)
+            if view.odometry_usec is None and view._lpn is not None:
+                view.state = np.concatenate([*view._lpn, view._rates])
 
     # -- output -----------------------------------------------------------------------------
     def command(self, k: int, command: int, *params: float) -> bytes:
@@ -128,6 +157,7 @@ class LeaderCore:
     # -- the slot ---------------------------------------------------------------------------
     def observation(self, t: int, hhat: np.ndarray) -> Observation:
         x = np.array([v.state for v in self.views])
+        x[:, :3] += self.offsets
         return Observation(t, x, self.r.copy(), hhat)
 
     def skip(self, t: int) -> None:
@@ -139,8 +169,11 @@ class LeaderCore:
         """The policy's decision for slot t and the setpoint datagram of each follower with delta = 1."""
         decision = self.policy.decide(self.observation(t, hhat))
         s = radio.wire_setpoint(hhat, decision.u)
+        s[:, :3] -= self.offsets  # back to each vehicle's local frame
         stamp = int(round(t * self.sc.run.slot_ms))
-        frames = {k: self.setpoint(k, s[k], stamp) for k in range(self.m) if decision.delta[k]}
+        mask = ALL_NINE if self.sc.swarm.model == "paper" else NINE_AND_YAW
+        frames = {k: self.setpoint(k, s[k], stamp, mask) for k in range(self.m) if decision.delta[k]}
+        self.last_wire = s
         self.r = self.model.target_step(self.r)
         self.slot = t + 1
         return decision, frames

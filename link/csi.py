@@ -43,7 +43,7 @@ def estimate(cfg: ChannelConfig, fading: np.ndarray, pilot_noise: np.ndarray) ->
 
 def csi_stats(cfg: ChannelConfig) -> CsiStats:
     """Posterior mean factor and error variance of H given the estimate (module docstring)."""
-    if cfg.csi == "perfect":
+    if cfg.csi == "perfect" or cfg.medium == "direct":
         return CsiStats(1.0, 0.0)
     p = dbw_to_w(cfg.pilot_power_dbw)
     return CsiStats(p / (p + 1.0), 1.0 / (p + 1.0))

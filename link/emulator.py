@@ -251,7 +251,7 @@ class Emulator:
                               what="the leader's start", slot=0)
         self.started = True
         setup = paper_setup(sc, streams=("fading", "pilot_noise", "channel_noise", "loss_uniform"))
-        radio = SlotRadio(sc.channel, m_count)
+        radio = SlotRadio(sc.channel, m_count, hold=sc.swarm.model != "paper")
         who = {"leader": "the leader's slot report"}
         for t in range(self.run_slots):
             d = {n: setup.draws.take(n, t) for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform")}
@@ -311,7 +311,7 @@ class RealtimeRadio:
         self.emu = emu
         self.t0 = t0
         self.slot_s = emu.sc.run.slot_ms / 1000.0
-        self.radio = SlotRadio(emu.sc.channel, emu.m)
+        self.radio = SlotRadio(emu.sc.channel, emu.m, hold=emu.sc.swarm.model != "paper")
         self.lock = threading.Lock()
         self.slot = -1
         self.power = np.zeros(emu.m)
@@ -400,6 +400,8 @@ def main(args, scenario: Scenario) -> int:
     udp = threading.Thread(target=emu.serve_udp_forever, daemon=True)
     udp.start()
     code = 0
+    # after the last slot the leader may still land vehicles through us (docs/px4.md): wait for its done
+    linger = 30.0 + (scenario.leader.flight.exit_timeout_s if scenario.swarm.model != "paper" else 0.0)
     try:
         if args.side in ("follower", "both") and scenario.run.clock == "lockstep":
             emu.run_lockstep()
@@ -407,7 +409,7 @@ def main(args, scenario: Scenario) -> int:
                                  what="the leader's done", slot=emu.run_slots)
         elif args.side in ("follower", "both"):
             emu.run_realtime()
-            emu.board.wait_until(lambda: emu.board.get("done", 0) is not None or stop.is_set(), timeout=30.0,
+            emu.board.wait_until(lambda: emu.board.get("done", 0) is not None or stop.is_set(), timeout=linger,
                                  what="the leader's done", slot=emu.run_slots)
         else:
             while not stop.is_set() and emu.board.aborted is None and emu.board.get("done", 0) is None:

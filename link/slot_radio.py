@@ -36,17 +36,24 @@ class Delivery:
 class SlotRadio:
     """Per-slot channel of M followers (see module docstring)."""
 
-    def __init__(self, channel: ChannelConfig, followers: int, loss: LossProcess | None = None):
+    def __init__(self, channel: ChannelConfig, followers: int, loss: LossProcess | None = None, hold: bool = False):
+        """``hold``: the followers hold their last setpoint (they fly): a receiver outputs something only
+        when a frame arrives, whatever ``noise_only_when_received`` says (a vehicle gets no noise-only frames)."""
         self.cfg = channel
         self.loss = loss if loss is not None else LossProcess(channel.loss, followers)
-        self.noise_std = float(np.sqrt(channel.noise_var))
-        self.noise_always = not channel.noise_only_when_received
+        self.direct = channel.medium == "direct"  # real MAVLink links: the fields arrive as sent
+        self.noise_std = 0.0 if self.direct else float(np.sqrt(channel.noise_var))
+        self.noise_always = not channel.noise_only_when_received and not self.direct and not hold
         self._slot: tuple | None = None
 
     def begin(self, fading: np.ndarray, pilot_noise: np.ndarray, channel_noise: np.ndarray,
               loss_uniform: np.ndarray) -> np.ndarray:
         """Start a slot with its draws; returns the CSI estimate Hhat (M, 9, N_t)."""
-        hhat = csi_mod.estimate(self.cfg, fading, pilot_noise)
+        if self.direct:
+            fading = np.broadcast_to(np.eye(fading.shape[1]), fading.shape).copy()
+            hhat = fading
+        else:
+            hhat = csi_mod.estimate(self.cfg, fading, pilot_noise)
         self._slot = (fading, hhat, channel_noise, loss_uniform)
         return hhat
 
@@ -91,7 +98,7 @@ class SlotRadio:
         z[~delta] = 0.0
         power = radio.transmit_power(z)
         snr = radio.received_snr(fading, z, self.cfg.noise_var) if isinstance(self.cfg.loss, SnrOutageLoss) else None
-        lost = self.loss.step(uniforms, snr) & delta
+        lost = (self.loss.step(uniforms, snr) & delta) if not self.direct else np.zeros_like(delta)
         received = delta & ~lost
         uhat = radio.deliver(fading, z, self.noise_std * channel_noise, received, self.noise_always)
         sent = received | self.noise_always

@@ -103,6 +103,25 @@ class Codec:
         """Pack several messages back to back (one datagram)."""
         return b"".join(self.encode(m) for m in msgs)
 
+    def decode_stream(self, chunk: bytes) -> list:
+        """Messages completed by a chunk of a byte stream (TCP, serial): a partial frame is kept for the next one."""
+        mav = self._mav
+        try:
+            parsed = mav.parse_buffer(chunk) or []
+        except Exception:
+            parsed = []
+            self.stats.malformed += 1
+            mav.buf, mav.buf_index = bytearray(), 0
+        out = []
+        for m in parsed:
+            kind = m.get_type()
+            if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
+                self.stats.malformed += 1
+            else:
+                out.append(m)
+        self.stats.messages_in += len(out)
+        return out
+
     def decode(self, datagram: bytes) -> list:
         """All well-formed messages of one datagram; the rest is counted in ``stats.malformed``."""
         self.stats.datagrams_in += 1

@@ -23,7 +23,7 @@ N_R = 9
 STATE_DIM = 9
 
 #: Policies the leader can run (see ``groundstation.policies``).
-POLICIES = ("paper", "semantic", "periodic_pid", "triggered_pid", "triggered_lqr", "idle")
+POLICIES = ("paper", "semantic", "periodic_pid", "triggered_pid", "triggered_lqr", "idle", "reference")
 
 
 def dbw_to_w(dbw: float) -> float:
@@ -73,17 +73,29 @@ class SwarmConfig:
     b_scale: float = field(default=1.0, metadata=spec("Multiply every N(0,1) block B_m by this factor.", gt=0.0))
     plant_noise_var: float = field(default=1e-5, metadata=spec("Variance of each entry of the plant noise w_m(t).", ge=0.0))
     x0: float | tuple[float, ...] = field(default=1.0, metadata=spec(
-        "Initial state x_m(0) of every follower: one value for all 9 entries, or 9 values.", length=STATE_DIM))
+        "Paper model: initial state x_m(0) of every follower, one value for all 9 entries or 9 values (flying"
+        " followers start hovering at their targets' height over their homes).", length=STATE_DIM))
     r0: float | tuple[float, ...] = field(default=100.0, metadata=spec(
-        "Initial target r_m(0) of every follower: one value for all 9 entries, or 9 values.", length=STATE_DIM))
+        "Paper model: initial target r_m(0) of every follower, one value for all 9 entries or 9 values (flying"
+        " followers: formation_origin_m and formation_velocity_mps).", length=STATE_DIM))
     target_gain: float = field(default=1.0, metadata=spec("Target transition G = target_gain * I (the paper: 1).", gt=0.0))
     matrices: str | None = field(default=None, metadata=spec(
         "Path of an .npz with the model's blocks a_self, a_next, b (each (M, 9, 9)) instead of random draws,"
         " e.g. written by `swarm identify`; relative to the scenario file."))
+    formation_origin_m: tuple[float, ...] = field(default=(0.0, 0.0, -2.5), metadata=spec(
+        "Flying followers: where the formation's reference point is at slot 0, NED in the shared frame about"
+        " sim.home_* (follower m's target is this plus its home's offset, sim.spacing_m * (m - 1) east).",
+        unit="m", length=3))
+    formation_velocity_mps: tuple[float, ...] = field(default=(0.0, 0.0, 0.0), metadata=spec(
+        "Flying followers: constant NED velocity of the formation target (r(t+1) moves the target positions by"
+        " slot_ms times this; the target's velocity entries carry it).", unit="m/s", length=3))
 
     def _check(self):
         if self.a_scale is not None and self.a_spectral_radius is not None:
             yield "a_spectral_radius", "set either a_scale or a_spectral_radius, not both"
+        if self.model != "paper" and self.target_gain != 1.0:
+            yield "target_gain", f"is {self.target_gain:g}, but a formation target of flying followers moves at" \
+                                 " formation_velocity_mps (target_gain must be 1)"
 
 
 @dataclass(frozen=True)
@@ -135,13 +147,22 @@ class ChannelConfig:
     n_t: int = field(default=12, metadata=spec("Leader transmit antennas N_t.", ge=1, le=1024))
     noise_var: float = field(default=1.0, metadata=spec("Variance of each entry of the receiver noise v_m(t).", ge=0.0))
     noise_only_when_received: bool = field(default=False, metadata=spec(
-        "false: v_m(t) is added in every slot, as eq. (3) is printed; true: only when a frame is received."))
+        "false: v_m(t) is added in every slot, as eq. (3) is printed; true: only when a frame is received"
+        " (followers that fly hold their setpoint and get noise only with a frame, whatever this says)."))
     csi: str = field(default="pilot", metadata=spec(
         "How the leader learns H_m(t): 'perfect', or 'pilot' (LS estimate from Y = H T + V, T = sqrt(P) I).",
         choices=("perfect", "pilot")))
     pilot_power_dbw: float = field(default=10.0, metadata=spec("Pilot power P (with csi = 'pilot').", unit="dBW",
                                                                ge=-60.0, le=100.0))
     loss: LossConfig = field(default_factory=NoLoss, metadata=spec("Transmission loss model ([channel.loss])."))
+    medium: str = field(default="mimo", metadata=spec(
+        "'mimo': the fading channel of eq. (3) (an emulator between leader and followers); 'direct': setpoints"
+        " reach the vehicles as sent (real MAVLink links: H = I_9, no noise, no loss, no CSI; needs n_t = 9).",
+        choices=("mimo", "direct")))
+
+    def _check(self):
+        if self.medium == "direct" and self.n_t != 9:
+            yield "n_t", f"is {self.n_t}, but a direct medium carries the 9 setpoint fields as they are: set n_t = 9"
 
 
 @dataclass(frozen=True)
@@ -192,6 +213,17 @@ class SemanticPolicyConfig:
         choices=("account", "ignore")))
     loss_aware: bool = field(default=True, metadata=spec(
         "Weigh the expected drift reduction by the loss model's mean delivery probability."))
+    hold_horizon: int | None = field(default=None, metadata=spec(
+        "Followers that hold their last setpoint (quadrotors, PX4): slots over which a new setpoint's value is"
+        " counted, about how long it will be held (unset: 2 s of slots; much shorter can diverge).",
+        unit="slots", ge=1, le=1000))
+    hold_setpoint: str = field(default="position", metadata=spec(
+        "Followers that hold their setpoint: what a new setpoint may choose. 'position': the three positions,"
+        " with the target's velocity as feed-forward and zero acceleration (what a position-tracking ground"
+        " station sends; robust to the model's error); 'free': all nine fields.", choices=("position", "free")))
+    reference_weight: float = field(default=10.0, metadata=spec(
+        "Followers that hold their setpoint: weight of ||s - s_ref||^2, the new setpoint's distance from the"
+        " target's next state, which keeps setpoints where the linear model holds (0: none).", ge=0.0))
 
 
 @dataclass(frozen=True)
@@ -235,6 +267,37 @@ class ConnectionConfig:
     command_timeout_s: float = field(default=1.0, metadata=spec("Wait for a COMMAND_ACK before retrying.",
                                                                 unit="s", gt=0.0, le=60.0))
     command_retries: int = field(default=5, metadata=spec("Retries of a command without an ACK.", ge=0, le=100))
+    sysids: tuple[int, ...] | None = field(default=None, metadata=spec(
+        "MAVLink system id of follower 1, 2, ... (unset: follower m is system m).", ge=1, le=255))
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """``[leader.flight]``: how the leader enters and leaves a run with vehicles that fly."""
+
+    preflight: bool = field(default=True, metadata=spec(
+        "Check SYS_STATUS health (GPS, pre-arm), EXTENDED_SYS_STATE and HOME_POSITION before arming."))
+    takeoff_altitude_m: float | None = field(default=None, metadata=spec(
+        "After OFFBOARD and arming, climb to this height above home before the first slot (0: no takeoff;"
+        " unset: 2.5 m for quadrotors, none for the paper model).", unit="m", ge=0.0, le=1000.0))
+    takeoff_timeout_s: float = field(default=30.0, metadata=spec("Give up the takeoff after this long.", unit="s",
+                                                                 gt=0.0, le=3600.0))
+    exit_action: str | None = field(default=None, metadata=spec(
+        "At the end, on Ctrl-C, on an error or a lost link: 'land' every vehicle (then they disarm), 'hold', or"
+        " 'none' (unset: land for quadrotors, none for the paper model). Real-time runs only: in lockstep the"
+        " vehicles' time stops with the slots.", choices=("land", "hold", "none")))
+    exit_timeout_s: float = field(default=60.0, metadata=spec("How long to wait for the vehicles to land.",
+                                                              unit="s", gt=0.0, le=3600.0))
+    max_silence_s: float | None = field(default=None, metadata=spec(
+        "Send a keep-alive (the held setpoint) when a vehicle got nothing for this long; PX4 leaves OFFBOARD"
+        " after COM_OF_LOSS_T = 1 s (unset: 0.5 s for quadrotors, no keep-alive for the paper model; 0: never).",
+        unit="s", ge=0.0, le=60.0))
+    frame: str | None = field(default=None, metadata=spec(
+        "'shared': targets and states in one NED frame about sim.home_*, converted with each vehicle's home;"
+        " 'local': each vehicle's own local NED (unset: shared for quadrotors, local for the paper model).",
+        choices=("local", "shared")))
+    heartbeat_timeout_s: float = field(default=3.0, metadata=spec(
+        "A vehicle silent this long is marked lost (3 heartbeat periods).", unit="s", gt=0.0, le=600.0))
 
 
 @dataclass(frozen=True)
@@ -249,6 +312,7 @@ class LeaderConfig:
     semantic: SemanticPolicyConfig = field(default_factory=SemanticPolicyConfig, metadata=spec("[leader.semantic]"))
     baselines: BaselineConfig = field(default_factory=BaselineConfig, metadata=spec("[leader.baselines]"))
     connection: ConnectionConfig = field(default_factory=ConnectionConfig, metadata=spec("[leader.connection]"))
+    flight: FlightConfig = field(default_factory=FlightConfig, metadata=spec("[leader.flight]"))
 
 
 #: Telemetry streams a follower sends, with their default rates on the API link (Hz).
@@ -443,6 +507,24 @@ class Scenario:
     replay: ReplayConfig = field(default_factory=ReplayConfig, metadata=spec("[replay]"))
 
     def _check(self):
+        ids = self.leader.connection.sysids
+        if ids is not None:
+            if len(ids) != self.swarm.followers:
+                yield "leader.connection.sysids", f"has {len(ids)} entries but swarm.followers = {self.swarm.followers}"
+            elif len(set(ids)) != len(ids):
+                yield "leader.connection.sysids", "lists a system id twice"
+            elif self.leader.connection.sysid in ids:
+                yield "leader.connection.sysids", f"contains the leader's own system id {self.leader.connection.sysid}"
+        if self.swarm.model != "paper":
+            if self.channel.n_t < 9:
+                yield "channel.n_t", f"is {self.channel.n_t}, but flying followers need all nine setpoint fields" \
+                                     " (position, velocity, acceleration) delivered: n_t >= 9"
+            if self.leader.policy == "paper":
+                yield "leader.policy", "'paper' (Theorem 2) assumes G = target_gain * I and zero input in silence;" \
+                                       " flying followers hold their setpoint and track a moving target"
+            if self.leader.policy == "semantic" and self.leader.power.peak_dbw is not None:
+                yield "leader.power.peak_dbw", "per-slot caps are not supported by the hold-aware semantic policy" \
+                                               " of flying followers (use average_dbw)"
         b = self.leader.baselines
         if isinstance(b.sigma, tuple) and len(b.sigma) != self.swarm.followers:
             yield ("leader.baselines.sigma",

@@ -14,10 +14,17 @@ Dynamics of follower m (eq. 1 read through eq. 2, see docs/paper-notes.md)::
     x_m(t+1) = (A x(t))_m + B_m uhat_m(t) + w_m(t),   w_m ~ N(0, plant_noise_var I_9)
     r(t+1)   = G r(t),  G = target_gain * I
 
+Flying followers (``swarm.model = "quadrotor"``) use the same container for the hover linearisation of
+:mod:`swarm_sim.quadrotor_linear` (``a_next = 0``: no physical coupling), with two differences: they hold
+their last received setpoint when nothing arrives (``hold_input``: zero-order hold, as PX4 does), and the
+formation target moves at a constant velocity, ``G = [[I, dt I, 0], [0, I, 0], [0, 0, I]]`` on each
+follower's (position, velocity, rate) blocks (``target_dt`` = the slot length in seconds).
+
 All functions are pure: arrays in, arrays out.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +43,8 @@ class PaperModel:
     b: np.ndarray  # (M, 9, 9): B_m, acting on the 9 received values
     target_gain: float
     plant_noise_std: float
+    target_dt: float = 0.0  # > 0: the target's positions move by target_dt * its velocity entries per slot
+    hold_input: bool = False  # followers hold the last received input (ZOH) instead of zero
 
     @property
     def followers(self) -> int:
@@ -59,7 +68,16 @@ class PaperModel:
 
     def target_step(self, r: np.ndarray) -> np.ndarray:
         """``r(t+1) = G r(t)``."""
-        return self.target_gain * r
+        out = self.target_gain * r
+        if self.target_dt:
+            out[..., :3] += self.target_dt * r[..., 3:6]
+        return out
+
+    def g_matrix(self) -> np.ndarray:
+        """``G`` of one follower (9, 9)."""
+        g = self.target_gain * np.eye(STATE_DIM)
+        g[:3, 3:6] += self.target_dt * np.eye(3)
+        return g
 
     def dense_a(self) -> np.ndarray:
         """The full ``A`` (9M x 9M)."""
@@ -108,9 +126,51 @@ def _per_follower(value: float | tuple[float, ...], followers: int) -> np.ndarra
     return np.tile(row, (followers, 1))
 
 
-def initial_state(cfg: SwarmConfig) -> tuple[np.ndarray, np.ndarray]:
-    """``x(0)`` and ``r(0)`` as (M, 9) arrays from the scenario."""
-    return _per_follower(cfg.x0, cfg.followers), _per_follower(cfg.r0, cfg.followers)
+def initial_state(cfg: SwarmConfig, spacing_m: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """``x(0)`` and ``r(0)`` as (M, 9) arrays from the scenario.
+
+    Flying followers: follower m's target starts at ``formation_origin_m`` plus its home's offset
+    (``spacing_m * (m - 1)`` east) and moves at ``formation_velocity_mps``; the follower starts hovering
+    over its home at the target's height (the state after the leader's takeoff).
+    """
+    if cfg.model == "paper":
+        return _per_follower(cfg.x0, cfg.followers), _per_follower(cfg.r0, cfg.followers)
+    m = cfg.followers
+    homes = np.zeros((m, 3))
+    homes[:, 1] = spacing_m * np.arange(m)
+    r0 = np.zeros((m, STATE_DIM))
+    r0[:, :3] = homes + np.asarray(cfg.formation_origin_m, dtype=float)
+    r0[:, 3:6] = np.asarray(cfg.formation_velocity_mps, dtype=float)
+    x0 = np.zeros((m, STATE_DIM))
+    x0[:, :2] = homes[:, :2]
+    x0[:, 2] = r0[:, 2]
+    return x0, r0
+
+
+def quadrotor_model(cfg: SwarmConfig, slot_s: float) -> PaperModel:
+    """The hover linearisation of the quadrotor under PX4-style control, one slot of ``slot_s`` seconds.
+
+    Every follower gets the same reduced (a, b) of :func:`swarm_sim.quadrotor_linear.linearize_hover`
+    (default airframe), no coupling, zero-order hold of the setpoint and a constant-velocity target.
+    """
+    from .quadrotor_linear import linearize_hover
+    from .quadrotor_params import QuadrotorParams
+
+    lin = _hover_linearization(QuadrotorParams(), round(slot_s, 9), linearize_hover)
+    m = cfg.followers
+    return PaperModel(a_self=np.tile(lin.a, (m, 1, 1)), a_next=np.zeros((m, STATE_DIM, STATE_DIM)),
+                      b=np.tile(lin.b, (m, 1, 1)), target_gain=1.0,
+                      plant_noise_std=float(np.sqrt(cfg.plant_noise_var)), target_dt=slot_s, hold_input=True)
+
+
+_LINEARIZATIONS: dict = {}
+
+
+def _hover_linearization(params, slot_s: float, linearize):
+    key = (params, slot_s)
+    if key not in _LINEARIZATIONS:
+        _LINEARIZATIONS[key] = linearize(params, slot_s)
+    return _LINEARIZATIONS[key]
 
 
 def build_paper_model(cfg: SwarmConfig, a_raw: np.ndarray, b_raw: np.ndarray) -> PaperModel:
@@ -175,9 +235,14 @@ def paper_setup(scenario, source: str = "scenario", streams=None) -> PaperSetup:
         draws = SeededDraws(scenario.run.seed, sw.followers, ch.n_t, streams=SLOT_STREAMS if streams is None
                             else tuple(streams))
         md = draws.model()
-        x0, r0 = initial_state(sw)
+        x0, r0 = initial_state(sw, scenario.sim.spacing_m)
+    slot_s = scenario.run.slot_ms / 1000.0
     if sw.matrices is not None:
         model = load_matrices(sw, source)
+        if sw.model != "paper":
+            model = dataclasses.replace(model, target_dt=slot_s, hold_input=True)
+    elif sw.model != "paper":
+        model = quadrotor_model(sw, slot_s)
     else:
         model = build_paper_model(sw, md.a_raw, md.b_raw)
     return PaperSetup(model, x0, r0, draws, scenario.replay.trace)

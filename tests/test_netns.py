@@ -13,6 +13,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -60,6 +61,15 @@ def namespaces():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
+def _wait_listening(namespace: str, ip: str, port: int, timeout: float = 30.0) -> None:
+    probe = f"import socket; socket.create_connection(({ip!r}, {port}), timeout=1).close()"
+    deadline = time.monotonic() + timeout
+    while subprocess.run(["ip", "netns", "exec", namespace, sys.executable, "-c", probe],
+                         capture_output=True).returncode != 0:
+        assert time.monotonic() < deadline, f"nothing listens on {ip}:{port} in {namespace}"
+        time.sleep(0.2)
+
+
 @pytest.mark.parametrize("fabric", ["peer-to-peer", "router"])
 def test_leader_and_followers_on_two_hosts(tmp_path, namespaces, fabric):
     ns = namespaces
@@ -84,6 +94,7 @@ def test_leader_and_followers_on_two_hosts(tmp_path, namespaces, fabric):
     procs = []
     if fabric == "router":  # a router-mode session on host L; every process is a client of it
         procs.append(start(ns["L"], "router", "router", "--listen", zl))
+        _wait_listening(ns["L"], ns["ip_L"], 27447)  # clients fail at once if the router is not up yet
         on_l = on_f = ["--set", f'zenoh.connect=["{zl}"]', "--set", "zenoh.mode=client"]
         leader_args = on_l
     else:

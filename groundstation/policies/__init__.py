@@ -10,6 +10,7 @@ from .baselines import BaselineDesignError, LqrPolicy, PidPolicy
 from .paper import PaperPolicy
 from .power import PowerLimiter
 from .semantic import SemanticPolicy
+from .semantic_hold import HoldSemanticPolicy, KeepAlive, ReferencePolicy, keepalive_slots
 
 
 class IdlePolicy:
@@ -37,12 +38,23 @@ class Limited:
 
 
 def make_policy(ctx: PolicyContext, name: str | None = None):
-    """The policy ``name`` (default: the scenario's ``leader.policy``) for this context."""
-    name = name or ctx.leader.policy
+    """The policy ``name`` (default: the scenario's ``leader.policy``) for this context.
+
+    Followers that must hear from the leader every ``leader.flight.max_silence_s`` (PX4's offboard
+    rule) get :class:`KeepAlive` around the policy.
+    """
+    policy = _make(ctx, name or ctx.leader.policy)
+    n = keepalive_slots(ctx)
+    return KeepAlive(policy, n, ctx.model.hold_input, ctx.followers) if n else policy
+
+
+def _make(ctx: PolicyContext, name: str):
     if name == "semantic":
-        return SemanticPolicy(ctx)
+        return HoldSemanticPolicy(ctx) if ctx.model.hold_input else SemanticPolicy(ctx)
     if name == "idle":
         return IdlePolicy(ctx)
+    if name == "reference":
+        return ReferencePolicy(ctx)
     if name == "paper":
         inner = PaperPolicy(ctx)
     elif name == "periodic_pid":

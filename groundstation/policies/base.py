@@ -47,6 +47,7 @@ class PolicyContext:
     csi: CsiStats
     mean_delivery: float
     leader: LeaderConfig
+    slot_s: float = 0.0  # the slot length (keep-alive periods are in seconds)
 
     @property
     def followers(self) -> int:
@@ -80,7 +81,7 @@ def error(obs: Observation) -> np.ndarray:
 
 def predicted_error(model: PaperModel, obs: Observation) -> np.ndarray:
     """``c = [A x - G r]``: next slot's error if nothing is received and there is no noise, (M, 9)."""
-    return model.a_times(obs.x) - model.target_gain * obs.r
+    return model.a_times(obs.x) - model.target_step(obs.r)
 
 
 def no_transmission(followers: int, n_t: int) -> Decision:

@@ -151,7 +151,7 @@ class LqrPolicy:
         self.gain = lqr_gain(a, bs, cfg.lqr_q, cfg.lqr_r)  # (M N_t, 9M)
         self.ff = None
         if cfg.feedforward:
-            self.ff = -np.linalg.pinv(bs) @ (a - ctx.model.target_gain * np.eye(a.shape[0]))
+            self.ff = -np.linalg.pinv(bs) @ (a - np.kron(np.eye(m), ctx.model.g_matrix()))
         self.trigger = _StateTrigger(ctx)
 
     def decide(self, obs: Observation) -> Decision:

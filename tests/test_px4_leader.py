@@ -1,0 +1,309 @@
+"""The leader with vehicles that fly: keep-alives, the hold-aware semantic policy, formation targets, and
+`swarm leader --connect` against `swarm sim` quadrotors (takeoff, moving target, OFFBOARD kept, landing)."""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from groundstation import engine
+from groundstation.connections import parse_url
+from groundstation.leader import split_frames
+from groundstation.policies import Decision, Observation, make_policy
+from groundstation.policies.semantic_hold import HoldSemanticPolicy, KeepAlive, horizon_slots
+from mavwire.codec import Codec, Msg
+from net_helpers import ROOT, Proc, sim_ports, swarm, toml_table
+from swarm_scenario.load import load_scenario, read_toml, scenario_from_table
+from swarm_scenario.validate import ScenarioError
+from swarm_sim.paper_model import initial_state, paper_setup
+
+FORMATION = ROOT / "configs" / "px4" / "formation.toml"
+
+
+def formation(*overrides: str):
+    return load_scenario(FORMATION, list(overrides))
+
+
+class Silent:
+    """A policy that never transmits (to see what the keep-alive adds)."""
+
+    name = "silent"
+
+    def decide(self, obs: Observation) -> Decision:
+        m = obs.x.shape[0]
+        return Decision(np.zeros(m, dtype=bool), np.zeros((m, obs.hhat.shape[2])))
+
+
+def _obs(t, m=2, n_t=9, x=None, rng=None):
+    x = np.zeros((m, 9)) if x is None else x
+    hhat = np.broadcast_to(np.eye(9, n_t), (m, 9, n_t)).copy() if rng is None else rng.normal(size=(m, 9, n_t))
+    return Observation(t, x, np.zeros((m, 9)), hhat)
+
+
+# -- pure core ----------------------------------------------------------------------------------------
+def test_keepalive_bounds_silence_and_resends_the_held_setpoint():
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(2, 9))
+    ka = KeepAlive(Silent(), n=5, hold=True, followers=2)
+    sent = []
+    for t in range(23):
+        obs = _obs(t, x=x, rng=rng)
+        d = ka.decide(obs)
+        if d.delta.any():
+            s = np.einsum("mij,mj->mi", obs.hhat, d.u)
+            sent.append((t, d.delta.copy(), s))
+    slots = [t for t, _, _ in sent]
+    assert slots == [4, 9, 14, 19], slots  # never 5 silent slots in a row
+    for _, delta, s in sent:  # the setpoint held since the start (hover where it is), on the wire again
+        assert delta.all()
+        np.testing.assert_allclose(s[:, :3], x[:, :3], atol=1e-9)
+        np.testing.assert_allclose(s[:, 3:], 0.0, atol=1e-9)
+    assert ka.keepalives == 8
+
+
+def test_keepalive_for_followers_without_hold_sends_zero():
+    ka = KeepAlive(Silent(), n=3, hold=False, followers=1)
+    ds = [ka.decide(_obs(t, m=1)) for t in range(7)]
+    assert [bool(d.delta[0]) for d in ds] == [False, False, True, False, False, True, False]
+    assert all(not d.u.any() for d in ds)
+
+
+def test_make_policy_adds_keepalive_for_flying_followers_only():
+    sc = formation()
+    pol = make_policy(engine.policy_context(sc, paper_setup(sc).model))
+    assert isinstance(pol, KeepAlive) and isinstance(pol.inner, HoldSemanticPolicy)
+    assert pol.n == 10  # 0.5 s of 50 ms slots
+    assert horizon_slots(pol.inner.ctx) == 40  # 2 s
+    paper = load_scenario(ROOT / "configs" / "quickstart.toml")
+    assert not isinstance(make_policy(engine.policy_context(paper, paper_setup(paper).model)), KeepAlive)
+
+
+def test_formation_targets_and_constant_velocity_target():
+    sc = formation()
+    x0, r0 = initial_state(sc.swarm, sc.sim.spacing_m)
+    np.testing.assert_allclose(r0[:, :3], [[0, 0, -2.5], [0, 3, -2.5], [0, 6, -2.5]])
+    np.testing.assert_allclose(r0[:, 3:6], [[1, 0, 0]] * 3)
+    np.testing.assert_allclose(x0[:, :3], r0[:, :3])
+    np.testing.assert_allclose(x0[:, 3:], 0.0)
+    model = paper_setup(sc).model
+    assert model.hold_input and model.target_dt == pytest.approx(0.05)
+    r = r0
+    for _ in range(20):
+        r = model.target_step(r)
+    np.testing.assert_allclose(r[:, 0], 1.0)  # 1 s at 1 m/s
+    np.testing.assert_allclose(r[:, 3:6], r0[:, 3:6])
+    np.testing.assert_allclose(model.g_matrix() @ r0[0], model.target_step(r0)[0])
+
+
+def test_hold_semantic_stays_silent_when_the_held_setpoint_is_right():
+    sc = formation("swarm.formation_velocity_mps=[0.0, 0.0, 0.0]")
+    ps = paper_setup(sc)
+    pol = HoldSemanticPolicy(engine.policy_context(sc, ps.model))
+    x = ps.x0.copy()
+    d = pol.decide(Observation(0, x, ps.r0.copy(), np.broadcast_to(np.eye(9), (3, 9, 9)).copy()))
+    assert not d.delta.any()  # hovering at a static target: nothing is worth P_on
+    far = ps.r0.copy()
+    far[:, 0] += 3.0  # the target jumps 3 m north: a new setpoint is worth it
+    d = pol.decide(Observation(1, x, far, np.broadcast_to(np.eye(9), (3, 9, 9)).copy()))
+    assert d.delta.all()
+    np.testing.assert_allclose(d.u[:, 3:], 0.0, atol=1e-12)  # position mode: zero feed-forward (static target)
+    assert np.all(d.u[:, 0] > x[:, 0] + 1.0)  # it sends the vehicles north
+
+
+def test_flying_scenarios_are_checked():
+    base = read_toml(FORMATION)
+    for key, value, expect in [("channel", {"medium": "mimo", "n_t": 6}, "channel.n_t"),
+                               ("leader", {"policy": "paper"}, "leader.policy"),
+                               ("swarm", {"target_gain": 0.9}, "target_gain")]:
+        table = json.loads(json.dumps(base))
+        table[key].update(value)
+        with pytest.raises(ScenarioError) as err:
+            scenario_from_table(table, "formation.toml")
+        assert expect in str(err.value)
+
+
+def test_in_process_flight_semantic_tracks_and_beats_silence():
+    """The nonlinear quadrotors of `swarm sim`, in process: semantic tracks the moving formation."""
+    sc = formation("run.slots=300")
+    semantic = engine.run(sc).summary
+    idle = engine.run(dataclasses.replace(sc, leader=dataclasses.replace(sc.leader, policy="idle"))).summary
+    assert semantic["status"] == "completed"
+    # measured: 0.25 average error cost at 10 % transmissions; idle (keep-alives of the hover only): ~500
+    assert semantic["average_error_cost"] < 1.0
+    assert idle["average_error_cost"] > 100 * semantic["average_error_cost"]
+    assert semantic["transmission_rate_mean"] < 0.3
+
+
+def test_split_frames_gives_one_frame_per_tlog_record():
+    c = Codec(245, 190)
+    frames = [c.encode(Msg("HEARTBEAT", {"type": 6, "autopilot": 8, "base_mode": 0, "custom_mode": 0,
+                                         "system_status": 4, "mavlink_version": 3})) for _ in range(3)]
+    assert split_frames(b"".join(frames)) == frames
+
+
+def test_connection_urls():
+    assert parse_url("udpin://0.0.0.0:14540").kind == "udpin"
+    assert parse_url("udp://:14540").kind == "udpin"
+    assert parse_url("udp://127.0.0.1:14580").kind == "udpout"
+    assert parse_url("tcp://127.0.0.1:5760").stream
+    assert parse_url("/dev/ttyUSB0:57600").kind == "serial"
+    with pytest.raises(ScenarioError) as err:
+        parse_url("udpin:nonsense")
+    assert "udpin:nonsense" in str(err.value)
+
+
+# -- real processes -----------------------------------------------------------------------------------
+def _write(tmp_path, name, ports, **sections):
+    table = read_toml(FORMATION)
+    table["sim"].update(ports)
+    for key, value in sections.items():
+        table.setdefault(key, {}).update(value)
+    path = tmp_path / name
+    path.write_text(toml_table(table))
+    return path
+
+
+def _check_flight(out, slots):
+    summary = json.loads((out / "summary.json").read_text())
+    v = summary["vehicles"]
+    assert summary["status"] == "completed" and summary["slots_completed"] == slots
+    assert v["offboard_lost_slots"] == [0, 0, 0]  # never out of OFFBOARD during the slots
+    for sysid, final in v["final"].items():
+        assert final["landed_state"] == 1 and not final["armed"], (sysid, final)  # landed, disarmed
+        assert 0.5 * slots * 0.05 < final["position"][0] < 1.5 * slots * 0.05 + 1.0  # went north with the target
+    assert summary["average_error_cost"] < 3.0  # measured ~0.8 (sum of the three vehicles' squared errors)
+    assert summary["transmission_rate_mean"] < 0.6  # measured 0.155
+    assert v["keepalives"] > 0
+    for m in (1, 2, 3):
+        assert (out / "tlogs" / f"follower-{m}.tlog").stat().st_size > 1000
+    return summary
+
+
+def test_leader_flies_swarm_sim_quadrotors_one_port_each(tmp_path):
+    ports = sim_ports(3)
+    scen = _write(tmp_path, "flight.toml", ports, run={"slots": 160})
+    sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
+    out = tmp_path / "out"
+    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
+    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
+    try:
+        leader.p.wait(timeout=150)
+        text = leader.output()
+        assert leader.p.returncode == 0, text
+        assert "3 vehicles at 2.5 m" in text and "exit action: land" in text
+        _check_flight(out, 160)
+    finally:
+        leader.stop()
+        sim.stop()
+
+
+def test_leader_demultiplexes_one_shared_port_by_system_id(tmp_path):
+    """Three simulator processes whose API links all send to one port (as PX4 past instance 9, or a radio)."""
+    ports = sim_ports(3)
+    shared = ports["api_remote_base"]
+    scen = _write(tmp_path, "shared.toml", ports, run={"slots": 120}, sim={"gcs_link": False})
+    sims = [Proc(swarm("sim", str(scen), "--followers", str(m), "--duration", "120",
+                       "--set", f"sim.api_remote_base={shared - (m - 1)}"), tmp_path / f"sim{m}.log")
+            for m in (1, 2, 3)]
+    out = tmp_path / "out"
+    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", f"--connect=udpin://127.0.0.1:{shared}"),
+                  tmp_path / "leader.log")
+    try:
+        leader.p.wait(timeout=150)
+        assert leader.p.returncode == 0, leader.output()
+        _check_flight(out, 120)
+    finally:
+        leader.stop()
+        for s in sims:
+            s.stop()
+
+
+@pytest.mark.parametrize("max_silence", [0.5, 0.0])
+def test_keepalive_keeps_a_silent_policy_in_offboard(tmp_path, max_silence):
+    """A static target: once there, semantic has nothing worth sending.  Without keep-alives (0) PX4's rule
+    (COM_OF_LOSS_T = 1 s) takes the vehicles out of OFFBOARD; with them (0.5 s) it never does."""
+    ports = sim_ports(3)
+    scen = _write(tmp_path, "static.toml", ports, run={"slots": 100},
+                  swarm={"formation_velocity_mps": [0.0, 0.0, 0.0]}, leader={"flight": {"max_silence_s": max_silence,
+                                                                                        "takeoff_altitude_m": 2.5}})
+    sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
+    out = tmp_path / "out"
+    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
+    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
+    try:
+        leader.p.wait(timeout=150)
+        assert leader.p.returncode == 0, leader.output()
+        v = json.loads((out / "summary.json").read_text())["vehicles"]
+        if max_silence:
+            assert v["offboard_lost_slots"] == [0, 0, 0] and v["keepalives"] >= 3 * 9
+        else:
+            assert min(v["offboard_lost_slots"]) > 40 and v["keepalives"] == 0
+            assert "is out of OFFBOARD" in leader.output()
+    finally:
+        leader.stop()
+        sim.stop()
+
+
+def test_leader_through_the_channel_emulator_in_front_of_the_vehicles(tmp_path):
+    """The port plan of docs/px4.md: vehicles on their ports, `swarm link` where they send, the leader behind it."""
+    from swarm_sim.host import free_tcp_port
+
+    vehicles, leader_side = sim_ports(3), sim_ports(3)
+    v, lead = vehicles["api_remote_base"], leader_side["api_remote_base"]
+    zport = free_tcp_port()
+    mimo = {"medium": "mimo", "n_t": 12, "csi": "pilot", "noise_var": 1e-4, "pilot_power_dbw": 30.0}
+    scen = _write(tmp_path, "mimo.toml", vehicles, run={"slots": 120}, channel=mimo)
+    sim = Proc(swarm("sim", str(scen), "--duration", "150", "--set", "sim.gcs_link=false"), tmp_path / "sim.log")
+    link = Proc(swarm("link", str(scen), "--set", f"link.follower_remote_base={v}",
+                      "--set", f"link.follower_local_base={vehicles['api_local_base']}",
+                      "--set", f"sim.api_remote_base={lead}", "--set", f"sim.api_local_base={leader_side['api_local_base']}",
+                      "--set", f'zenoh.listen=["tcp/127.0.0.1:{zport}"]'), tmp_path / "link.log")
+    out = tmp_path / "out"
+    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", "--set", f"sim.api_remote_base={lead}",
+                        "--set", f'zenoh.connect=["tcp/127.0.0.1:{zport}"]'), tmp_path / "leader.log")
+    try:
+        leader.p.wait(timeout=150)
+        assert leader.p.returncode == 0, leader.output() + link.output()
+        summary = _check_flight(out, 120)  # measured: 0.62 average error cost, 15 % transmissions
+        assert summary["vehicles"]["stale_slots"] < 10  # the emulator's CSI came in time
+        link.p.wait(timeout=30)  # the leader's done ends the emulator
+        text = link.output()
+        assert link.p.returncode == 0, text
+        for m in (1, 2, 3):  # every setpoint of the run crossed the emulator
+            assert f"link {m}: " in text
+    finally:
+        leader.stop()
+        link.stop()
+        sim.stop()
+
+
+def test_ctrl_c_mid_flight_lands_everyone_and_keeps_the_partial_result(tmp_path):
+    import os
+    import signal
+    import time
+
+    ports = sim_ports(3)
+    scen = _write(tmp_path, "long.toml", ports, run={"slots": 4000})
+    sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
+    out = tmp_path / "out"
+    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
+    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
+    try:
+        deadline = time.monotonic() + 60
+        while "progress 200/4000" not in leader.output():
+            assert time.monotonic() < deadline and leader.alive(), leader.output()
+            time.sleep(0.2)
+        os.kill(leader.pid, signal.SIGINT)
+        leader.p.wait(timeout=90)
+        text = leader.output()
+        assert leader.p.returncode == 130, text
+        assert "exit action: land" in text
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["status"] == "interrupted" and 150 <= summary["slots_completed"] < 4000
+        for final in summary["vehicles"]["final"].values():
+            assert final["landed_state"] == 1 and not final["armed"]
+    finally:
+        leader.stop()
+        sim.stop()
