@@ -257,14 +257,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from .policies import BaselineDesignError
+    from .policies import BaselineDesignError, RiccatiDesignError
 
     try:
         return args.func(args)
     except ScenarioError as exc:
         print(f"error: invalid input\n{exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except BaselineDesignError as exc:
+    except (BaselineDesignError, RiccatiDesignError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

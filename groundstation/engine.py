@@ -76,6 +76,7 @@ def prepare(scenario: Scenario, *, record: bool = False, source: str = "scenario
         csi=csi_mod.csi_stats(ch),
         mean_delivery=loss.mean_delivery(),
         leader=scenario.leader,
+        r0=r0,
     )
     return Setup(scenario, model, x0, r0, draws, ctx, loss, trace_path)
 

@@ -22,7 +22,7 @@ N_R = 9
 STATE_DIM = 9
 
 #: Policies the leader can run (see ``groundstation.policies``).
-POLICIES = ("paper", "semantic", "periodic_pid", "triggered_pid", "triggered_lqr", "idle")
+POLICIES = ("paper", "semantic", "periodic_pid", "triggered_pid", "triggered_lqr", "idle", "semantic_riccati", "csi_lqr")
 
 
 def dbw_to_w(dbw: float) -> float:
@@ -172,13 +172,47 @@ class PaperPolicyConfig:
 
 @dataclass(frozen=True)
 class SemanticPolicyConfig:
-    """``[leader.semantic]``: the exact per-follower drift-plus-penalty minimiser."""
+    """``[leader.semantic]``: the exact per-follower drift-plus-penalty minimiser (also read by semantic_riccati)."""
 
     csi_error: str = field(default="account", metadata=spec(
         "'account': use the posterior of H given the pilot estimate; 'ignore': treat Hhat as exact.",
         choices=("account", "ignore")))
     loss_aware: bool = field(default=True, metadata=spec(
         "Weigh the expected drift reduction by the loss model's mean delivery probability."))
+    trigger: str = field(default="gain", metadata=spec(
+        "'gain': serve follower m iff the expected reduction beats P_on (plus the noise a reception brings);"
+        " 'always': serve every follower in every slot with the same input (the always-transmit reference).",
+        choices=("gain", "always")))
+
+
+@dataclass(frozen=True)
+class RiccatiPolicyConfig:
+    """``[leader.riccati]``: the semantic_riccati policy (ours): the weight of the next error is the value function
+    of the channel-averaged Riccati equation instead of ||e||^2 (docs/policies.md)."""
+
+    weight: str = field(default="riccati", metadata=spec(
+        "'riccati': V(e) = e^T P e + 2 e^T S r from the channel-averaged Riccati equation; 'identity': P = I and S = 0,"
+        " which is exactly the one-step semantic policy (a check and an ablation).", choices=("riccati", "identity")))
+    affine: bool = field(default=True, metadata=spec(
+        "Keep the value function's cross term 2 e^T S r (what the constant disturbance (A - G) r will cost in later"
+        " slots); false: V(e) = e^T P e only."))
+    design_price: float | None = field(default=None, metadata=spec(
+        "Price per watt the Riccati equation is solved for (unset: the price at which the channel-averaged closed"
+        " loop spends the average budget, or gamma without one). The virtual queue still prices every slot.",
+        unit="per W", ge=0.0))
+
+
+@dataclass(frozen=True)
+class CsiLqrConfig:
+    """``[leader.csi_lqr]``: the CSI-aware LQR baseline (ours): LQR gain designed on B_m for the received 9-vector
+    s_m, radiated through the estimated channel's pseudo-inverse z_m = Hhat_m^+ s_m, every follower every slot."""
+
+    input_weight: float = field(default=1.0, metadata=spec(
+        "LQR input weight R = input_weight * I on the received vector s (state weight Q = I, the tracking metric).",
+        gt=0.0))
+    feedforward: bool = field(default=True, metadata=spec(
+        "Use the exact affine LQR law s = -(R + B^T P B)^{-1} B^T (P c + g S r) (c = A x - G r), which holds the"
+        " target; false: the plain gain s = -K e."))
 
 
 @dataclass(frozen=True)
@@ -216,6 +250,8 @@ class LeaderConfig:
     paper: PaperPolicyConfig = field(default_factory=PaperPolicyConfig, metadata=spec("[leader.paper]"))
     semantic: SemanticPolicyConfig = field(default_factory=SemanticPolicyConfig, metadata=spec("[leader.semantic]"))
     baselines: BaselineConfig = field(default_factory=BaselineConfig, metadata=spec("[leader.baselines]"))
+    riccati: RiccatiPolicyConfig = field(default_factory=RiccatiPolicyConfig, metadata=spec("[leader.riccati]"))
+    csi_lqr: CsiLqrConfig = field(default_factory=CsiLqrConfig, metadata=spec("[leader.csi_lqr]"))
 
 
 #: Telemetry streams a follower sends, with their default rates on the API link (Hz).

@@ -7,9 +7,12 @@ from __future__ import annotations
 
 from .base import Budget, Decision, Observation, PolicyContext, no_transmission
 from .baselines import BaselineDesignError, LqrPolicy, PidPolicy
+from .csi_lqr import CsiLqrPolicy
 from .paper import PaperPolicy
 from .power import PowerLimiter
+from .riccati import RiccatiDesignError
 from .semantic import SemanticPolicy
+from .semantic_riccati import SemanticRiccatiPolicy
 
 
 class IdlePolicy:
@@ -41,6 +44,8 @@ def make_policy(ctx: PolicyContext, name: str | None = None):
     name = name or ctx.leader.policy
     if name == "semantic":
         return SemanticPolicy(ctx)
+    if name == "semantic_riccati":
+        return SemanticRiccatiPolicy(ctx)
     if name == "idle":
         return IdlePolicy(ctx)
     if name == "paper":
@@ -51,10 +56,12 @@ def make_policy(ctx: PolicyContext, name: str | None = None):
         inner = PidPolicy(ctx, triggered=True)
     elif name == "triggered_lqr":
         inner = LqrPolicy(ctx)
+    elif name == "csi_lqr":
+        inner = CsiLqrPolicy(ctx)
     else:
         raise ValueError(f"unknown policy {name!r}")
     limiter = PowerLimiter(Budget.from_config(ctx.leader.power), ctx.followers, ctx.leader.power.bucket_slots)
     return Limited(inner, limiter) if limiter.active else inner
 
 
-__all__ = ["BaselineDesignError", "Decision", "Observation", "PolicyContext", "make_policy"]
+__all__ = ["BaselineDesignError", "Decision", "Observation", "PolicyContext", "RiccatiDesignError", "make_policy"]

@@ -47,6 +47,8 @@ class PolicyContext:
     csi: CsiStats
     mean_delivery: float
     leader: LeaderConfig
+    #: The target at the start, r(0) (M, 9): a design input of ``semantic_riccati`` (the power it takes to hold it).
+    r0: np.ndarray | None = None
 
     @property
     def followers(self) -> int:

@@ -140,7 +140,23 @@ class SemanticPolicy:
         self.err_var = ctx.csi.error_var if account else 0.0
         self.p_d = ctx.mean_delivery if cfg.semantic.loss_aware else 1.0
         self.b_frob2 = np.einsum("mij,mij->m", ctx.model.b, ctx.model.b)
-        self.tx_cost = cfg.p_on + (self.p_d * ctx.noise_var * self.b_frob2 if ctx.noise_only_when_received else 0.0)
+        #: ``trigger = 'always'``: every follower is served every slot (the always-transmit reference).
+        self.always = cfg.semantic.trigger == "always"
+        self.set_error_weight(self.b_frob2)
+
+    def set_error_weight(self, weight: np.ndarray) -> None:
+        """What one unit of variance in every received entry costs, per follower (M,).
+
+        Here ``||B_m||_F^2`` (the weight of ``||e||^2`` is I); :mod:`.riccati` passes ``Tr(B_m^T P_mm B_m)``.
+        It scales the CSI-error term of the price and the receiver noise a reception brings.
+        """
+        self.err_weight = weight
+        ctx = self.ctx
+        self.tx_cost = ctx.leader.p_on + (self.p_d * ctx.noise_var * weight if ctx.noise_only_when_received else 0.0)
+
+    def problem(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        """This slot's per-follower problem ``min ||c + F z||^2``: F (M, 9, N_t) and c (M, 9)."""
+        return self.kappa * (self.ctx.model.b @ obs.hhat), predicted_error(self.ctx.model, obs)
 
     def price(self) -> np.ndarray:
         """Current price per watt per follower: gamma + Q / V."""
@@ -148,12 +164,11 @@ class SemanticPolicy:
         return np.broadcast_to(self.ctx.leader.gamma + q / self.queue_v, (self.ctx.followers,)).copy()
 
     def decide(self, obs: Observation) -> Decision:
-        c = predicted_error(self.ctx.model, obs)
-        f = self.kappa * (self.ctx.model.b @ obs.hhat)
+        f, c = self.problem(obs)
         if self._warm_pending:
             self._warm_pending = False
-            self.queue = self.queue_v * self._budget_price(f, c, self.err_var * self.b_frob2 + self.price() / self.p_d)
-        lam = self.err_var * self.b_frob2 + self.price() / self.p_d
+            self.queue = self.queue_v * self._budget_price(f, c, self.err_var * self.err_weight + self.price() / self.p_d)
+        lam = self.err_var * self.err_weight + self.price() / self.p_d
         u = ridge_solve(f, c, lam)
         power = rowdot(u, u)
         cap = self.peak_cap
@@ -167,12 +182,16 @@ class SemanticPolicy:
         resid = c + bmv(f, u)
         c2 = rowdot(c, c)
         gain = self.p_d * (c2 - rowdot(resid, resid) - lam * power)
-        delta = gain > self.tx_cost
+        delta = self._serve(gain)
         if cap is not None and self.budget.scope == "total" and np.sum(np.where(delta, power, 0.0)) > cap:
             delta, u, _ = self._total_cap(f, c, lam, cap)
         u = np.where(delta[:, None], u, 0.0)
         self._charge(rowdot(u, u))
         return Decision(delta, u)
+
+    def _serve(self, gain: np.ndarray) -> np.ndarray:
+        """delta: the gain beats the activation cost (or every follower, with ``trigger = 'always'``)."""
+        return np.ones(gain.shape, dtype=bool) if self.always else gain > self.tx_cost
 
     def _budget_price(self, f, c, lam) -> np.ndarray:
         """Extra price per watt at which this slot alone would spend the average budget (warm start)."""
@@ -194,7 +213,7 @@ class SemanticPolicy:
             nu = lam + mu / self.p_d
             p = er.power(nu)
             gain = self.p_d * (c2 - er.residual(nu) - nu * p)
-            d = gain > self.tx_cost
+            d = self._serve(gain)
             return d, float(np.sum(np.where(d, p, 0.0))), nu
 
         if evaluate(0.0)[1] <= cap:
