@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench sweeps docs clean
+.PHONY: demo test bench sweeps tradeoff compare docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,16 @@ bench: $(STAMP)
 # Regenerate every figure of docs/results.md (takes a while on 2 cores).
 sweeps: $(STAMP)
 	for f in configs/paper/*.toml; do $(BIN)/swarm sweep $$f --out results/sweeps/$$(basename $$f .toml) --quiet || exit 1; done
+
+# Issue 7 (docs/results.md, "Beyond the paper"): the trade-off fronts (about 11 minutes) and the comparisons at
+# equal measured power on every point of the feasible Figs. 2-4 (about 30 minutes); one job each (2 shared cores).
+RIVALS := semantic,csi_lqr,paper,periodic_pid,triggered_pid,triggered_lqr
+tradeoff: $(STAMP)
+	for f in configs/tradeoff/*.toml; do $(BIN)/swarm sweep $$f --jobs 1 --out results/tradeoff/$$(basename $$f .toml) --quiet || exit 1; done
+
+compare: $(STAMP)
+	for f in fig2 fig3 fig4; do $(BIN)/swarm compare configs/paper/$${f}_feasible.toml --reference semantic_riccati \
+	  --rivals $(RIVALS) --slots 4000 --jobs 1 --out results/compare/$${f}_feasible --quiet || exit 1; done
 
 # Regenerate the key table of docs/scenarios.md from the schema (everything after "## Keys").
 docs: $(STAMP)

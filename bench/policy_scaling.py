@@ -93,7 +93,7 @@ def main() -> int:
         cap_setup = prepare(scenario_from_table(capped, "bench"))
         results["semantic (peak cap binding)"] = (time_policy(make_policy(cap_setup.ctx, "semantic").decide, obs),
                                                   "per-follower cap -20 dBW")
-        for name in ("periodic_pid", "triggered_pid", "triggered_lqr"):
+        for name in ("periodic_pid", "triggered_pid", "triggered_lqr", "csi_lqr", "semantic_riccati"):
             t0 = time.perf_counter()
             pol = make_policy(setup.ctx, name)
             design = time.perf_counter() - t0

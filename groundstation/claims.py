@@ -82,7 +82,18 @@ def compare(a: dict[int, dict], b: dict[int, dict]) -> tuple[int, str]:
         if not diffs:
             return 0, "diverged on different seeds"
         what, unit = "growth", " dB/slot"
+    return paired(diffs, what, unit)
+
+
+def paired(diffs: list[float], what: str = "difference", unit: str = "") -> tuple[int, str]:
+    """Sign of the mean of seed-paired differences if beyond its 95% confidence interval (Student's t), and why.
+
+    +1: significantly positive, -1: significantly negative, 0: within noise (any nonzero difference counts
+    with one seed).
+    """
     n = len(diffs)
+    if n == 0:
+        return 0, "no paired runs"
     mean = sum(diffs) / n
     if n == 1:
         sign = (mean > 0) - (mean < 0)

@@ -85,9 +85,13 @@ def _progress_printer(total: int):
 
 
 def cmd_sweep(args) -> int:
+    from swarm_scenario.load import file_kind
+
     from .results import default_folder
     from .sweep import build_points, execute
 
+    if file_kind(args.sweep) == "tradeoff":
+        return _tradeoff(args)
     sw, points = build_points(args.sweep, _overrides(args), seeds=args.seeds)
     folder = Path(args.out) if args.out else default_folder(args.results_root, sw.name)
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
@@ -95,6 +99,22 @@ def cmd_sweep(args) -> int:
           f"{len(points) // max(1, len(sw.values) * len(sw.policies))} seeds), {jobs} jobs -> {folder}")
     rows, complete = execute(points, folder, jobs, progress=not args.quiet)
     _report(sw, rows, folder, complete)
+    return 0 if complete else EXIT_INTERRUPTED
+
+
+def _tradeoff(args) -> int:
+    from . import tradeoff
+    from .results import default_folder
+    from .sweep import execute
+
+    cfg, points = tradeoff.build_points(args.sweep, _overrides(args), seeds=args.seeds)
+    folder = Path(args.out) if args.out else default_folder(args.results_root, cfg.name)
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    print(f"trade-off {cfg.name}: {len(points)} runs ({len(cfg.series)} series), {jobs} jobs -> {folder}")
+    rows, complete = execute(points, folder, jobs, progress=not args.quiet, fields=tradeoff.FIELDS)
+    print(tradeoff.report(cfg, rows, folder, complete))
+    print(f"csv:    {folder / 'sweep.csv'}, {folder / 'fronts.csv'}")
+    print(f"figure: {folder / (cfg.name + '.png')}")
     return 0 if complete else EXIT_INTERRUPTED
 
 
@@ -119,16 +139,49 @@ def _report(sw, rows: list[dict], folder: Path, complete: bool) -> None:
 
 
 def cmd_report(args) -> int:
-    from swarm_scenario.load import load_sweep
+    from swarm_scenario.load import file_kind, load_sweep, load_tradeoff
 
     from .sweep import read_rows
 
-    sweep_file, _ = load_sweep(args.sweep)
     folder = Path(args.folder)
     rows = read_rows(folder / "sweep.csv")
     status = folder / "status.json"
     complete = json.loads(status.read_text())["complete"] if status.exists() else True
+    if file_kind(args.sweep) == "tradeoff":
+        from . import tradeoff
+
+        print(tradeoff.report(load_tradeoff(args.sweep)[0].tradeoff, rows, folder, complete))
+        return 0
+    sweep_file, _ = load_sweep(args.sweep)
     _report(sweep_file.sweep, rows, folder, complete)
+    return 0
+
+
+def cmd_compare(args) -> int:
+    import time
+
+    from . import matched
+    from .results import default_folder
+
+    rivals = [r.strip() for r in args.rivals.split(",") if r.strip()]
+    matched.check_names(args.reference, rivals)
+    if not 0.0 < args.tolerance <= 0.5:
+        raise ScenarioError([("--tolerance", str(args.tolerance), "must be in (0, 0.5]")])
+    if args.report and not args.out:
+        raise ScenarioError([("--report", "", "needs --out FOLDER (the comparison's folder)")])
+    folder = Path(args.out) if args.out else default_folder(args.results_root, f"compare-{Path(args.sweep).stem}")
+    if args.report:
+        out = matched.report_from_folder(args.sweep, args.reference, rivals, folder, args.tolerance,
+                                         _overrides(args), args.seeds)
+    else:
+        t0 = time.perf_counter()
+        out = matched.run_comparison(args.sweep, args.reference, rivals, folder, overrides=_overrides(args),
+                                     seeds=args.seeds, tolerance=args.tolerance,
+                                     jobs=args.jobs if args.jobs is not None else 1, progress=not args.quiet)
+        print(f"wall time {time.perf_counter() - t0:.0f} s")
+    print(out["report"])
+    print(f"csv:    {folder / 'runs.csv'}, {folder / 'matched.csv'}")
+    print(f"report: {folder / 'report.md'}")
     return 0
 
 
@@ -154,16 +207,18 @@ def cmd_trace_info(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from swarm_scenario.load import is_sweep_file, load_scenario
+    from swarm_scenario.load import file_kind, load_scenario
 
+    from . import tradeoff
     from .sweep import build_points
 
     bad = 0
     for f in args.files:
         try:
-            if is_sweep_file(f):
-                _, pts = build_points(f)
-                print(f"{f}: ok (sweep, {len(pts)} runs)")
+            kind = file_kind(f)
+            if kind != "scenario":
+                _, pts = (build_points if kind == "sweep" else tradeoff.build_points)(f)
+                print(f"{f}: ok ({'sweep' if kind == 'sweep' else 'trade-off'}, {len(pts)} runs)")
             else:
                 load_scenario(f)
                 print(f"{f}: ok")
@@ -174,10 +229,10 @@ def cmd_check(args) -> int:
 
 
 def cmd_schema(args) -> int:
-    from swarm_scenario.schema import Scenario, SweepConfig
+    from swarm_scenario.schema import Scenario, SweepConfig, TradeoffConfig
     from swarm_scenario.validate import field_docs
 
-    rows = field_docs(Scenario) + field_docs(SweepConfig, "sweep")
+    rows = field_docs(Scenario) + field_docs(SweepConfig, "sweep") + field_docs(TradeoffConfig, "tradeoff")
     print("| key | type | default | meaning |")
     print("|---|---|---|---|")
     for key, tp, default, doc in rows:
@@ -211,10 +266,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
 
-    s = sub.add_parser("sweep", help="run a sweep file: one key over values, several policies and seeds",
-                       description="Run every point of a sweep file in worker processes; write sweep.csv, "
-                                   "a figure, report.md and claims.json.")
-    s.add_argument("sweep", help="sweep file (TOML with a [sweep] section)")
+    s = sub.add_parser("sweep", help="run a sweep or trade-off file: keys over values, several policies and seeds",
+                       description="Run every point of a sweep file ([sweep]: one key over values for several "
+                                   "policies) or a trade-off file ([tradeoff]: one front per series) in worker "
+                                   "processes; write sweep.csv, a figure, report.md and claims.json (and fronts.csv).")
+    s.add_argument("sweep", help="sweep file (TOML with a [sweep] or [tradeoff] section)")
     scenario_flags(s, runs=False)
     s.add_argument("--slots", type=int, help="shorthand for --set run.slots=...")
     s.add_argument("--seeds", type=int, help="number of seeds per point (overrides sweep.seeds)")
@@ -223,6 +279,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--results-root", default="results", help="where default output folders go")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_sweep)
+
+    cp = sub.add_parser("compare", help="compare a policy with rivals at equal measured average power on every point "
+                                        "of a sweep",
+                        description="For every point and seed of a sweep file, run the reference and the rivals, "
+                                    "then rerun whichever spent more at the other's measured power until they match "
+                                    "within the tolerance; judge seed-paired (docs/results.md).")
+    cp.add_argument("sweep", help="sweep file (TOML with a [sweep] section); its policies are replaced")
+    cp.add_argument("--reference", required=True, help="the policy compared, e.g. semantic_riccati")
+    cp.add_argument("--rivals", required=True, help="comma-separated policies, e.g. semantic,csi_lqr,paper")
+    cp.add_argument("--tolerance", type=float, default=0.02, help="relative power mismatch accepted (default 0.02)")
+    scenario_flags(cp, runs=False)
+    cp.add_argument("--slots", type=int, help="shorthand for --set run.slots=...")
+    cp.add_argument("--seeds", type=int, help="number of seeds per point (overrides sweep.seeds)")
+    cp.add_argument("--jobs", type=int, help="worker processes (default: 1)")
+    cp.add_argument("--out", help="output folder (default: RESULTS_ROOT/compare-<file>-<timestamp>)")
+    cp.add_argument("--results-root", default="results", help="where default output folders go")
+    cp.add_argument("--report", action="store_true", help="rebuild the report from OUT/runs.csv without running")
+    cp.add_argument("--quiet", action="store_true", help="no progress bar")
+    cp.set_defaults(func=cmd_compare)
 
     rp = sub.add_parser("report", help="re-aggregate a finished (or partial) sweep folder: figure, report, claims",
                         description="Rebuild the figure, report.md and claims.json of a sweep from its sweep.csv.")

@@ -124,3 +124,51 @@ def plot_sweep(agg: dict, parameter: str, title: str, xlabel: str, logx: bool, p
     fig.suptitle(title or parameter)
     save_figure(fig, path)
     return path
+
+
+def plot_fronts(fr: dict[str, list[dict]], cfg, path: Path) -> Path:
+    """Transmission rate against mean average error, one line per series (single points as markers).
+
+    Left: every series, logarithmic error axis.  Right: the same, linear and zoomed on the best fronts
+    (from the smallest error to 1.3 times the error of the points that never transmit).  Dashed lines
+    mark each target (``target_error_ratio`` times a reference's error), the dotted line the target rate.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    errors, silent = [], []
+    for i, (label, cells) in enumerate(fr.items()):
+        pts = sorted((c["rate"], c["error"]) for c in cells if c["error"] is not None and c["rate"] is not None)
+        if not pts:
+            continue
+        errors += [e for _, e in pts]
+        silent += [e for r, e in pts if r == 0.0]
+        style = {"color": colors[i % len(colors)], "marker": "osD^v<>pPX*"[i % 11]}
+        for ax in axes:
+            if len(pts) == 1:
+                ax.plot(*zip(*pts), ls="", ms=9, label=label, **style)
+            else:
+                ax.plot(*zip(*pts), lw=1.2, ms=5, label=label, **style)
+    for s in cfg.series:
+        if s.reference is not None and s.reference in fr:
+            ref = [c for c in fr[s.reference] if c["error"] is not None]
+            if ref:
+                goal = cfg.target_error_ratio * max(ref, key=lambda c: c["rate"])["error"]
+                for ax in axes:
+                    ax.axhline(goal, color="0.5", ls="--", lw=0.8)
+                    ax.text(0.01, goal, f" {cfg.target_error_ratio:g} x {s.reference}", va="bottom", fontsize=7,
+                            color="0.3")
+    for ax in axes:
+        ax.axvline(cfg.target_rate, color="0.5", ls=":", lw=0.8)
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_xlabel("transmission rate (fraction of follower-slots with delta = 1)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_yscale("log")
+    axes[0].set_ylabel("average error cost (mean over seeds)")
+    axes[0].legend(fontsize=7, loc="upper left")
+    if errors:
+        top = 1.3 * (max(silent) if silent else 3.0 * min(errors))
+        axes[1].set_ylim(0.9 * min(errors), top)
+    axes[1].set_title("zoom (linear)", fontsize=9)
+    fig.suptitle(cfg.title or cfg.name, fontsize=10)
+    save_figure(fig, path)
+    return path

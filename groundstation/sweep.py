@@ -18,7 +18,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 from swarm_scenario.load import load_sweep, merge, scenario_from_table, set_dotted
-from swarm_scenario.schema import Scenario, SweepConfig
+from swarm_scenario.schema import INTEGER_KEYS, Scenario, SweepConfig
 from swarm_scenario.validate import ScenarioError
 
 from swarm_scenario.files import atomic_write
@@ -30,17 +30,22 @@ ROW_FIELDS = [
 ]
 
 
+#: Columns read back as text.
+TEXT_FIELDS = ("policy", "status", "series", "parameter")
+
+
 @dataclass(frozen=True)
 class Point:
     value: float
     policy: str
     seed: int
     scenario: Scenario
+    #: Extra columns of this point's row (a trade-off file's series label and parameter).
+    tags: tuple[tuple[str, str], ...] = ()
 
 
 def _typed(parameter: str, value: float):
-    integer_keys = {"swarm.followers", "channel.n_t", "leader.baselines.period", "run.slots"}
-    return int(value) if parameter in integer_keys else float(value)
+    return int(value) if parameter in INTEGER_KEYS else float(value)
 
 
 def build_points(path: str | os.PathLike, overrides=(), seeds: int | None = None) -> tuple[SweepConfig, list[Point]]:
@@ -77,6 +82,7 @@ def run_point(point: Point) -> dict:
 
     s = run(point.scenario).summary
     return {
+        **dict(point.tags),
         "value": point.value,
         "policy": point.policy,
         "seed": point.seed,
@@ -95,13 +101,14 @@ def run_point(point: Point) -> dict:
     }
 
 
-def rows_csv(rows: list[dict]) -> str:
+def rows_csv(rows: list[dict], fields: list[str] = ROW_FIELDS) -> str:
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=ROW_FIELDS)
+    w = csv.DictWriter(buf, fieldnames=fields)
     w.writeheader()
-    order = sorted(rows, key=lambda r: (r["value"], r["policy"], r["seed"]))
+    order = sorted(rows, key=lambda r: tuple(str(r[k]) if k in TEXT_FIELDS else r[k]
+                                             for k in fields if k in ("series", "value", "policy", "seed")))
     for r in order:
-        w.writerow({k: ("" if r[k] is None else r[k]) for k in ROW_FIELDS})
+        w.writerow({k: ("" if r.get(k) is None else r[k]) for k in fields})
     return buf.getvalue()
 
 
@@ -112,7 +119,7 @@ def read_rows(path: str | os.PathLike) -> list[dict]:
         for r in csv.DictReader(fh):
             row = {}
             for k, v in r.items():
-                if k in ("policy", "status"):
+                if k in TEXT_FIELDS:
                     row[k] = v
                 elif v == "":
                     row[k] = None
@@ -124,7 +131,8 @@ def read_rows(path: str | os.PathLike) -> list[dict]:
     return out
 
 
-def execute(points: list[Point], folder: Path, jobs: int, progress: bool = True) -> tuple[list[dict], bool]:
+def execute(points: list[Point], folder: Path, jobs: int, progress: bool = True,
+            fields: list[str] = ROW_FIELDS) -> tuple[list[dict], bool]:
     """Run the points; returns (rows, complete).  Ctrl-C stops early and keeps finished rows."""
     from tqdm import tqdm
 
@@ -135,9 +143,9 @@ def execute(points: list[Point], folder: Path, jobs: int, progress: bool = True)
 
     def land(row: dict) -> None:
         rows.append(row)
-        atomic_write(folder / "sweep.csv", rows_csv(rows))
+        atomic_write(folder / "sweep.csv", rows_csv(rows, fields))
         bar.update(1)
-        bar.set_postfix_str(f"{row['policy']} @ {row['value']:g}")
+        bar.set_postfix_str(f"{row.get('series', row['policy'])} @ {row['value']:g}")
 
     try:
         if jobs <= 1:
@@ -157,7 +165,7 @@ def execute(points: list[Point], folder: Path, jobs: int, progress: bool = True)
         complete = False
     finally:
         bar.close()
-    atomic_write(folder / "sweep.csv", rows_csv(rows))
+    atomic_write(folder / "sweep.csv", rows_csv(rows, fields))
     atomic_write(folder / "status.json", json.dumps({
         "complete": complete, "runs_done": len(rows), "runs_planned": len(points)}, indent=2) + "\n")
     return rows, complete

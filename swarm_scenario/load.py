@@ -8,7 +8,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Iterable
 
-from .schema import Scenario, SweepFile
+from .schema import Scenario, SweepFile, TradeoffFile
 from .validate import ScenarioError, build
 
 
@@ -105,16 +105,25 @@ def load_scenario(path: str | os.PathLike, overrides: Iterable[str] = ()) -> Sce
     """
     p = Path(path)
     table = merge(read_toml(p), parse_overrides(overrides))
-    if "sweep" in table:
-        sweep = build(SweepFile, table, str(p))
-        base = Scenario(**{f.name: getattr(sweep, f.name) for f in dataclasses.fields(Scenario)})
-        return _resolve_trace(base, p)
+    for section, cls in (("sweep", SweepFile), ("tradeoff", TradeoffFile)):
+        if section in table:
+            if section == "sweep" and "tradeoff" in table:
+                raise ScenarioError([(str(p), "tradeoff", "a file has [sweep] or [tradeoff], not both")])
+            whole = build(cls, table, str(p))
+            base = Scenario(**{f.name: getattr(whole, f.name) for f in dataclasses.fields(Scenario)})
+            return _resolve_trace(base, p)
     return _resolve_trace(build(Scenario, table, str(p)), p)
 
 
 def is_sweep_file(path: str | os.PathLike) -> bool:
-    """Whether a (readable) TOML file has a ``[sweep]`` section."""
-    return "sweep" in read_toml(path)
+    """Whether a (readable) TOML file has a ``[sweep]`` or a ``[tradeoff]`` section."""
+    return file_kind(path) != "scenario"
+
+
+def file_kind(path: str | os.PathLike) -> str:
+    """``'sweep'``, ``'tradeoff'`` or ``'scenario'``: which section a (readable) TOML file has."""
+    table = read_toml(path)
+    return "sweep" if "sweep" in table else "tradeoff" if "tradeoff" in table else "scenario"
 
 
 def load_sweep(path: str | os.PathLike, overrides: Iterable[str] = ()) -> tuple[SweepFile, dict]:
@@ -127,6 +136,20 @@ def load_sweep(path: str | os.PathLike, overrides: Iterable[str] = ()) -> tuple[
     sweep = _resolve_trace(build(SweepFile, table, str(p)), p)
     base = {k: v for k, v in table.items() if k != "sweep"}
     return sweep, base
+
+
+def load_tradeoff(path: str | os.PathLike, overrides: Iterable[str] = ()) -> tuple[TradeoffFile, dict]:
+    """Load a trade-off file; returns the validated object and the raw base table (without [tradeoff])."""
+    p = Path(path)
+    table = read_toml(p)
+    if "tradeoff" not in table:
+        raise ScenarioError([(str(p), "tradeoff", "missing [tradeoff] section")])
+    if "sweep" in table:
+        raise ScenarioError([(str(p), "tradeoff", "a file has [sweep] or [tradeoff], not both")])
+    table = merge(table, parse_overrides(overrides))
+    whole = _resolve_trace(build(TradeoffFile, table, str(p)), p)
+    base = {k: v for k, v in table.items() if k != "tradeoff"}
+    return whole, base
 
 
 def scenario_from_table(table: dict, source: str) -> Scenario:

@@ -196,6 +196,10 @@ class RiccatiPolicyConfig:
     affine: bool = field(default=True, metadata=spec(
         "Keep the value function's cross term 2 e^T S r (what the constant disturbance (A - G) r will cost in later"
         " slots); false: V(e) = e^T P e only."))
+    coupling: str = field(default="block", metadata=spec(
+        "Linear term of the per-follower decision: 'block' h_m = P_mm c_m + g [S r]_m (the block-diagonal value);"
+        " 'full' h_m = [P c]_m + g [S r]_m (the full P's cross blocks, a Jacobi step from silence; an ablation).",
+        choices=("block", "full")))
     design_price: float | None = field(default=None, metadata=spec(
         "Price per watt the Riccati equation is solved for (unset: the price at which the channel-averaged closed"
         " loop spends the average budget, or gamma without one). The virtual queue still prices every slot.",
@@ -403,6 +407,8 @@ SWEEPABLE = (
     "leader.p_on", "leader.gamma", "leader.power.average_dbw", "leader.power.peak_dbw", "leader.power.queue_v",
     "leader.baselines.period", "leader.baselines.sigma", "run.slots",
 )
+#: Sweepable keys that take integers.
+INTEGER_KEYS = frozenset({"swarm.followers", "channel.n_t", "leader.baselines.period", "run.slots"})
 
 
 @dataclass(frozen=True)
@@ -425,8 +431,7 @@ class SweepConfig:
             yield "values", "contains duplicates"
         if len(set(self.policies)) != len(self.policies):
             yield "policies", "contains duplicates"
-        integer_keys = {"swarm.followers", "channel.n_t", "leader.baselines.period", "run.slots"}
-        if self.parameter in integer_keys:
+        if self.parameter in INTEGER_KEYS:
             for i, v in enumerate(self.values):
                 if v != int(v):
                     yield f"values[{i}]", f"{self.parameter} takes integers, got {v:g}"
@@ -437,3 +442,80 @@ class SweepFile(Scenario):
     """A sweep file: a base scenario plus a ``[sweep]`` section."""
 
     sweep: SweepConfig = field(default_factory=SweepConfig, metadata=spec("[sweep]"))
+
+
+@dataclass(frozen=True)
+class SeriesConfig:
+    """``[[tradeoff.series]]``: one front of a trade-off file: a policy over its own parameter, with fixed overrides."""
+
+    label: str = field(metadata=spec("Name of the series (legend, CSV, claims); unique in the file."))
+    policy: str = field(metadata=spec("Policy of every point of the series.", choices=POLICIES))
+    parameter: str | None = field(default=None, metadata=spec(
+        "Dotted scenario key varied along the front (unset: a single point).", choices=SWEEPABLE))
+    values: tuple[float, ...] | None = field(default=None, metadata=spec("Values of the parameter."))
+    overrides: tuple[str, ...] | None = field(default=None, metadata=spec(
+        "Fixed KEY=VALUE overrides of every point of the series, as with --set (e.g."
+        " 'leader.semantic.trigger=\"always\"')."))
+    reference: str | None = field(default=None, metadata=spec(
+        "Label of the always-transmit series this front is checked against (the trade-off target)."))
+
+    def _check(self):
+        if (self.parameter is None) != (self.values is None):
+            yield "values" if self.values is None else "parameter", "set both parameter and values, or neither"
+        if self.values is not None:
+            if len(set(self.values)) != len(self.values):
+                yield "values", "contains duplicates"
+            if self.parameter in INTEGER_KEYS:
+                for i, v in enumerate(self.values):
+                    if v != int(v):
+                        yield f"values[{i}]", f"{self.parameter} takes integers, got {v:g}"
+        for i, item in enumerate(self.overrides or ()):
+            key = item.split("=", 1)[0].strip()
+            if "=" not in item:
+                yield f"overrides[{i}]", f"expected KEY=VALUE, got {item!r}"
+            elif key == "leader.policy":
+                yield f"overrides[{i}]", "the policy is the series' own key 'policy'"
+            elif key == self.parameter:
+                yield f"overrides[{i}]", f"{key} is the series' parameter"
+
+
+@dataclass(frozen=True)
+class TradeoffConfig:
+    """``[tradeoff]``: transmission rate against average error, one front per series, seed-paired."""
+
+    series: tuple[SeriesConfig, ...] = field(metadata=spec("The fronts ([[tradeoff.series]])."))
+    name: str = field(default="tradeoff", metadata=spec("Name of the trade-off sweep (figure file names)."))
+    seeds: int = field(default=5, metadata=spec("Number of seeds per point: run.seed, run.seed + 1, ...", ge=1,
+                                                le=10_000))
+    title: str = field(default="", metadata=spec("Figure title."))
+    target_error_ratio: float = field(default=1.1, metadata=spec(
+        "Target: a front within this factor of its reference's (always-transmit) error ...", gt=1.0))
+    target_rate: float = field(default=0.3, metadata=spec(
+        "... using at most this transmission rate (fraction of follower-slots).", gt=0.0, le=1.0))
+    compare: str | None = field(default=None, metadata=spec(
+        "Label of the series compared with every other point at equal transmission rate (seed-paired)."))
+
+    def _check(self):
+        labels = [s.label for s in self.series]
+        seen = set()
+        for i, label in enumerate(labels):
+            if label in seen:
+                yield f"series[{i}].label", f"duplicate label {label!r}"
+            seen.add(label)
+        for i, s in enumerate(self.series):
+            if s.reference is not None and s.reference not in seen:
+                yield f"series[{i}].reference", f"no series labelled {s.reference!r}"
+            if s.reference == s.label:
+                yield f"series[{i}].reference", "a series cannot be its own reference"
+        if self.compare is not None:
+            if self.compare not in seen:
+                yield "compare", f"no series labelled {self.compare!r}"
+            elif next(s for s in self.series if s.label == self.compare).values is None:
+                yield "compare", "the compared series must be a front (parameter and values)"
+
+
+@dataclass(frozen=True)
+class TradeoffFile(Scenario):
+    """A trade-off file: a base scenario plus a ``[tradeoff]`` section."""
+
+    tradeoff: TradeoffConfig = field(default=None, metadata=spec("[tradeoff]"))  # type: ignore[assignment]

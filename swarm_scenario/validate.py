@@ -259,6 +259,9 @@ def field_docs(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
         if len(members) == 1 and dataclasses.is_dataclass(members[0]):
             rows.extend(field_docs(members[0], key))
             continue
+        if get_origin(tp) is tuple and dataclasses.is_dataclass(get_args(tp)[0]):  # an array of tables
+            rows.extend(field_docs(get_args(tp)[0], f"{key}[]"))
+            continue
         if all(dataclasses.is_dataclass(m) for m in members):
             for m in members:
                 rows.extend(field_docs(m, f"{key}<{m.__dataclass_fields__['kind'].default}>"))

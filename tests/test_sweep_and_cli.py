@@ -137,9 +137,10 @@ def test_schema_command_lists_every_key(capsys):
 
 
 def test_scenario_docs_list_every_key():
-    from swarm_scenario.schema import Scenario, SweepConfig
+    from swarm_scenario.schema import Scenario, SweepConfig, TradeoffConfig
     from swarm_scenario.validate import field_docs
 
     text = (ROOT / "docs" / "scenarios.md").read_text()
-    missing = [k for k, *_ in field_docs(Scenario) + field_docs(SweepConfig, "sweep") if f"`{k}`" not in text]
+    rows = field_docs(Scenario) + field_docs(SweepConfig, "sweep") + field_docs(TradeoffConfig, "tradeoff")
+    missing = [k for k, *_ in rows if f"`{k}`" not in text]
     assert not missing, f"docs/scenarios.md is stale (regenerate with `swarm schema`): {missing}"

@@ -82,6 +82,8 @@ class SemanticRiccatiPolicy(SemanticPolicy):
                 self.s = affine_term(self.solution, plant.a, plant.target_gain) if cfg.affine else None
             blocks = diagonal_blocks(self.solution.p)
         self.blocks = blocks
+        #: the full P for the 'full' coupling ablation (None: block-diagonal, the default)
+        self.full_p = self.solution.p if (self.solution is not None and cfg.coupling == "full") else None
         chol = np.linalg.cholesky(blocks)
         self.chol_t = np.swapaxes(chol, 1, 2)
         self.chol_inv = np.linalg.inv(chol)
@@ -95,7 +97,10 @@ class SemanticRiccatiPolicy(SemanticPolicy):
     def problem(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
         """``(L^T F, L^{-1} h)`` per follower, ``h = P_mm c + g [S r]_m`` (module docstring)."""
         c = predicted_error(self.ctx.model, obs)
-        h = bmv(self.blocks, c)
+        if self.full_p is not None:
+            h = (self.full_p @ c.reshape(-1)).reshape(c.shape)
+        else:
+            h = bmv(self.blocks, c)
         if self.s is not None:
             h = h + self.ctx.model.target_gain * (self.s @ obs.r.reshape(-1)).reshape(c.shape)
         f = self.kappa * (self.ctx.model.b @ obs.hhat)
