@@ -25,11 +25,12 @@ bench: $(STAMP)
 sweeps: $(STAMP)
 	for f in configs/paper/*.toml; do $(BIN)/swarm sweep $$f --out results/sweeps/$$(basename $$f .toml) --quiet || exit 1; done
 
-# Issue 7 (docs/results.md, "Beyond the paper"): the trade-off fronts (about 11 minutes) and the comparisons at
-# equal measured power on every point of the feasible Figs. 2-4 (about 30 minutes); one job each (2 shared cores).
+# Issue 7 (docs/results.md, "Beyond the paper"): the trade-off fronts and the ablation (tradeoff), and the
+# comparisons at equal measured power on every point of the feasible Figs. 2-4 (compare); one job each.
 RIVALS := semantic,csi_lqr,paper,periodic_pid,triggered_pid,triggered_lqr
 tradeoff: $(STAMP)
-	for f in configs/tradeoff/*.toml; do $(BIN)/swarm sweep $$f --jobs 1 --out results/tradeoff/$$(basename $$f .toml) --quiet || exit 1; done
+	for f in configs/tradeoff/*.toml configs/ablation/*.toml; do \
+	  $(BIN)/swarm sweep $$f --jobs 1 --out results/$$(basename $$(dirname $$f))/$$(basename $$f .toml) --quiet || exit 1; done
 
 compare: $(STAMP)
 	for f in fig2 fig3 fig4; do $(BIN)/swarm compare configs/paper/$${f}_feasible.toml --reference semantic_riccati \

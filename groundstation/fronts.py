@@ -13,7 +13,9 @@ trigger constant, a period), every point run on the same seeds.  Rows are the ru
   series' error at the same transmission rate, interpolated along that seed's front (log error linear in
   the rate; points of equal rate merged by their mean).  The paired log differences over seeds are
   judged with Student's t (:func:`.claims.paired`).  A rate outside the compared front's range (by more
-  than ``RATE_SLACK``) is reported, not extrapolated.  The power each side used is reported too.
+  than ``RATE_SLACK``) is reported, not extrapolated.  The power each side used is reported too.  If the
+  compared series is a single point, every other point is compared with it seed by seed as run (an
+  ablation: variants of one operating point).
 """
 from __future__ import annotations
 
@@ -133,6 +135,8 @@ def compare_at_equal_rate(cfg, rows: list[dict]) -> list[dict]:
     if cfg.compare not in by:
         return []
     ours = by[cfg.compare]
+    if len(ours) == 1:
+        return _compare_at_the_point(cfg.compare, next(iter(ours.values())), by)
     per_seed: dict[int, list[tuple[float, float, float]]] = {}
     for by_seed in ours.values():
         for seed, r in by_seed.items():
@@ -163,7 +167,7 @@ def compare_at_equal_rate(cfg, rows: list[dict]) -> list[dict]:
             elif theirs_div == len(by_seed):
                 verdict, why = "better", f"{label} diverged on every seed"
             elif diffs and not theirs_div and all(d == 0.0 for d in diffs):
-                verdict, why = "equal", "the same error on every seed (the same runs: neither transmits)"
+                verdict, why = "equal", "the same error on every seed (identical runs)"
             else:
                 sign, why = paired(diffs, "log error")
                 if theirs_div:
@@ -175,4 +179,31 @@ def compare_at_equal_rate(cfg, rows: list[dict]) -> list[dict]:
                         "rate": _mean([r["transmission_rate"] for r in by_seed.values()]),
                         "error_ratio": math.exp(sum(diffs) / len(diffs)) if diffs else None,
                         "power_ratio": _mean(power_ratio)})
+    return out
+
+
+def _compare_at_the_point(label_ours: str, ours: dict[int, dict], by: dict) -> list[dict]:
+    """A single compared point: every other point against it seed by seed, as run (no interpolation)."""
+    out = []
+    for label, by_value in by.items():
+        if label == label_ours:
+            continue
+        for value, by_seed in sorted(by_value.items()):
+            seeds = sorted(set(by_seed) & set(ours))
+            pairs = [(ours[s], by_seed[s]) for s in seeds if _stable(ours[s]) and _stable(by_seed[s])]
+            diffs = [math.log(a["average_error_cost"]) - math.log(b["average_error_cost"]) for a, b in pairs]
+            if len(pairs) < len(seeds):
+                verdict, why = "undecided", "diverged runs"
+            elif diffs and all(d == 0.0 for d in diffs):
+                verdict, why = "equal", "the same error on every seed (identical runs)"
+            else:
+                sign, why = paired(diffs, "log error")
+                verdict = {-1: "better", 1: "worse", 0: "undecided"}[sign]
+            ratios = [a["average_power_w"] / b["average_power_w"] for a, b in pairs if b["average_power_w"]]
+            first = next(iter(by_seed.values()))
+            out.append({"series": label, "policy": first["policy"], "parameter": first.get("parameter") or "",
+                        "value": value, "verdict": verdict, "why": why,
+                        "rate": _mean([r["transmission_rate"] for r in by_seed.values()]),
+                        "error_ratio": math.exp(sum(diffs) / len(diffs)) if diffs else None,
+                        "power_ratio": _mean(ratios)})
     return out

@@ -10,8 +10,11 @@ bind spends what it wants.  So, for every point of a sweep file and every seed:
    reference's reruns are shared between rivals within half the tolerance of each other); while the
    mismatch is above the tolerance, rerun with the closest rerun's budget scaled by target / measured
    (a limiter policy whose trigger skips slots spends a fixed fraction of its budget), at most
-   ``MAX_ROUNDS`` reruns per policy, point and seed;
+   ``MAX_ROUNDS`` reruns per pair (policy, rival, point, seed);
 3. compare the two runs at matched power, seed-paired (log error, Student's t: :func:`.claims.compare`).
+
+A comparison folder that already holds complete stages is resumed: their runs are kept and only the
+missing reruns are made.
 
 A pair still off by more than the tolerance after the last round is reported as unmatched, with its
 mismatch, and not counted either way.  The scenario must have an average budget
@@ -84,10 +87,17 @@ class Comparison:
         self.runs: dict[tuple, list[dict]] = {}  # (value, policy, seed) -> rows, nominal first
         #: (value, seed, rival) -> (reference row, rival row) at matched power (or the closest tried)
         self.pairs: dict[tuple, tuple[dict, dict]] = {}
+        #: (value, seed, rival) -> reruns requested for that pair
+        self.requests: dict[tuple, int] = {}
 
     def add(self, rows: list[dict]) -> None:
+        """Record runs; nominal runs (no ``budget_dbw``) go first in each list."""
         for r in rows:
-            self.runs.setdefault((r["value"], r["policy"], int(r["seed"])), []).append(r)
+            runs = self.runs.setdefault((r["value"], r["policy"], int(r["seed"])), [])
+            if r.get("budget_dbw") in (None, ""):
+                runs.insert(0, r)
+            else:
+                runs.append(r)
 
     def _closest(self, key, power: float) -> dict:
         return min(self.runs[key], key=lambda r: _mismatch(r["average_power_w"], power))
@@ -111,7 +121,8 @@ class Comparison:
             self.pairs[(value, seed, policy)] = (best, fixed) if mover_key == ref_key else (fixed, best)
             if target <= 0 or _mismatch(best["average_power_w"], target) <= self.tolerance:
                 continue
-            if len(self.runs[mover_key]) > MAX_ROUNDS:
+            pair = (value, seed, policy)
+            if self.requests.get(pair, 0) >= MAX_ROUNDS:
                 continue  # stays unmatched
             # first the target itself; then the closest rerun's budget scaled by what it spent against it (a
             # limiter policy whose trigger skips slots spends a fixed fraction of a binding budget)
@@ -121,6 +132,7 @@ class Comparison:
             tried = [_row_budget_w(r, sc) for r in self.runs[mover_key]]
             if any(_mismatch(budget, b) < 1e-3 for b in tried):
                 continue  # the correction would repeat a try: stays unmatched
+            self.requests[pair] = self.requests.get(pair, 0) + 1
             wanted.setdefault(mover_key, []).append(budget)
         out = []
         for key, totals in wanted.items():
@@ -192,14 +204,20 @@ def run_comparison(path: str | os.PathLike, reference: str, rivals: list[str], f
                               "a matched-power comparison needs an average budget to move")])
     folder.mkdir(parents=True, exist_ok=True)
     comp = Comparison(points, reference, rivals, tolerance)
-    rows, complete = execute(points, folder / "stage1", jobs, progress, fields=FIELDS)
-    comp.add(rows)
-    all_rows = list(rows)
-    for k in range(2, 2 + MAX_ROUNDS + 1):
+    all_rows, stage = _finished_stages(folder, len(points))
+    if not all_rows:
+        all_rows, complete = execute(points, folder / "stage1", jobs, progress, fields=FIELDS)
+        stage = 1
+    else:
+        complete = True
+    comp.add(all_rows)
+    # each pair may request MAX_ROUNDS reruns (a resumed comparison: MAX_ROUNDS more than its earlier stages)
+    for _ in range(MAX_ROUNDS + 1):
         todo = comp.plan() if complete else []
         if not todo:
             break
-        rows, complete = execute(todo, folder / f"stage{k}", jobs, progress, fields=FIELDS)
+        stage += 1
+        rows, complete = execute(todo, folder / f"stage{stage}", jobs, progress, fields=FIELDS)
         comp.add(rows)
         all_rows += rows
     comp.plan()
@@ -207,6 +225,25 @@ def run_comparison(path: str | os.PathLike, reference: str, rivals: list[str], f
 
     atomic_write(folder / "runs.csv", rows_csv(all_rows, FIELDS))
     return write_report(sw, reference, rivals, comp, folder, complete)
+
+
+def _finished_stages(folder: Path, planned: int) -> tuple[list[dict], int]:
+    """Rows of the complete stages already in ``folder`` (a resumed comparison) and the last stage number.
+
+    Stage 1 must be complete (every point run); later stages are kept up to the first incomplete one.
+    """
+    rows: list[dict] = []
+    k = 0
+    while True:
+        status = folder / f"stage{k + 1}" / "status.json"
+        if not status.exists():
+            break
+        info = json.loads(status.read_text())
+        if not info.get("complete") or (k == 0 and info.get("runs_done") != planned):
+            break
+        rows += read_rows(folder / f"stage{k + 1}" / "sweep.csv")
+        k += 1
+    return rows, k
 
 
 def write_report(sw, reference: str, rivals: list[str], comp: Comparison, folder: Path, complete: bool) -> dict:

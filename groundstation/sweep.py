@@ -7,6 +7,7 @@ sweep keeps what it measured (``status.json`` says partial).  Then the rows are 
 """
 from __future__ import annotations
 
+import copy
 import csv
 import io
 import json
@@ -58,7 +59,7 @@ def build_points(path: str | os.PathLike, overrides=(), seeds: int | None = None
     for value in sw.values:
         for policy in sw.policies:
             for k in range(n_seeds):
-                table = merge(base, {})
+                table = merge(copy.deepcopy(base), {})  # set_dotted below must not reach into base
                 set_dotted(table, sw.parameter, _typed(sw.parameter, value))
                 set_dotted(table, "leader.policy", policy)
                 set_dotted(table, "run.seed", root_seed + k)

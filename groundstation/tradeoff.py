@@ -10,6 +10,7 @@ into ``sweep.csv`` (with ``series`` and ``parameter`` columns), then reduced to 
 """
 from __future__ import annotations
 
+import copy
 import csv
 import io
 import json
@@ -44,7 +45,7 @@ def build_points(path: str | os.PathLike, overrides=(), seeds: int | None = None
             continue
         for value in series.values or (None,):
             for k in range(n_seeds):
-                table = merge(base, fixed)
+                table = merge(copy.deepcopy(base), fixed)  # set_dotted below must not reach into base
                 where = f"{path} (series {series.label!r}"
                 if value is not None:
                     typed = int(value) if series.parameter in INTEGER_KEYS else float(value)

@@ -405,7 +405,8 @@ SWEEPABLE = (
     "swarm.followers", "swarm.a_scale", "swarm.a_spectral_radius", "swarm.b_scale", "swarm.plant_noise_var",
     "swarm.target_gain", "channel.n_t", "channel.noise_var", "channel.pilot_power_dbw",
     "leader.p_on", "leader.gamma", "leader.power.average_dbw", "leader.power.peak_dbw", "leader.power.queue_v",
-    "leader.baselines.period", "leader.baselines.sigma", "run.slots",
+    "leader.baselines.period", "leader.baselines.sigma", "run.slots", "leader.riccati.design_price",
+    "leader.csi_lqr.input_weight",
 )
 #: Sweepable keys that take integers.
 INTEGER_KEYS = frozenset({"swarm.followers", "channel.n_t", "leader.baselines.period", "run.slots"})
@@ -493,7 +494,8 @@ class TradeoffConfig:
     target_rate: float = field(default=0.3, metadata=spec(
         "... using at most this transmission rate (fraction of follower-slots).", gt=0.0, le=1.0))
     compare: str | None = field(default=None, metadata=spec(
-        "Label of the series compared with every other point at equal transmission rate (seed-paired)."))
+        "Label of the series compared with every other point at equal transmission rate (seed-paired; a"
+        " single-point series: with every other point as run)."))
 
     def _check(self):
         labels = [s.label for s in self.series]
@@ -507,11 +509,8 @@ class TradeoffConfig:
                 yield f"series[{i}].reference", f"no series labelled {s.reference!r}"
             if s.reference == s.label:
                 yield f"series[{i}].reference", "a series cannot be its own reference"
-        if self.compare is not None:
-            if self.compare not in seen:
-                yield "compare", f"no series labelled {self.compare!r}"
-            elif next(s for s in self.series if s.label == self.compare).values is None:
-                yield "compare", "the compared series must be a front (parameter and values)"
+        if self.compare is not None and self.compare not in seen:
+            yield "compare", f"no series labelled {self.compare!r}"
 
 
 @dataclass(frozen=True)

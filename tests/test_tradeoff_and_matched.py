@@ -80,6 +80,20 @@ def test_points_of_a_tradeoff_file(tmp_path):
     assert cfg.series[1].reference == "always"
 
 
+def test_a_series_parameter_does_not_leak_into_later_series(tmp_path):
+    text = TRADEOFF + """
+[[tradeoff.series]]
+label = "late"
+policy = "semantic_riccati"
+"""
+    text = text.replace('values = [0, 5, 50]', 'values = [0, 5, 50]\noverrides = ["leader.gamma=0.5"]')
+    _, points = tradeoff.build_points(write(tmp_path, text))
+    late = [p for p in points if dict(p.tags)["series"] == "late"]
+    assert late and all(p.scenario.leader.p_on == 0.0 and p.scenario.leader.gamma == 0.0 for p in late)
+    periodic = [p for p in points if dict(p.tags)["series"] == "periodic"]
+    assert all(p.scenario.leader.p_on == 0.0 for p in periodic)
+
+
 @pytest.mark.parametrize("change, key, reason", [
     ('reference = "always"', "tradeoff.series[1].reference", "no series labelled 'nobody'"),
     ('label = "ours"', "tradeoff.series[2].label", "duplicate label"),
@@ -276,3 +290,9 @@ def test_compare_end_to_end(tmp_path):
     assert main(["compare", str(p), "--reference", "semantic_riccati", "--rivals", "semantic,periodic_pid",
                  "--seeds", "2", "--set", "sweep.values=[2]", "--out", str(out), "--report"]) == 0
     assert (out / "report.md").exists()
+    # a second run in the same folder resumes: stage 1 is not run again
+    stamp = (out / "stage1" / "sweep.csv").stat().st_mtime_ns
+    assert main(["compare", str(p), "--reference", "semantic_riccati", "--rivals", "semantic,periodic_pid",
+                 "--slots", "60", "--seeds", "2", "--set", "sweep.values=[2]", "--out", str(out), "--quiet"]) == 0
+    assert (out / "stage1" / "sweep.csv").stat().st_mtime_ns == stamp
+    assert len(read_rows(out / "runs.csv")) >= len(rows)
