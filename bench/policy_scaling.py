@@ -94,6 +94,8 @@ def main() -> int:
         results["semantic (peak cap binding)"] = (time_policy(make_policy(cap_setup.ctx, "semantic").decide, obs),
                                                   "per-follower cap -20 dBW")
         for name in ("periodic_pid", "triggered_pid", "triggered_lqr", "csi_lqr", "semantic_riccati"):
+            if name == "semantic_riccati" and m > 50:
+                continue  # its design is cubic in 9M (minutes at M >= 100): docs/performance.md
             t0 = time.perf_counter()
             pol = make_policy(setup.ctx, name)
             design = time.perf_counter() - t0
