@@ -64,11 +64,12 @@ def prepare(scenario: Scenario, *, record: bool = False, source: str = "scenario
     if record:
         draws.model()
     loss = LossProcess(scenario.channel.loss, scenario.swarm.followers)
-    return Setup(scenario, ps.model, ps.x0, ps.r0, draws, policy_context(scenario, ps.model, loss),
+    return Setup(scenario, ps.model, ps.x0, ps.r0, draws, policy_context(scenario, ps.model, loss, ps.r0),
                  loss, ps.trace_path)
 
 
-def policy_context(scenario: Scenario, model: PaperModel, loss: LossProcess | None = None) -> PolicyContext:
+def policy_context(scenario: Scenario, model: PaperModel, loss: LossProcess | None = None,
+                   r0: np.ndarray | None = None) -> PolicyContext:
     """What a policy knows: the model, the channel's statistics and the leader's configuration."""
     ch = scenario.channel
     loss = loss or LossProcess(ch.loss, scenario.swarm.followers)
@@ -81,6 +82,7 @@ def policy_context(scenario: Scenario, model: PaperModel, loss: LossProcess | No
         mean_delivery=1.0 if ch.medium == "direct" else loss.mean_delivery(),
         leader=scenario.leader,
         slot_s=scenario.run.slot_ms / 1000.0,
+        r0=r0,
     )
 
 

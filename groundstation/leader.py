@@ -94,7 +94,7 @@ class LeaderProcess:
         self.m = scenario.swarm.followers
         ps = paper_setup(scenario, streams=())
         self.setup = ps
-        self.core = LeaderCore(scenario, ps.model, policy_context(scenario, ps.model), ps.r0)
+        self.core = LeaderCore(scenario, ps.model, policy_context(scenario, ps.model, r0=ps.r0), ps.r0)
         self.board = fabric.SlotBoard()
         self.lock = threading.RLock()
         self._stop = threading.Event()

@@ -23,7 +23,8 @@ N_R = 9
 STATE_DIM = 9
 
 #: Policies the leader can run (see ``groundstation.policies``).
-POLICIES = ("paper", "semantic", "periodic_pid", "triggered_pid", "triggered_lqr", "idle", "reference")
+POLICIES = ("paper", "semantic", "periodic_pid", "triggered_pid", "triggered_lqr", "idle", "semantic_riccati", "csi_lqr",
+            "reference")
 
 
 def dbw_to_w(dbw: float) -> float:
@@ -206,7 +207,7 @@ class PaperPolicyConfig:
 
 @dataclass(frozen=True)
 class SemanticPolicyConfig:
-    """``[leader.semantic]``: the exact per-follower drift-plus-penalty minimiser."""
+    """``[leader.semantic]``: the exact per-follower drift-plus-penalty minimiser (also read by semantic_riccati)."""
 
     csi_error: str = field(default="account", metadata=spec(
         "'account': use the posterior of H given the pilot estimate; 'ignore': treat Hhat as exact.",
@@ -224,6 +225,44 @@ class SemanticPolicyConfig:
     reference_weight: float = field(default=10.0, metadata=spec(
         "Followers that hold their setpoint: weight of ||s - s_ref||^2, the new setpoint's distance from the"
         " target's next state, which keeps setpoints where the linear model holds (0: none).", ge=0.0))
+    trigger: str = field(default="gain", metadata=spec(
+        "'gain': serve follower m iff the expected reduction beats P_on (plus the noise a reception brings);"
+        " 'always': serve every follower in every slot with the same input (the always-transmit reference).",
+        choices=("gain", "always")))
+
+
+@dataclass(frozen=True)
+class RiccatiPolicyConfig:
+    """``[leader.riccati]``: the semantic_riccati policy (ours): the weight of the next error is the value function
+    of the channel-averaged Riccati equation instead of ||e||^2 (docs/policies.md)."""
+
+    weight: str = field(default="riccati", metadata=spec(
+        "'riccati': V(e) = e^T P e + 2 e^T S r from the channel-averaged Riccati equation; 'identity': P = I and S = 0,"
+        " which is exactly the one-step semantic policy (a check and an ablation).", choices=("riccati", "identity")))
+    affine: bool = field(default=True, metadata=spec(
+        "Keep the value function's cross term 2 e^T S r (what the constant disturbance (A - G) r will cost in later"
+        " slots); false: V(e) = e^T P e only."))
+    coupling: str = field(default="block", metadata=spec(
+        "Linear term of the per-follower decision: 'block' h_m = P_mm c_m + g [S r]_m (the block-diagonal value);"
+        " 'full' h_m = [P c]_m + g [S r]_m (the full P's cross blocks, a Jacobi step from silence; an ablation).",
+        choices=("block", "full")))
+    design_price: float | None = field(default=None, metadata=spec(
+        "Price per watt the Riccati equation is solved for (unset: the price at which the channel-averaged closed"
+        " loop spends the average budget, or gamma without one). The virtual queue still prices every slot.",
+        unit="per W", ge=0.0))
+
+
+@dataclass(frozen=True)
+class CsiLqrConfig:
+    """``[leader.csi_lqr]``: the CSI-aware LQR baseline (ours): LQR gain designed on B_m for the received 9-vector
+    s_m, radiated through the estimated channel's pseudo-inverse z_m = Hhat_m^+ s_m, every follower every slot."""
+
+    input_weight: float = field(default=1.0, metadata=spec(
+        "LQR input weight R = input_weight * I on the received vector s (state weight Q = I, the tracking metric).",
+        gt=0.0))
+    feedforward: bool = field(default=True, metadata=spec(
+        "Use the exact affine LQR law s = -(R + B^T P B)^{-1} B^T (P c + g S r) (c = A x - G r), which holds the"
+        " target; false: the plain gain s = -K e."))
 
 
 @dataclass(frozen=True)
@@ -313,6 +352,8 @@ class LeaderConfig:
     baselines: BaselineConfig = field(default_factory=BaselineConfig, metadata=spec("[leader.baselines]"))
     connection: ConnectionConfig = field(default_factory=ConnectionConfig, metadata=spec("[leader.connection]"))
     flight: FlightConfig = field(default_factory=FlightConfig, metadata=spec("[leader.flight]"))
+    riccati: RiccatiPolicyConfig = field(default_factory=RiccatiPolicyConfig, metadata=spec("[leader.riccati]"))
+    csi_lqr: CsiLqrConfig = field(default_factory=CsiLqrConfig, metadata=spec("[leader.csi_lqr]"))
 
 
 #: Telemetry streams a follower sends, with their default rates on the API link (Hz).
@@ -519,8 +560,8 @@ class Scenario:
             if self.channel.n_t < 9:
                 yield "channel.n_t", f"is {self.channel.n_t}, but flying followers need all nine setpoint fields" \
                                      " (position, velocity, acceleration) delivered: n_t >= 9"
-            if self.leader.policy == "paper":
-                yield "leader.policy", "'paper' (Theorem 2) assumes G = target_gain * I and zero input in silence;" \
+            if self.leader.policy in ("paper", "semantic_riccati", "csi_lqr"):
+                yield "leader.policy", f"{self.leader.policy!r} assumes G = target_gain * I and zero input in silence;" \
                                        " flying followers hold their setpoint and track a moving target"
             if self.leader.policy == "semantic" and self.leader.power.peak_dbw is not None:
                 yield "leader.power.peak_dbw", "per-slot caps are not supported by the hold-aware semantic policy" \
@@ -536,8 +577,11 @@ SWEEPABLE = (
     "swarm.followers", "swarm.a_scale", "swarm.a_spectral_radius", "swarm.b_scale", "swarm.plant_noise_var",
     "swarm.target_gain", "channel.n_t", "channel.noise_var", "channel.pilot_power_dbw",
     "leader.p_on", "leader.gamma", "leader.power.average_dbw", "leader.power.peak_dbw", "leader.power.queue_v",
-    "leader.baselines.period", "leader.baselines.sigma", "run.slots",
+    "leader.baselines.period", "leader.baselines.sigma", "run.slots", "leader.riccati.design_price",
+    "leader.csi_lqr.input_weight",
 )
+#: Sweepable keys that take integers.
+INTEGER_KEYS = frozenset({"swarm.followers", "channel.n_t", "leader.baselines.period", "run.slots"})
 
 
 @dataclass(frozen=True)
@@ -560,8 +604,7 @@ class SweepConfig:
             yield "values", "contains duplicates"
         if len(set(self.policies)) != len(self.policies):
             yield "policies", "contains duplicates"
-        integer_keys = {"swarm.followers", "channel.n_t", "leader.baselines.period", "run.slots"}
-        if self.parameter in integer_keys:
+        if self.parameter in INTEGER_KEYS:
             for i, v in enumerate(self.values):
                 if v != int(v):
                     yield f"values[{i}]", f"{self.parameter} takes integers, got {v:g}"
@@ -572,3 +615,78 @@ class SweepFile(Scenario):
     """A sweep file: a base scenario plus a ``[sweep]`` section."""
 
     sweep: SweepConfig = field(default_factory=SweepConfig, metadata=spec("[sweep]"))
+
+
+@dataclass(frozen=True)
+class SeriesConfig:
+    """``[[tradeoff.series]]``: one front of a trade-off file: a policy over its own parameter, with fixed overrides."""
+
+    label: str = field(metadata=spec("Name of the series (legend, CSV, claims); unique in the file."))
+    policy: str = field(metadata=spec("Policy of every point of the series.", choices=POLICIES))
+    parameter: str | None = field(default=None, metadata=spec(
+        "Dotted scenario key varied along the front (unset: a single point).", choices=SWEEPABLE))
+    values: tuple[float, ...] | None = field(default=None, metadata=spec("Values of the parameter."))
+    overrides: tuple[str, ...] | None = field(default=None, metadata=spec(
+        "Fixed KEY=VALUE overrides of every point of the series, as with --set (e.g."
+        " 'leader.semantic.trigger=\"always\"')."))
+    reference: str | None = field(default=None, metadata=spec(
+        "Label of the always-transmit series this front is checked against (the trade-off target)."))
+
+    def _check(self):
+        if (self.parameter is None) != (self.values is None):
+            yield "values" if self.values is None else "parameter", "set both parameter and values, or neither"
+        if self.values is not None:
+            if len(set(self.values)) != len(self.values):
+                yield "values", "contains duplicates"
+            if self.parameter in INTEGER_KEYS:
+                for i, v in enumerate(self.values):
+                    if v != int(v):
+                        yield f"values[{i}]", f"{self.parameter} takes integers, got {v:g}"
+        for i, item in enumerate(self.overrides or ()):
+            key = item.split("=", 1)[0].strip()
+            if "=" not in item:
+                yield f"overrides[{i}]", f"expected KEY=VALUE, got {item!r}"
+            elif key == "leader.policy":
+                yield f"overrides[{i}]", "the policy is the series' own key 'policy'"
+            elif key == self.parameter:
+                yield f"overrides[{i}]", f"{key} is the series' parameter"
+
+
+@dataclass(frozen=True)
+class TradeoffConfig:
+    """``[tradeoff]``: transmission rate against average error, one front per series, seed-paired."""
+
+    series: tuple[SeriesConfig, ...] = field(metadata=spec("The fronts ([[tradeoff.series]])."))
+    name: str = field(default="tradeoff", metadata=spec("Name of the trade-off sweep (figure file names)."))
+    seeds: int = field(default=5, metadata=spec("Number of seeds per point: run.seed, run.seed + 1, ...", ge=1,
+                                                le=10_000))
+    title: str = field(default="", metadata=spec("Figure title."))
+    target_error_ratio: float = field(default=1.1, metadata=spec(
+        "Target: a front within this factor of its reference's (always-transmit) error ...", gt=1.0))
+    target_rate: float = field(default=0.3, metadata=spec(
+        "... using at most this transmission rate (fraction of follower-slots).", gt=0.0, le=1.0))
+    compare: str | None = field(default=None, metadata=spec(
+        "Label of the series compared with every other point at equal transmission rate (seed-paired; a"
+        " single-point series: with every other point as run)."))
+
+    def _check(self):
+        labels = [s.label for s in self.series]
+        seen = set()
+        for i, label in enumerate(labels):
+            if label in seen:
+                yield f"series[{i}].label", f"duplicate label {label!r}"
+            seen.add(label)
+        for i, s in enumerate(self.series):
+            if s.reference is not None and s.reference not in seen:
+                yield f"series[{i}].reference", f"no series labelled {s.reference!r}"
+            if s.reference == s.label:
+                yield f"series[{i}].reference", "a series cannot be its own reference"
+        if self.compare is not None and self.compare not in seen:
+            yield "compare", f"no series labelled {self.compare!r}"
+
+
+@dataclass(frozen=True)
+class TradeoffFile(Scenario):
+    """A trade-off file: a base scenario plus a ``[tradeoff]`` section."""
+
+    tradeoff: TradeoffConfig = field(default=None, metadata=spec("[tradeoff]"))  # type: ignore[assignment]

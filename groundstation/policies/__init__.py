@@ -7,10 +7,13 @@ from __future__ import annotations
 
 from .base import Budget, Decision, Observation, PolicyContext, no_transmission
 from .baselines import BaselineDesignError, LqrPolicy, PidPolicy
+from .csi_lqr import CsiLqrPolicy
 from .paper import PaperPolicy
 from .power import PowerLimiter
+from .riccati import RiccatiDesignError
 from .semantic import SemanticPolicy
 from .semantic_hold import HoldSemanticPolicy, KeepAlive, ReferencePolicy, keepalive_slots
+from .semantic_riccati import SemanticRiccatiPolicy
 
 
 class IdlePolicy:
@@ -51,6 +54,8 @@ def make_policy(ctx: PolicyContext, name: str | None = None):
 def _make(ctx: PolicyContext, name: str):
     if name == "semantic":
         return HoldSemanticPolicy(ctx) if ctx.model.hold_input else SemanticPolicy(ctx)
+    if name == "semantic_riccati":
+        return SemanticRiccatiPolicy(ctx)
     if name == "idle":
         return IdlePolicy(ctx)
     if name == "reference":
@@ -63,10 +68,12 @@ def _make(ctx: PolicyContext, name: str):
         inner = PidPolicy(ctx, triggered=True)
     elif name == "triggered_lqr":
         inner = LqrPolicy(ctx)
+    elif name == "csi_lqr":
+        inner = CsiLqrPolicy(ctx)
     else:
         raise ValueError(f"unknown policy {name!r}")
     limiter = PowerLimiter(Budget.from_config(ctx.leader.power), ctx.followers, ctx.leader.power.bucket_slots)
     return Limited(inner, limiter) if limiter.active else inner
 
 
-__all__ = ["BaselineDesignError", "Decision", "Observation", "PolicyContext", "make_policy"]
+__all__ = ["BaselineDesignError", "Decision", "Observation", "PolicyContext", "RiccatiDesignError", "make_policy"]

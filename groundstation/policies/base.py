@@ -48,6 +48,8 @@ class PolicyContext:
     mean_delivery: float
     leader: LeaderConfig
     slot_s: float = 0.0  # the slot length (keep-alive periods are in seconds)
+    #: The target at the start, r(0) (M, 9): a design input of ``semantic_riccati`` (the power it takes to hold it).
+    r0: np.ndarray | None = None
 
     @property
     def followers(self) -> int:
