@@ -4,8 +4,8 @@ pymavlink's generated ``MAVLink`` class of the common dialect is used as a codec
 for encoding (we own the sequence number: ``pack`` does not advance it) and ``parse_buffer`` with
 robust parsing for decoding.  A datagram is parsed on its own: bytes left over from a truncated
 packet are dropped with the datagram, never glued to the next one.  Anything that fails to parse
-(bad prefix, bad CRC, a message id outside the common dialect, truncated frame, or any exception from the decoder) is
-counted as malformed; nothing raises.
+(bad prefix, bad CRC, a message id outside the common dialect, truncated frame, an empty datagram, or any
+exception from the decoder) is counted as malformed; nothing raises.
 """
 from __future__ import annotations
 
@@ -49,6 +49,15 @@ def message_class(name: str) -> type:
             raise KeyError(f"no MAVLink message named {name!r} in the common dialect")
         _CLASSES[name] = cls
     return cls
+
+
+def has_message(name: str) -> bool:
+    """Whether the common dialect defines ``name`` (pymavlink 2.4.50 has no PROTOCOL_VERSION, for one)."""
+    try:
+        message_class(name)
+    except KeyError:
+        return False
+    return True
 
 
 def message_id(name: str) -> int:
@@ -106,6 +115,9 @@ class Codec:
     def decode(self, datagram: bytes) -> list:
         """All well-formed messages of one datagram; the rest is counted in ``stats.malformed``."""
         self.stats.datagrams_in += 1
+        if not datagram:  # a zero-length datagram holds no message: malformed too
+            self.stats.malformed += 1
+            return []
         mav = self._mav
         try:
             parsed = mav.parse_buffer(datagram) or []

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mavwire import px4
-from mavwire.codec import Codec, Msg, mav, message_name
+from mavwire.codec import Codec, Msg, has_message, mav, message_name
 from swarm_scenario.schema import SimConfig, SwarmConfig
 
 from . import telemetry as tm
@@ -90,6 +90,35 @@ def _nan_if(mask: int, bit: int, value: float) -> float:
     return float("nan") if mask & bit else float(value)
 
 
+#: Bounds (absolute value) on what a quadrotor follower applies: position m (local NED about home), velocity m/s,
+#: acceleration m/s^2, yaw rate rad/s.  Far beyond any multicopter's envelope (PX4 clamps to MPC_XY_VEL_MAX etc.
+#: within them); a setpoint past one is rejected and counted, not clamped.  The paper model's nine fields are a
+#: linear model's input with no physical range: any finite value is applied.
+QUADROTOR_LIMITS = {"position": 1e5, "velocity": 100.0, "acceleration": 100.0, "yaw_rate": 100.0}
+_GROUPS = (("position", ("x", "y", "z")), ("velocity", ("vx", "vy", "vz")), ("acceleration", ("afx", "afy", "afz")),
+           ("yaw", ("yaw",)), ("yaw_rate", ("yaw_rate",)))
+_BITS = {"x": 1, "y": 2, "z": 4, "vx": 8, "vy": 16, "vz": 32, "afx": 64, "afy": 128, "afz": 256, "yaw": 1024,
+         "yaw_rate": 2048}
+
+
+def _setpoint_problem(m, mask: int, body_frame: bool, model: str) -> str | None:
+    """The stats key that rejects a setpoint, or None: every field the type_mask uses must be finite (NaN is not
+    a way to say "not set": only the mask is) and, for the quadrotor, within :data:`QUADROTOR_LIMITS`."""
+    for group, names in _GROUPS:
+        if group == "position" and body_frame:  # MAV_FRAME_BODY_NED ignores position (as PX4)
+            continue
+        limit = QUADROTOR_LIMITS.get(group) if model == "quadrotor" else None
+        for name in names:
+            if mask & _BITS[name]:
+                continue
+            v = getattr(m, name)
+            if not math.isfinite(v):
+                return "setpoint with a non-finite field rejected"
+            if limit is not None and abs(v) > limit:
+                return f"setpoint with {group} beyond {limit:g} rejected"
+    return None
+
+
 class VehicleCore:
     """One PX4-like follower (see module docstring)."""
 
@@ -128,7 +157,8 @@ class VehicleCore:
         msgs = self.codec.decode(data)
         for msg in msgs:
             if msg.get_srcSystem() == self.cfg.sysid and msg.get_srcComponent() == COMPID:
-                continue  # our own echo
+                self.stats["message with our own id ignored"] += 1  # our own echo, or someone posing as us
+                continue
             handler = _HANDLERS.get(msg.get_type())
             if handler is None:
                 self.stats[f"unhandled {msg.get_type()}"] += 1
@@ -250,6 +280,8 @@ class VehicleCore:
         return ACCEPTED
 
     def _cmd_protocol_version(self, link, p, now):
+        if not has_message("PROTOCOL_VERSION"):  # not in pymavlink's common dialect: we cannot send it
+            return UNSUPPORTED
         self._send(link, tm.protocol_version())
         return ACCEPTED
 
@@ -300,28 +332,30 @@ class VehicleCore:
             self.stats["setpoint for another target"] += 1
             return
         mask = m.type_mask
+        body = m.coordinate_frame == mav.MAV_FRAME_BODY_NED
+        if not body and m.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
+            self.stats["setpoint in unsupported frame"] += 1
+            return
+        problem = _setpoint_problem(m, mask, body, self.cfg.model)
+        if problem is not None:
+            self.stats[problem] += 1
+            return
         pos = [_nan_if(mask, 1, m.x), _nan_if(mask, 2, m.y), _nan_if(mask, 4, m.z)]
         vel = [_nan_if(mask, 8, m.vx), _nan_if(mask, 16, m.vy), _nan_if(mask, 32, m.vz)]
         acc = [_nan_if(mask, 64, m.afx), _nan_if(mask, 128, m.afy), _nan_if(mask, 256, m.afz)]
-        if m.coordinate_frame == mav.MAV_FRAME_BODY_NED:
+        if body:
             yaw = float(self.snapshot.euler[2])
             c, s_ = math.cos(yaw), math.sin(yaw)
             pos = [float("nan")] * 3
             vel = [c * vel[0] - s_ * vel[1], s_ * vel[0] + c * vel[1], vel[2]] if not any(map(math.isnan, vel)) \
                 else [float("nan")] * 3
             acc = [c * acc[0] - s_ * acc[1], s_ * acc[0] + c * acc[1], acc[2]]
-        elif m.coordinate_frame != mav.MAV_FRAME_LOCAL_NED:
-            self.stats["setpoint in unsupported frame"] += 1
-            return
         used = pos + vel + acc
         if not all(math.isnan(v) for v in acc) and mask & mav.POSITION_TARGET_TYPEMASK_FORCE_SET:
             self.stats["force setpoint rejected"] += 1
             return
         if all(math.isnan(v) for v in used):
             self.stats["setpoint without position, velocity or acceleration"] += 1
-            return
-        if any(math.isinf(v) for v in used):
-            self.stats["setpoint with infinite field rejected"] += 1
             return
         yaw_sp = _nan_if(mask, 1024, m.yaw)
         yaw_rate_sp = _nan_if(mask, 2048, m.yaw_rate)
