@@ -80,6 +80,7 @@ class Collector:
     def _on_delta(self, sample) -> None:
         try:
             slot, delta = fabric.decode_flags(sample.payload.to_bytes(), self.m)
+            self._check_slot(slot, self.log.slots - 1)
         except ValueError:
             self.malformed += 1
             return
@@ -90,6 +91,7 @@ class Collector:
     def _on_radio(self, sample) -> None:
         try:
             slot, power, lost = fabric.decode_radio(sample.payload.to_bytes(), self.m)
+            self._check_slot(slot, self.log.slots - 1)
         except ValueError:
             self.malformed += 1
             return
@@ -100,6 +102,7 @@ class Collector:
     def _on_timing(self, sample) -> None:
         try:
             slot, late, missed = fabric.decode_timing(sample.payload.to_bytes())
+            self._check_slot(slot, self.log.slots - 1)
         except ValueError:
             self.malformed += 1
             return
@@ -112,17 +115,18 @@ class Collector:
     def _on_step_timing(self, sample) -> None:
         try:
             slot, late, _ = fabric.decode_timing(sample.payload.to_bytes())
+            self._check_slot(slot, self.log.slots - 1)
         except ValueError:
             self.malformed += 1
             return
-        if 0 <= slot < self.log.slots:
-            self.log.step_lateness[slot] = late
+        self.log.step_lateness[slot] = late
 
     def _on_state(self, sample) -> None:
         try:
             slot, followers, x = fabric.decode_states(sample.payload.to_bytes())
             if any(not 1 <= m <= self.m for m in followers):
                 raise ValueError("follower out of range")
+            self._check_slot(slot, self.log.slots)
         except ValueError:
             self.malformed += 1
             return
@@ -131,6 +135,12 @@ class Collector:
             for m, xm in zip(followers, x):
                 got[m - 1] = xm
             self._advance()
+
+    @staticmethod
+    def _check_slot(slot: int, last: int) -> None:
+        """A slot outside the run is malformed (and would otherwise be kept forever)."""
+        if not 0 <= slot <= last:
+            raise ValueError(f"slot {slot} outside the run (0..{last})")
 
     def _advance(self) -> None:
         """Record every slot whose three parts are all here, in order (caller holds the lock)."""

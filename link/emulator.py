@@ -81,7 +81,9 @@ class Emulator:
         self._pubs: dict[str, object] = {}
         self._subs: list = []
         self._codecs: dict[tuple[int, int], Codec] = {}
-        self._decoder = Codec(0, 0)
+        # one decoder per follower: datagrams of different followers arrive on different Zenoh threads
+        self._decoders = {k + 1: Codec(0, 0) for k in range(self.m)}
+        self._slot = 0  # lockstep: the slot the radio is on (setpoints stamped for other slots are dropped)
         self.started = False
         self.realtime: RealtimeRadio | None = None
         self.run_slots = scenario.run.slots
@@ -179,10 +181,11 @@ class Emulator:
     def _to_follower(self, m: int, data: bytes) -> None:
         """A datagram from the leader for follower m: setpoints of a running slot go to the radio."""
         port = self._ports[("follower", m)]
-        msgs = self._decoder.decode(data)
-        if not msgs:
-            self.counters[m]["malformed"] += 1
-            return
+        decoder = self._decoders[m]
+        before = decoder.stats.malformed
+        msgs = decoder.decode(data)
+        if decoder.stats.malformed > before:
+            self.counters[m]["malformed"] += decoder.stats.malformed - before
         passthrough = b""
         for msg in msgs:
             if msg.get_type() == SETPOINT and self.started:
@@ -191,7 +194,11 @@ class Emulator:
                     continue
                 slot = int(round(msg.time_boot_ms / self.sc.run.slot_ms))
                 with self._lock:
-                    self._pending[(slot, m)] = msg
+                    if self._slot <= slot <= self._slot + 1:
+                        self._pending[(slot, m)] = msg
+                    else:  # a stale or far-future stamp: never the leader's setpoint for this slot
+                        self.counters[m]["setpoints for another slot dropped"] += 1
+                        continue
                 self.board.notify()
                 continue
             if msg.get_type() != SETPOINT and self._drop(self.sc.link.command_loss):
@@ -254,6 +261,10 @@ class Emulator:
         radio = SlotRadio(sc.channel, m_count)
         who = {"leader": "the leader's slot report"}
         for t in range(self.run_slots):
+            with self._lock:
+                self._slot = t
+                for key in [k for k in self._pending if k[0] < t]:
+                    del self._pending[key]
             d = {n: setup.draws.take(n, t) for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform")}
             hhat = radio.begin(d["fading"], d["pilot_noise"], d["channel_noise"], d["loss_uniform"])
             self._pubs["csi"].put(fabric.encode_csi(t, hhat))

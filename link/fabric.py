@@ -22,8 +22,10 @@ Keys (``P`` = ``zenoh.prefix``; M followers, N_t antennas; all integers little-e
 from __future__ import annotations
 
 import json
+import math
 import struct
 import threading
+
 import numpy as np
 
 from swarm_scenario.schema import ZenohConfig
@@ -84,7 +86,10 @@ def decode_csi(payload: bytes, followers: int, n_t: int) -> tuple[int, np.ndarra
     if len(payload) != 8 + 8 * n:
         raise ValueError(f"CSI payload has {len(payload)} bytes, expected {8 + 8 * n}")
     slot = U64.unpack_from(payload)[0]
-    return slot, np.frombuffer(payload, dtype="<f8", offset=8).reshape(followers, 9, n_t).astype(np.float64)
+    hhat = np.frombuffer(payload, dtype="<f8", offset=8).reshape(followers, 9, n_t).astype(np.float64)
+    if not np.all(np.isfinite(hhat)):  # a pilot estimate is always finite; a policy fed NaN would decide NaN
+        raise ValueError("CSI payload has non-finite entries")
+    return slot, hhat
 
 
 def encode_flags(slot: int, flags: np.ndarray) -> bytes:
@@ -139,14 +144,39 @@ def encode_control(kind: str, **fields) -> bytes:
     return json.dumps({"kind": kind, **fields}).encode()
 
 
+#: Largest control message accepted (ours are under 1 KiB).
+CONTROL_MAX_BYTES = 1 << 16
+#: Most slots a ``start`` may announce (``run.slots`` admits at most this many).
+MAX_SLOTS = 100_000_000
+
+
 def decode_control(payload: bytes) -> dict:
+    """A control message, its fields checked: ``start`` has ``slots`` (int) and maybe ``t0`` (finite seconds),
+    ``abort`` may have ``who`` and ``reason`` (strings).  Anything else raises ValueError."""
+    if len(payload) > CONTROL_MAX_BYTES:
+        raise ValueError(f"control payload of {len(payload)} bytes is over {CONTROL_MAX_BYTES}")
     try:
         msg = json.loads(payload.decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"control payload is not JSON ({exc})") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
+        raise ValueError(f"control payload is not JSON ({type(exc).__name__})") from None
     if not isinstance(msg, dict) or msg.get("kind") not in ("start", "done", "abort"):
         raise ValueError("control payload has no known kind")
+    if msg["kind"] == "start":
+        slots, t0 = msg.get("slots"), msg.get("t0", 0.0)
+        if type(slots) is not int or not 1 <= slots <= MAX_SLOTS:
+            raise ValueError(f"start: slots must be an integer in 1..{MAX_SLOTS}")
+        if not _finite_number(t0):
+            raise ValueError("start: t0 must be a finite number of seconds")
+    elif msg["kind"] == "abort" and not all(isinstance(msg.get(k, ""), str) for k in ("who", "reason")):
+        raise ValueError("abort: who and reason must be strings")
     return msg
+
+
+def _finite_number(v) -> bool:
+    try:
+        return type(v) in (int, float) and math.isfinite(v)
+    except OverflowError:  # an integer too large for a float
+        return False
 
 
 _STATES_HEAD = struct.Struct("<QI")
