@@ -214,23 +214,49 @@ def cmd_trace_info(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from swarm_scenario.load import is_sweep_file, load_scenario
-
-    from .sweep import build_points
-
     bad = 0
     for f in args.files:
         try:
-            if is_sweep_file(f):
-                _, pts = build_points(f)
-                print(f"{f}: ok (sweep, {len(pts)} runs)")
-            else:
-                load_scenario(f)
-                print(f"{f}: ok")
+            print(f"{f}: ok ({_check_file(f)})")
         except ScenarioError as exc:
             bad += 1
             print(str(exc), file=sys.stderr)
     return EXIT_BAD_INPUT if bad else 0
+
+
+def _check_file(f: str) -> str:
+    """Validate one scenario, sweep or trace (.npz) file, and the files a scenario refers to; say what it is."""
+    from swarm_scenario.load import is_sweep_file, load_scenario
+    from swarm_scenario.trace import read_trace
+
+    from .sweep import build_points
+
+    if f.endswith(".npz"):
+        t = read_trace(f)
+        return f"trace of {t.followers} followers, N_t = {t.n_t}, {t.slots} slots"
+    scenario = load_scenario(f)  # a sweep file's base point
+    _check_references(scenario, f)
+    if is_sweep_file(f):
+        _, pts = build_points(f)
+        return f"sweep, {len(pts)} runs"
+    return "scenario"
+
+
+def _check_references(scenario, source: str) -> None:
+    """The trace and the model file a scenario names must exist, be valid and fit it (``file: key: reason``)."""
+    from swarm_scenario.trace import check_compatible, read_trace
+    from swarm_sim.paper_model import load_matrices
+
+    sw = scenario.swarm
+    if scenario.replay.trace is not None:
+        try:
+            trace = read_trace(scenario.replay.trace)
+        except ScenarioError as exc:
+            raise ScenarioError([(source, "replay.trace", f"{f}: {k + ': ' if k else ''}{r}")
+                                 for f, k, r in exc.problems]) from None
+        check_compatible(trace, sw.followers, scenario.channel.n_t, scenario.run.slots, source)
+    if sw.matrices is not None:
+        load_matrices(sw, source)
 
 
 def cmd_schema(args) -> int:
@@ -353,8 +379,9 @@ def build_parser() -> argparse.ArgumentParser:
     ti.add_argument("trace")
     ti.set_defaults(func=cmd_trace_info)
 
-    c = sub.add_parser("check", help="validate scenario and sweep files without running them",
-                       description="Validate files; exit status 2 if any is invalid.")
+    c = sub.add_parser("check", help="validate scenario, sweep and trace files without running them",
+                       description="Validate scenario and sweep files (TOML), the trace and model files they name, "
+                                   "and traces (.npz); exit status 2 if any is invalid.")
     c.add_argument("files", nargs="+")
     c.set_defaults(func=cmd_check)
 

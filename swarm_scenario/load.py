@@ -74,19 +74,31 @@ def merge(base: dict, extra: dict) -> dict:
 
 
 def read_toml(path: str | os.PathLike) -> dict:
-    """Parse a TOML file; syntax errors become :class:`ScenarioError` naming the file."""
+    """Parse a TOML file; syntax errors, non-UTF-8 text and empty files become :class:`ScenarioError`."""
     p = Path(path)
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
+        data = p.read_bytes()
     except FileNotFoundError:
         raise ScenarioError([(str(p), "", "file not found")]) from None
     except IsADirectoryError:
         raise ScenarioError([(str(p), "", "is a directory, expected a TOML file")]) from None
+    except OSError as exc:
+        raise ScenarioError([(str(p), "", f"cannot be read ({exc.strerror or exc})")]) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        hint = "; it looks like UTF-16: save it as UTF-8" if data[:2] in (b"\xff\xfe", b"\xfe\xff") else ""
+        line = data[:exc.start].count(b"\n") + 1
+        raise ScenarioError([(str(p), "", f"not UTF-8 text: {exc.reason} at byte {exc.start} (line {line}){hint}")]) \
+            from None
+    try:
+        table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError([(str(p), "", f"not valid TOML: {exc}")]) from None
-    except UnicodeDecodeError as exc:
-        raise ScenarioError([(str(p), "", f"not UTF-8 text: {exc.reason} at byte {exc.start}")]) from None
+    if not table:
+        raise ScenarioError([(str(p), "", "no keys at all (empty, or only comments): every key has a default, but an "
+                                          "empty file is taken for a mistake; write at least one section")])
+    return table
 
 
 def _resolve_trace(obj, path: Path):

@@ -179,7 +179,7 @@ class _Walker:
             bound = meta.get(name)
             if bound is not None and not ok(value, bound):
                 unit = f" {meta['unit']}" if meta.get("unit") else ""
-                return self.fail(key, f"must be {sym} {bound:g}{unit}, got {value:g}")
+                return self.fail(key, f"must be {sym} {_num(bound)}{unit}, got {_num(value)}")
         choices = meta.get("choices")
         if choices and value not in choices:
             return self.fail(key, f"{value} is not one of {', '.join(map(str, choices))}")
@@ -233,6 +233,11 @@ class _Walker:
             if len(self.problems) != before:
                 return _MISSING
         return obj
+
+
+def _num(v) -> str:
+    """Integers exactly (1000000000, not 1e+09), floats short."""
+    return str(v) if isinstance(v, int) else f"{v:g}"
 
 
 def _join(prefix: str, name: str) -> str:
