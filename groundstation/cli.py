@@ -177,13 +177,20 @@ def cmd_router(args) -> int:
     """A Zenoh router-mode session (for hosts without zenohd): routes between clients and peers."""
     import signal
     import threading
+    from dataclasses import replace
 
     from link import fabric
     from swarm_scenario.schema import ZenohConfig
 
-    cfg = ZenohConfig(mode="router", listen=tuple(args.listen), connect=tuple(args.connect or ()))
+    base = ZenohConfig()
+    if args.scenario is not None:  # its [zenoh] security keys: TLS, user/password, protocols, restrict_keys
+        from swarm_scenario.load import load_scenario
+
+        base = load_scenario(args.scenario, args.set or []).zenoh
+    cfg = replace(base, mode="router", listen=tuple(args.listen), connect=tuple(args.connect or ()))
     session = fabric.open_session(cfg)
-    print(f"router: {session.info.zid()} listening on {', '.join(args.listen)}", flush=True)
+    extra = f"; only {cfg.prefix}/** is routed" if cfg.restrict_keys else ""
+    print(f"router: {session.info.zid()} listening on {', '.join(args.listen)}{extra}", flush=True)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -357,6 +364,9 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
                     help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
     ro.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to connect to")
+    ro.add_argument("--scenario", metavar="FILE", help="take TLS, user/password, protocols and restrict_keys (with "
+                                                      "zenoh.prefix) from this scenario's [zenoh] section")
+    ro.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of --scenario")
     ro.set_defaults(func=cmd_router)
 
     rp = sub.add_parser("report", help="re-aggregate a finished (or partial) sweep folder: figure, report, claims",

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from link import fabric
 from swarm_scenario.schema import Scenario
+from swarm_scenario.validate import ScenarioError
 from swarm_sim.paper_model import paper_setup
 from swarm_sim.runner import terminate
 
@@ -115,15 +116,19 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
                     results_root: str, one_process_each: bool = False, ports: str = "auto",
                     progress: bool = True, plots: bool = True) -> tuple[int, Path]:
     """Run a scenario as separate processes; returns (exit status, results folder)."""
+    from dataclasses import replace
+
+    protocols = scenario.zenoh.protocols
+    if protocols is not None and "tcp" not in protocols:
+        raise ScenarioError([(scenario_path, "zenoh.protocols", f"{list(protocols)} refuses tcp, but swarm run joins "
+                              "its processes over tcp on loopback; across hosts start them one by one "
+                              "(docs/deploy.md)")])
     folder = folder or default_folder(results_root, scenario.run.name)
     folder.mkdir(parents=True, exist_ok=True)
     common, per, endpoint = plan(scenario, ports, folder)
-    zcfg = scenario.zenoh
-    session = fabric.open_session(zcfg, listen=[endpoint], connect=[])
     prefix = common[0].split("=", 1)[1].strip('"')
-    from dataclasses import replace
-
     sc = replace(scenario, zenoh=replace(scenario.zenoh, prefix=prefix))
+    session = fabric.open_session(sc.zenoh, listen=[endpoint], connect=[])  # (restrict_keys: this run's prefix)
     ps = paper_setup(sc, streams=())
     collector = Collector(sc, session, ps.model, ps.x0, ps.r0, ps.trace_path)
     control = fabric.reliable_publisher(session, f"{prefix}/control")

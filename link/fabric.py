@@ -37,7 +37,13 @@ def session_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: l
     """A ``zenoh.Config`` from the scenario's [zenoh] section (arguments override its endpoints)."""
     import zenoh
 
-    default_listen = () if cfg.mode == "client" else ("tcp/127.0.0.1:0",)  # clients do not listen
+    return zenoh.Config.from_json5(json.dumps(config_dict(cfg, listen, connect)))
+
+
+def config_dict(cfg: ZenohConfig, listen: list[str] | None = None, connect: list[str] | None = None) -> dict:
+    """The Zenoh configuration (zenoh 1.x keys) of a [zenoh] section, as a dict; docs/deploy.md "Security"."""
+    no_tcp = cfg.protocols is not None and "tcp" not in cfg.protocols
+    default_listen = () if cfg.mode == "client" or no_tcp else ("tcp/127.0.0.1:0",)  # clients do not listen
     listen = list(listen if listen is not None else (cfg.listen or default_listen))
     connect = list(connect if connect is not None else (cfg.connect or ()))
     conf = {
@@ -46,7 +52,47 @@ def session_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: l
         "connect": {"endpoints": connect},
         "scouting": {"multicast": {"enabled": cfg.multicast_scouting}, "gossip": {"enabled": True}},
     }
-    return zenoh.Config.from_json5(json.dumps(conf))
+    link = {}
+    if cfg.protocols is not None:
+        link["protocols"] = list(cfg.protocols)
+    tls = {}
+    if cfg.tls_root_ca is not None:
+        tls["root_ca_certificate"] = cfg.tls_root_ca
+    if cfg.tls_cert is not None:  # the same identity whichever side opens the link
+        tls.update(listen_certificate=cfg.tls_cert, listen_private_key=cfg.tls_key,
+                   connect_certificate=cfg.tls_cert, connect_private_key=cfg.tls_key)
+    if tls:
+        tls.update(enable_mtls=cfg.tls_mutual, verify_name_on_connect=cfg.tls_verify_name)
+        link["tls"] = tls
+    transport = {"link": link} if link else {}
+    usrpwd = {}
+    if cfg.user is not None:
+        from swarm_scenario.zenoh_files import read_password
+
+        usrpwd.update(user=cfg.user, password=read_password(cfg.password_file))
+    if cfg.credentials_file is not None:
+        usrpwd["dictionary_file"] = cfg.credentials_file
+    if usrpwd:
+        transport["auth"] = {"usrpwd": usrpwd}
+    if transport:
+        conf["transport"] = transport
+    if cfg.restrict_keys:
+        conf["access_control"] = prefix_acl(cfg.prefix)
+    return conf
+
+
+#: Every message kind Zenoh's access control filters (zenoh 1.x).
+ACL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
+                "liveliness_query", "declare_liveliness_subscriber")
+
+
+def prefix_acl(prefix: str) -> dict:
+    """Access control that allows every message on ``prefix/**``, both ways, and denies everything else."""
+    return {"enabled": True, "default_permission": "deny",
+            "rules": [{"id": "run-prefix", "permission": "allow", "flows": ["ingress", "egress"],
+                       "messages": list(ACL_MESSAGES), "key_exprs": [f"{prefix}/**"]}],
+            "subjects": [{"id": "anyone"}],
+            "policies": [{"rules": ["run-prefix"], "subjects": ["anyone"]}]}
 
 
 def open_session(cfg: ZenohConfig, listen: list[str] | None = None, connect: list[str] | None = None):

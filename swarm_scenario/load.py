@@ -10,6 +10,7 @@ from typing import Any, Iterable
 
 from .schema import Scenario, SweepFile
 from .validate import ScenarioError, build
+from .zenoh_files import FILE_KEYS, zenoh_file_problems
 
 
 def parse_overrides(items: Iterable[str], source: str = "--set") -> dict:
@@ -102,7 +103,8 @@ def read_toml(path: str | os.PathLike) -> dict:
 
 
 def _resolve_trace(obj, path: Path):
-    """Make the scenario's file references (replay.trace, swarm.matrices) absolute, relative to its file."""
+    """Make the scenario's file references (replay.trace, swarm.matrices, the [zenoh] files) absolute, relative to
+    its file; reject [zenoh] files that are missing or of the wrong kind."""
     def absolute(ref: str) -> str:
         return ref if os.path.isabs(ref) else str((path.parent / ref).resolve())
 
@@ -110,6 +112,12 @@ def _resolve_trace(obj, path: Path):
         obj = dataclasses.replace(obj, replay=dataclasses.replace(obj.replay, trace=absolute(obj.replay.trace)))
     if obj.swarm.matrices is not None:
         obj = dataclasses.replace(obj, swarm=dataclasses.replace(obj.swarm, matrices=absolute(obj.swarm.matrices)))
+    files = {k: absolute(getattr(obj.zenoh, k)) for k in FILE_KEYS if getattr(obj.zenoh, k) is not None}
+    if files:
+        obj = dataclasses.replace(obj, zenoh=dataclasses.replace(obj.zenoh, **files))
+        problems = zenoh_file_problems(obj.zenoh, str(path))
+        if problems:
+            raise ScenarioError(problems)
     return obj
 
 

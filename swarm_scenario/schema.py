@@ -396,21 +396,54 @@ class LinkConfig:
         "Extra delay of follower-to-leader datagrams (real-time clock only).", unit="ms", ge=0.0, le=10000.0))
 
 
+_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream")
+
+
 @dataclass(frozen=True)
 class ZenohConfig:
-    """``[zenoh]``: the fabric between processes (docs/deploy.md).
+    """``[zenoh]``: the fabric between processes (docs/deploy.md; security: its "Security" section).
 
     Default: peer-to-peer, no multicast scouting, listening on an ephemeral loopback port, so two
-    runs on one machine never collide and nothing leaves the machine.
+    runs on one machine never collide and nothing leaves the machine.  Across hosts: TLS (``tls_*``),
+    user/password authentication (``user``, ``password_file``, ``credentials_file``), only TLS links
+    (``protocols``) and key expressions restricted to the run's prefix (``restrict_keys``).  File paths
+    are relative to the scenario file.
     """
 
     prefix: str = field(default="swarm", metadata=spec("Key-expression prefix of everything this run publishes."))
     mode: str = field(default="peer", metadata=spec("Zenoh session mode.", choices=("peer", "client", "router")))
     listen: tuple[str, ...] | None = field(default=None, metadata=spec(
-        "Endpoints to listen on, e.g. [\"tcp/0.0.0.0:7447\"] (unset: tcp/127.0.0.1:0, an ephemeral loopback port)."))
+        "Endpoints to listen on, e.g. [\"tcp/0.0.0.0:7447\"] (unset: tcp/127.0.0.1:0, an ephemeral loopback port;"
+        " nothing for a client, or when protocols refuses tcp)."))
     connect: tuple[str, ...] | None = field(default=None, metadata=spec(
         "Endpoints to connect to (peers or a zenohd router), e.g. [\"tcp/10.0.0.1:7447\"]."))
     multicast_scouting: bool = field(default=False, metadata=spec("Discover peers by UDP multicast (off by default)."))
+    protocols: tuple[str, ...] | None = field(default=None, metadata=spec(
+        "Link protocols this process opens and accepts, e.g. [\"tls\"]: no plain TCP at all (unset: any).",
+        choices=_PROTOCOLS))
+    tls_root_ca: str | None = field(default=None, metadata=spec(
+        "CA certificate (PEM) the certificates of the run's processes are signed with; a tls/ link to a process"
+        " whose certificate it did not sign is refused. Needed to connect to tls/ endpoints."))
+    tls_cert: str | None = field(default=None, metadata=spec(
+        "This process's certificate (PEM, signed by tls_root_ca): shown when it listens on tls/, and when it"
+        " connects to a listener that asks for one (tls_mutual). Needed to listen on tls/."))
+    tls_key: str | None = field(default=None, metadata=spec("The private key (PEM) of tls_cert."))
+    tls_mutual: bool = field(default=False, metadata=spec(
+        "Mutual TLS, set on every process of the run: listening on tls/, refuse a peer that does not show a"
+        " certificate signed by tls_root_ca; connecting, show tls_cert (Zenoh sends it only then)."))
+    tls_verify_name: bool = field(default=True, metadata=spec(
+        "Connecting over tls/, check that the listener's certificate names the host connected to (its DNS name or"
+        " IP address in subjectAltName)."))
+    user: str | None = field(default=None, metadata=spec(
+        "User name this process authenticates with (Zenoh user/password authentication); with password_file."))
+    password_file: str | None = field(default=None, metadata=spec(
+        "File whose first line is the password of user (kept out of the scenario, which results folders copy)."))
+    credentials_file: str | None = field(default=None, metadata=spec(
+        "File of user:password lines this process accepts from whoever connects to it (Zenoh's dictionary_file);"
+        " with it, a connection without one of these credentials is refused."))
+    restrict_keys: bool = field(default=False, metadata=spec(
+        "Zenoh access control: this session sends, accepts and subscribes only to key expressions under prefix"
+        " (prefix/**); on a router (swarm router --scenario), it routes nothing else."))
 
     def _check(self):
         if not re.fullmatch(r"[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*", self.prefix):
@@ -419,6 +452,26 @@ class ZenohConfig:
             for i, ep in enumerate(getattr(self, key) or ()):
                 if not _ENDPOINT.match(ep):
                     yield f"{key}[{i}]", f"{ep!r} is not a Zenoh endpoint like tcp/127.0.0.1:7447"
+                elif self.protocols is not None and ep.split("/", 1)[0] not in self.protocols:
+                    yield f"{key}[{i}]", f"{ep!r} uses a protocol that zenoh.protocols = {list(self.protocols)} refuses"
+        yield from self._security_problems()
+
+    def _security_problems(self):
+        if (self.tls_cert is None) != (self.tls_key is None):
+            yield ("tls_key" if self.tls_key is None else "tls_cert"), "set tls_cert and tls_key together"
+        if self.tls_mutual:
+            for key in ("tls_root_ca", "tls_cert", "tls_key"):
+                if getattr(self, key) is None:
+                    yield key, "tls_mutual needs tls_root_ca, tls_cert and tls_key"
+        if any(ep.startswith("tls/") for ep in self.listen or ()) and self.tls_cert is None:
+            yield "tls_cert", "listening on a tls/ endpoint needs tls_cert and tls_key"
+        if any(ep.startswith("tls/") for ep in self.connect or ()) and self.tls_root_ca is None:
+            yield "tls_root_ca", "connecting to a tls/ endpoint needs tls_root_ca (the CA the listener's certificate is" \
+                                 " signed with)"
+        if (self.user is None) != (self.password_file is None):
+            yield ("password_file" if self.password_file is None else "user"), "set user and password_file together"
+        if self.user is not None and ":" in self.user:
+            yield "user", f"{self.user!r} contains ':' (credentials files are user:password lines)"
 
 
 @dataclass(frozen=True)
