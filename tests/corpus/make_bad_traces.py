@@ -4,7 +4,7 @@
 
 Each file starts from one valid trace (M = 2 followers, N_t = 2, 3 slots, written by ``write_trace``) and
 breaks one thing; ``expected.toml`` says what ``swarm check`` must report for it.  The arrays come from a
-fixed seed, so a rerun changes nothing but the zip members' timestamps.
+fixed seed, so a rerun writes the same files.
 """
 from __future__ import annotations
 
@@ -101,7 +101,7 @@ def variants(a: dict) -> dict[str, bytes]:
     out["npy_not_npz.npz"] = buf.getvalue()
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w") as z:
-        z.writestr("notes.txt", "a zip, but not of arrays")
+        z.writestr(zipfile.ZipInfo("notes.txt", date_time=(1980, 1, 1, 0, 0, 0)), "a zip, but not of arrays")
     out["zip_of_text.npz"] = buf.getvalue()
     out["pickle_file.npz"] = pickle.dumps({"fading": [1, 2, 3]})
     return out
@@ -123,6 +123,9 @@ def main() -> None:
              b=np.zeros((2, 9, 9)))
     np.savez(files / "matrices_missing_b.npz", a_self=np.zeros((2, 9, 9)), a_next=np.zeros((2, 9, 9)))
     (files / "not_a_pem.txt").write_text("this is not a certificate\n")
+    (files / "looks_like_a_cert.pem").write_text("-----BEGIN CERTIFICATE-----\nMIIB\n-----END CERTIFICATE-----\n")
+    (files / "credentials_bad_line.txt").write_text("leader:l3ader-pw\nfollowers\n")
+    (files / "empty_password.txt").write_text("\n")
     print(f"wrote {len(list(traces.iterdir()))} files in {traces} and {len(list(files.iterdir()))} in {files}")
 
 
