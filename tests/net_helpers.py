@@ -97,3 +97,22 @@ def pid_alive(pid: int) -> bool:
     except FileNotFoundError:
         return False
     return True
+
+
+def make_pki(d: Path, nodes: dict[str, str], cas: tuple[str, ...] = ("ca",)) -> Path:
+    """A throw-away PKI made with openssl in ``d``: each CA's ``<ca>.pem``/``.key``, and for each node
+    ``name -> (ca, subjectAltName)`` a ``<name>.pem``/``.key`` signed by that CA (EC P-256, 2 days)."""
+    def openssl(*args):
+        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True, timeout=60)
+
+    for ca in cas:
+        openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout",
+                f"{ca}.key", "-out", f"{ca}.pem", "-days", "2", "-subj", f"/CN={ca}")
+    for name, (ca, san) in nodes.items():
+        openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout", f"{name}.key",
+                "-out", f"{name}.csr", "-subj", f"/CN={name}")
+        (d / f"{name}.ext").write_text(f"subjectAltName={san}\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature\n"
+                                       "extendedKeyUsage=serverAuth,clientAuth\n")
+        openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key", "-CAcreateserial",
+                "-out", f"{name}.pem", "-days", "2", "-extfile", f"{name}.ext")
+    return d

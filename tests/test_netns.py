@@ -1,7 +1,8 @@
 """The two halves of the stack on two "hosts": network namespaces joined by a veth pair, Zenoh across it.
 
 Namespace L holds the leader and the emulator's leader side; namespace F holds the followers and the
-emulator's follower side.  The only path between them is the veth pair (10.77.x.1 <-> 10.77.x.2), so
+emulator's follower side; secure variants run docs/deploy.md's "Security" configuration (mutual TLS only, a
+certificate per host, passwords, keys restricted to the run's prefix).  The only path between them is the veth pair (10.77.x.1 <-> 10.77.x.2), so
 everything that crosses goes over Zenoh TCP between the two addresses, as it would between two machines.
 The test creates the namespaces and removes them, whatever happens.
 """
@@ -13,13 +14,14 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
 
 from conftest import SMALL, scenario
 from groundstation.engine import run
-from net_helpers import ROOT, toml_table
+from net_helpers import ROOT, make_pki, toml_table
 from swarm_scenario.load import merge
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
@@ -60,30 +62,57 @@ def namespaces():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
-@pytest.mark.parametrize("fabric", ["peer-to-peer", "router"])
-def test_leader_and_followers_on_two_hosts(tmp_path, namespaces, fabric):
+def _secure(tmp_path, ns) -> tuple[dict, dict]:
+    """docs/deploy.md "Security": mutual TLS only, a certificate per host, passwords, keys kept to the prefix."""
+    d = tmp_path / "pki"
+    d.mkdir()
+    make_pki(d, {"host-l": ("ca", f"IP:{ns['ip_L']}"), "host-f": ("ca", f"IP:{ns['ip_F']}")})
+    (d / "credentials.txt").write_text("leader:l3ader-pw\nfollowers:f0llowers-pw\n")
+    (d / "leader.pw").write_text("l3ader-pw\n")
+    (d / "followers.pw").write_text("f0llowers-pw\n")
+    common = {"protocols": ["tls"], "tls_root_ca": str(d / "ca.pem"), "tls_mutual": True, "restrict_keys": True,
+              "credentials_file": str(d / "credentials.txt")}
+    per_host = {h: [f"zenoh.tls_cert={d / f'host-{h.lower()}.pem'}", f"zenoh.tls_key={d / f'host-{h.lower()}.key'}",
+                    f"zenoh.user={who}", f"zenoh.password_file={d / f'{who}.pw'}"]
+                for h, who in (("L", "leader"), ("F", "followers"))}
+    return common, per_host
+
+
+@pytest.mark.parametrize("fabric,secure", [("peer-to-peer", False), ("router", False), ("peer-to-peer", True),
+                                           ("router", True)])
+def test_leader_and_followers_on_two_hosts(tmp_path, namespaces, fabric, secure):
     ns = namespaces
+    if secure and shutil.which("openssl") is None:
+        pytest.skip("needs openssl to make certificates")
+    zsec, per_host = _secure(tmp_path, ns) if secure else ({}, {"L": [], "F": []})
     table = merge(SMALL, {"run": {"name": "netns", "slots": 60, "seed": 5, "lockstep_timeout_s": 10.0},
                           "sim": {"api_remote_base": 24540, "api_local_base": 24580, "gcs_link": False},
                           "link": {"follower_remote_base": 25540, "follower_local_base": 25580},
-                          "zenoh": {"prefix": "test/netns"}})
+                          "zenoh": {"prefix": "test/netns", **zsec}})
     path = tmp_path / "netns.toml"
     path.write_text(toml_table(table))
-    zl = f"tcp/{ns['ip_L']}:27447"
+    proto = "tls" if secure else "tcp"
+    zl = f"{proto}/{ns['ip_L']}:27447"
+    host = {"L": [a for o in per_host["L"] for a in ("--set", o)], "F": [a for o in per_host["F"] for a in ("--set", o)]}
 
     def start(namespace, name, *args):
         log = open(tmp_path / f"{name}.log", "wb")
-        return subprocess.Popen(["ip", "netns", "exec", namespace, sys.executable, "-m", "groundstation.cli", *args],
-                                cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+        side = host["L"] if namespace == ns["L"] else host["F"]
+        return subprocess.Popen(["ip", "netns", "exec", namespace, sys.executable, "-m", "groundstation.cli", *args,
+                                 *side], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
 
     follower_ports = ["--set", "sim.api_remote_base=25540", "--set", "sim.api_local_base=25580"]
     # every process connects to the leader and listens on its host's own address, so the peers that
     # gossip tells about each other can connect directly across the veth
-    on_l = ["--set", f'zenoh.connect=["{zl}"]', "--set", f'zenoh.listen=["tcp/{ns["ip_L"]}:0"]']
-    on_f = ["--set", f'zenoh.connect=["{zl}"]', "--set", f'zenoh.listen=["tcp/{ns["ip_F"]}:0"]']
+    on_l = ["--set", f'zenoh.connect=["{zl}"]', "--set", f'zenoh.listen=["{proto}/{ns["ip_L"]}:0"]']
+    on_f = ["--set", f'zenoh.connect=["{zl}"]', "--set", f'zenoh.listen=["{proto}/{ns["ip_F"]}:0"]']
     procs = []
     if fabric == "router":  # a router-mode session on host L; every process is a client of it
-        procs.append(start(ns["L"], "router", "router", "--listen", zl))
+        procs.append(start(ns["L"], "router", "router", "--listen", zl, *(["--scenario", str(path)] if secure else [])))
+        deadline = time.monotonic() + 20  # clients give up at once if nobody listens yet
+        while "router:" not in (tmp_path / "router.log").read_text() and time.monotonic() < deadline:
+            assert procs[-1].poll() is None, (tmp_path / "router.log").read_text()
+            time.sleep(0.05)
         on_l = on_f = ["--set", f'zenoh.connect=["{zl}"]', "--set", "zenoh.mode=client"]
         leader_args = on_l
     else:
@@ -109,6 +138,6 @@ def test_leader_and_followers_on_two_hosts(tmp_path, namespaces, fabric):
                     p.wait()
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["slots_completed"] == 60
-    engine = run(scenario(base=table))
+    engine = run(scenario(base={k: v for k, v in table.items() if k != "zenoh"}))  # (its files are per host)
     cost = np.array([float(r["error_cost"]) for r in csv.DictReader((tmp_path / "out" / "slots.csv").open())])
     np.testing.assert_array_equal(cost, engine.log.cost)  # across "hosts" too, bit for bit

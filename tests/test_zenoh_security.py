@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 import threading
 import time
 from pathlib import Path
@@ -18,7 +17,7 @@ import pytest
 
 from conftest import SMALL
 from link import fabric
-from net_helpers import Proc, swarm, toml_table
+from net_helpers import Proc, make_pki, swarm, toml_table
 from swarm_scenario.load import load_scenario, merge
 from swarm_sim.host import free_tcp_port
 
@@ -28,28 +27,13 @@ WAIT = 3.0  # seconds to wait for a connection or a sample that should come
 NEGATIVE = 1.5  # seconds to wait for one that should not
 
 
-def _openssl(*args, cwd):
-    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True, timeout=60)
-
-
-def _node_cert(d: Path, ca: str, name: str, san: str) -> None:
-    _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout", f"{name}.key",
-             "-out", f"{name}.csr", "-subj", f"/CN={name}", cwd=d)
-    (d / f"{name}.ext").write_text(f"subjectAltName={san}\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature\n"
-                                   "extendedKeyUsage=serverAuth,clientAuth\n")
-    _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key", "-CAcreateserial",
-             "-out", f"{name}.pem", "-days", "2", "-extfile", f"{name}.ext", cwd=d)
-
-
 @pytest.fixture(scope="module")
 def pki(tmp_path_factory) -> Path:
-    d = tmp_path_factory.mktemp("pki")
-    for ca in ("ca", "intruder_ca"):
-        _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout",
-                 f"{ca}.key", "-out", f"{ca}.pem", "-days", "2", "-subj", f"/CN={ca}", cwd=d)
-    _node_cert(d, "ca", "node", "IP:127.0.0.1,DNS:localhost")
-    _node_cert(d, "ca", "elsewhere", "DNS:other-host.example")  # signed by the run's CA, for another name
-    _node_cert(d, "intruder_ca", "intruder", "IP:127.0.0.1,DNS:localhost")
+    d = make_pki(tmp_path_factory.mktemp("pki"), {
+        "node": ("ca", "IP:127.0.0.1,DNS:localhost"),
+        "elsewhere": ("ca", "DNS:other-host.example"),  # signed by the run's CA, for another name
+        "intruder": ("intruder_ca", "IP:127.0.0.1,DNS:localhost"),
+    }, cas=("ca", "intruder_ca"))
     (d / "credentials.txt").write_text("leader:l3ader-pw\nfollowers:f0llowers-pw\n")
     (d / "leader.pw").write_text("l3ader-pw\n")
     (d / "followers.pw").write_text("f0llowers-pw\n")
