@@ -239,7 +239,7 @@ class EmulatorTarget:
         from link.emulator import Emulator
 
         m = 2
-        prng = random.Random(0)
+        prng = random.Random()  # ports and prefix only: the inputs do not depend on them
         bases = [_free_udp_base(m, prng) for _ in range(4)]
         self.sc = fuzz_scenario("paper", followers=m, extra={
             "sim": {"api_local_base": bases[0], "api_remote_base": bases[1]},
