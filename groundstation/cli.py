@@ -202,13 +202,20 @@ def cmd_router(args) -> int:
     """A Zenoh router-mode session (for hosts without zenohd): routes between clients and peers."""
     import signal
     import threading
+    from dataclasses import replace
 
     from link import fabric
     from swarm_scenario.schema import ZenohConfig
 
-    cfg = ZenohConfig(mode="router", listen=tuple(args.listen), connect=tuple(args.connect or ()))
+    base = ZenohConfig()
+    if args.scenario is not None:  # its [zenoh] security keys: TLS, user/password, protocols, restrict_keys
+        from swarm_scenario.load import load_scenario
+
+        base = load_scenario(args.scenario, args.set or []).zenoh
+    cfg = replace(base, mode="router", listen=tuple(args.listen), connect=tuple(args.connect or ()))
     session = fabric.open_session(cfg)
-    print(f"router: {session.info.zid()} listening on {', '.join(args.listen)}", flush=True)
+    extra = f"; only {cfg.prefix}/** is routed" if cfg.restrict_keys else ""
+    print(f"router: {session.info.zid()} listening on {', '.join(args.listen)}{extra}", flush=True)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -267,25 +274,54 @@ def cmd_trace_info(args) -> int:
 
 
 def cmd_check(args) -> int:
-    from swarm_scenario.load import file_kind, load_scenario
-
-    from . import tradeoff
-    from .sweep import build_points
-
     bad = 0
     for f in args.files:
         try:
-            kind = file_kind(f)
-            if kind != "scenario":
-                _, pts = (build_points if kind == "sweep" else tradeoff.build_points)(f)
-                print(f"{f}: ok ({'sweep' if kind == 'sweep' else 'trade-off'}, {len(pts)} runs)")
-            else:
-                load_scenario(f)
-                print(f"{f}: ok")
+            print(f"{f}: ok ({_check_file(f)})")
         except ScenarioError as exc:
             bad += 1
             print(str(exc), file=sys.stderr)
     return EXIT_BAD_INPUT if bad else 0
+
+
+def _check_file(f: str) -> str:
+    """Validate one scenario, sweep or trace (.npz) file, and the files a scenario refers to; say what it is."""
+    from swarm_scenario.load import file_kind, load_scenario
+    from swarm_scenario.trace import read_trace
+
+    from . import tradeoff
+    from .sweep import build_points
+
+    if f.endswith(".npz"):
+        t = read_trace(f)
+        return f"trace of {t.followers} followers, N_t = {t.n_t}, {t.slots} slots"
+    kind = file_kind(f)
+    if kind == "tradeoff":
+        _, pts = tradeoff.build_points(f)
+        return f"trade-off, {len(pts)} runs"
+    scenario = load_scenario(f)  # a sweep file's base point
+    _check_references(scenario, f)
+    if kind == "sweep":
+        _, pts = build_points(f)
+        return f"sweep, {len(pts)} runs"
+    return "scenario"
+
+
+def _check_references(scenario, source: str) -> None:
+    """The trace and the model file a scenario names must exist, be valid and fit it (``file: key: reason``)."""
+    from swarm_scenario.trace import check_compatible, read_trace
+    from swarm_sim.paper_model import load_matrices
+
+    sw = scenario.swarm
+    if scenario.replay.trace is not None:
+        try:
+            trace = read_trace(scenario.replay.trace)
+        except ScenarioError as exc:
+            raise ScenarioError([(source, "replay.trace", f"{f}: {k + ': ' if k else ''}{r}")
+                                 for f, k, r in exc.problems]) from None
+        check_compatible(trace, sw.followers, scenario.channel.n_t, scenario.run.slots, source)
+    if sw.matrices is not None:
+        load_matrices(sw, source)
 
 
 def cmd_schema(args) -> int:
@@ -398,6 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
     ro.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
                     help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
     ro.add_argument("--connect", action="append", metavar="ENDPOINT", help="another router to connect to")
+    ro.add_argument("--scenario", metavar="FILE", help="take TLS, user/password, protocols and restrict_keys (with "
+                                                      "zenoh.prefix) from this scenario's [zenoh] section")
+    ro.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of --scenario")
     ro.set_defaults(func=cmd_router)
     cp = sub.add_parser("compare", help="compare a policy with rivals at equal measured average power on every point "
                                         "of a sweep",
@@ -438,8 +477,9 @@ def build_parser() -> argparse.ArgumentParser:
     ti.add_argument("trace")
     ti.set_defaults(func=cmd_trace_info)
 
-    c = sub.add_parser("check", help="validate scenario and sweep files without running them",
-                       description="Validate files; exit status 2 if any is invalid.")
+    c = sub.add_parser("check", help="validate scenario, sweep and trace files without running them",
+                       description="Validate scenario and sweep files (TOML), the trace and model files they name, "
+                                   "and traces (.npz); exit status 2 if any is invalid.")
     c.add_argument("files", nargs="+")
     c.set_defaults(func=cmd_check)
 

@@ -22,8 +22,10 @@ Keys (``P`` = ``zenoh.prefix``; M followers, N_t antennas; all integers little-e
 from __future__ import annotations
 
 import json
+import math
 import struct
 import threading
+
 import numpy as np
 
 from swarm_scenario.schema import ZenohConfig
@@ -35,7 +37,13 @@ def session_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: l
     """A ``zenoh.Config`` from the scenario's [zenoh] section (arguments override its endpoints)."""
     import zenoh
 
-    default_listen = () if cfg.mode == "client" else ("tcp/127.0.0.1:0",)  # clients do not listen
+    return zenoh.Config.from_json5(json.dumps(config_dict(cfg, listen, connect)))
+
+
+def config_dict(cfg: ZenohConfig, listen: list[str] | None = None, connect: list[str] | None = None) -> dict:
+    """The Zenoh configuration (zenoh 1.x keys) of a [zenoh] section, as a dict; docs/deploy.md "Security"."""
+    no_tcp = cfg.protocols is not None and "tcp" not in cfg.protocols
+    default_listen = () if cfg.mode == "client" or no_tcp else ("tcp/127.0.0.1:0",)  # clients do not listen
     listen = list(listen if listen is not None else (cfg.listen or default_listen))
     connect = list(connect if connect is not None else (cfg.connect or ()))
     conf = {
@@ -44,7 +52,47 @@ def session_config(cfg: ZenohConfig, listen: list[str] | None = None, connect: l
         "connect": {"endpoints": connect},
         "scouting": {"multicast": {"enabled": cfg.multicast_scouting}, "gossip": {"enabled": True}},
     }
-    return zenoh.Config.from_json5(json.dumps(conf))
+    link = {}
+    if cfg.protocols is not None:
+        link["protocols"] = list(cfg.protocols)
+    tls = {}
+    if cfg.tls_root_ca is not None:
+        tls["root_ca_certificate"] = cfg.tls_root_ca
+    if cfg.tls_cert is not None:  # the same identity whichever side opens the link
+        tls.update(listen_certificate=cfg.tls_cert, listen_private_key=cfg.tls_key,
+                   connect_certificate=cfg.tls_cert, connect_private_key=cfg.tls_key)
+    if tls:
+        tls.update(enable_mtls=cfg.tls_mutual, verify_name_on_connect=cfg.tls_verify_name)
+        link["tls"] = tls
+    transport = {"link": link} if link else {}
+    usrpwd = {}
+    if cfg.user is not None:
+        from swarm_scenario.zenoh_files import read_password
+
+        usrpwd.update(user=cfg.user, password=read_password(cfg.password_file))
+    if cfg.credentials_file is not None:
+        usrpwd["dictionary_file"] = cfg.credentials_file
+    if usrpwd:
+        transport["auth"] = {"usrpwd": usrpwd}
+    if transport:
+        conf["transport"] = transport
+    if cfg.restrict_keys:
+        conf["access_control"] = prefix_acl(cfg.prefix)
+    return conf
+
+
+#: Every message kind Zenoh's access control filters (zenoh 1.x).
+ACL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
+                "liveliness_query", "declare_liveliness_subscriber")
+
+
+def prefix_acl(prefix: str) -> dict:
+    """Access control that allows every message on ``prefix/**``, both ways, and denies everything else."""
+    return {"enabled": True, "default_permission": "deny",
+            "rules": [{"id": "run-prefix", "permission": "allow", "flows": ["ingress", "egress"],
+                       "messages": list(ACL_MESSAGES), "key_exprs": [f"{prefix}/**"]}],
+            "subjects": [{"id": "anyone"}],
+            "policies": [{"rules": ["run-prefix"], "subjects": ["anyone"]}]}
 
 
 def open_session(cfg: ZenohConfig, listen: list[str] | None = None, connect: list[str] | None = None):
@@ -84,7 +132,10 @@ def decode_csi(payload: bytes, followers: int, n_t: int) -> tuple[int, np.ndarra
     if len(payload) != 8 + 8 * n:
         raise ValueError(f"CSI payload has {len(payload)} bytes, expected {8 + 8 * n}")
     slot = U64.unpack_from(payload)[0]
-    return slot, np.frombuffer(payload, dtype="<f8", offset=8).reshape(followers, 9, n_t).astype(np.float64)
+    hhat = np.frombuffer(payload, dtype="<f8", offset=8).reshape(followers, 9, n_t).astype(np.float64)
+    if not np.all(np.isfinite(hhat)):  # a pilot estimate is always finite; a policy fed NaN would decide NaN
+        raise ValueError("CSI payload has non-finite entries")
+    return slot, hhat
 
 
 def encode_flags(slot: int, flags: np.ndarray) -> bytes:
@@ -139,14 +190,39 @@ def encode_control(kind: str, **fields) -> bytes:
     return json.dumps({"kind": kind, **fields}).encode()
 
 
+#: Largest control message accepted (ours are under 1 KiB).
+CONTROL_MAX_BYTES = 1 << 16
+#: Most slots a ``start`` may announce (``run.slots`` admits at most this many).
+MAX_SLOTS = 100_000_000
+
+
 def decode_control(payload: bytes) -> dict:
+    """A control message, its fields checked: ``start`` has ``slots`` (int) and maybe ``t0`` (finite seconds),
+    ``abort`` may have ``who`` and ``reason`` (strings).  Anything else raises ValueError."""
+    if len(payload) > CONTROL_MAX_BYTES:
+        raise ValueError(f"control payload of {len(payload)} bytes is over {CONTROL_MAX_BYTES}")
     try:
         msg = json.loads(payload.decode())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"control payload is not JSON ({exc})") from None
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
+        raise ValueError(f"control payload is not JSON ({type(exc).__name__})") from None
     if not isinstance(msg, dict) or msg.get("kind") not in ("start", "done", "abort"):
         raise ValueError("control payload has no known kind")
+    if msg["kind"] == "start":
+        slots, t0 = msg.get("slots"), msg.get("t0", 0.0)
+        if type(slots) is not int or not 1 <= slots <= MAX_SLOTS:
+            raise ValueError(f"start: slots must be an integer in 1..{MAX_SLOTS}")
+        if not _finite_number(t0):
+            raise ValueError("start: t0 must be a finite number of seconds")
+    elif msg["kind"] == "abort" and not all(isinstance(msg.get(k, ""), str) for k in ("who", "reason")):
+        raise ValueError("abort: who and reason must be strings")
     return msg
+
+
+def _finite_number(v) -> bool:
+    try:
+        return type(v) in (int, float) and math.isfinite(v)
+    except OverflowError:  # an integer too large for a float
+        return False
 
 
 _STATES_HEAD = struct.Struct("<QI")

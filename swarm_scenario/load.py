@@ -10,6 +10,7 @@ from typing import Any, Iterable
 
 from .schema import Scenario, SweepFile, TradeoffFile
 from .validate import ScenarioError, build
+from .zenoh_files import FILE_KEYS, zenoh_file_problems
 
 
 def parse_overrides(items: Iterable[str], source: str = "--set") -> dict:
@@ -74,23 +75,36 @@ def merge(base: dict, extra: dict) -> dict:
 
 
 def read_toml(path: str | os.PathLike) -> dict:
-    """Parse a TOML file; syntax errors become :class:`ScenarioError` naming the file."""
+    """Parse a TOML file; syntax errors, non-UTF-8 text and empty files become :class:`ScenarioError`."""
     p = Path(path)
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
+        data = p.read_bytes()
     except FileNotFoundError:
         raise ScenarioError([(str(p), "", "file not found")]) from None
     except IsADirectoryError:
         raise ScenarioError([(str(p), "", "is a directory, expected a TOML file")]) from None
+    except OSError as exc:
+        raise ScenarioError([(str(p), "", f"cannot be read ({exc.strerror or exc})")]) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        hint = "; it looks like UTF-16: save it as UTF-8" if data[:2] in (b"\xff\xfe", b"\xfe\xff") else ""
+        line = data[:exc.start].count(b"\n") + 1
+        raise ScenarioError([(str(p), "", f"not UTF-8 text: {exc.reason} at byte {exc.start} (line {line}){hint}")]) \
+            from None
+    try:
+        table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError([(str(p), "", f"not valid TOML: {exc}")]) from None
-    except UnicodeDecodeError as exc:
-        raise ScenarioError([(str(p), "", f"not UTF-8 text: {exc.reason} at byte {exc.start}")]) from None
+    if not table:
+        raise ScenarioError([(str(p), "", "no keys at all (empty, or only comments): every key has a default, but an "
+                                          "empty file is taken for a mistake; write at least one section")])
+    return table
 
 
 def _resolve_trace(obj, path: Path):
-    """Make the scenario's file references (replay.trace, swarm.matrices) absolute, relative to its file."""
+    """Make the scenario's file references (replay.trace, swarm.matrices, the [zenoh] files) absolute, relative to
+    its file; reject [zenoh] files that are missing or of the wrong kind."""
     def absolute(ref: str) -> str:
         return ref if os.path.isabs(ref) else str((path.parent / ref).resolve())
 
@@ -98,6 +112,12 @@ def _resolve_trace(obj, path: Path):
         obj = dataclasses.replace(obj, replay=dataclasses.replace(obj.replay, trace=absolute(obj.replay.trace)))
     if obj.swarm.matrices is not None:
         obj = dataclasses.replace(obj, swarm=dataclasses.replace(obj.swarm, matrices=absolute(obj.swarm.matrices)))
+    files = {k: absolute(getattr(obj.zenoh, k)) for k in FILE_KEYS if getattr(obj.zenoh, k) is not None}
+    if files:
+        obj = dataclasses.replace(obj, zenoh=dataclasses.replace(obj.zenoh, **files))
+        problems = zenoh_file_problems(obj.zenoh, str(path))
+        if problems:
+            raise ScenarioError(problems)
     return obj
 
 
