@@ -1,7 +1,7 @@
 """Fuzzing of every decoder that faces the network (docs/reliability.md).
 
 UDP: the follower core (``VehicleCore.receive``, both physics models), the leader core
-(``LeaderCore.receive``) and the channel emulator's leader-side input (``Emulator._to_follower`` through a
+(a connection decoder, then ``LeaderCore.receive`` routing by system id) and the channel emulator's leader-side input (``Emulator._to_follower`` through a
 real socket).  Zenoh: every payload decoder of ``link.fabric`` through the callbacks that use it.  Inputs
 are seeded from valid frames and payloads the code itself produces, then mutated (``fuzz.mutate``,
 ``fuzz.mavlink_gen``).  ``python -m fuzz --help`` runs them; ``tests/test_fuzz.py`` runs a short pass.
