@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from link import fabric
+from link.phases import Phases
 from mavwire import px4
 from mavwire.codec import mav
 from swarm_scenario.schema import Scenario
@@ -108,6 +109,7 @@ class LeaderProcess:
         self._subs = []
         self.decisions: list[np.ndarray] = []
         self.vehicle_log = None  # the slot log of a run with flying vehicles (run_vehicles)
+        self.phases = Phases()  # lockstep: where each slot's time goes
 
     # -- setup ------------------------------------------------------------------------------
     def open(self) -> None:
@@ -286,10 +288,15 @@ class LeaderProcess:
         self._pubs["control"].put(fabric.encode_control("start", slots=slots))
         threshold = sc.run.divergence_factor * max(float(np.sum((self.setup.x0 - self.setup.r0) ** 2)), 1.0)
         every = max(1, slots // 20)
+        ph = self.phases
+        ph.start()
         for t in range(slots):
             stamps = self._wait_sim(t, timeout)
+            ph.mark("wait simulators")
             self._wait_odometry(t, stamps, timeout)
+            ph.mark("wait ODOMETRY")
             hhat = self.board.wait(["csi"], t, timeout, lambda k: "the emulator's CSI")["csi"]
+            ph.mark("wait CSI")
             with self.lock:
                 if t > 0:
                     x = self.core.observation(t, hhat).x
@@ -297,10 +304,13 @@ class LeaderProcess:
                     if not math.isfinite(cost) or cost > threshold:
                         return "diverged"
                 decision, frames = self.core.decide(t, hhat)
+            ph.mark("decide")
             # the slot report first: it travels by Zenoh, the setpoints by UDP, and the emulator needs both
             self._pubs["clock/leader"].put(fabric.encode_flags(t, decision.delta))
             for k, f in frames.items():
                 self.send(k, f)
+            ph.mark("send")
+            ph.slot_done()
             self.decisions.append(decision.delta.copy())
             self.board.prune(t - 2)
             if (t + 1) % every == 0 or t + 1 == slots:
@@ -581,6 +591,7 @@ def main(args, scenario: Scenario) -> int:
             status, log = leader.run_vehicles(scenario.run.slots)
         elif scenario.run.clock == "lockstep":
             status = leader.run_lockstep(scenario.run.slots)
+            print(leader.phases.report("leader"), file=leader.out, flush=True)
         else:
             status = leader.run_realtime(scenario.run.slots)
         if scenario.run.clock == "realtime" or flying:

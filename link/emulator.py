@@ -36,6 +36,7 @@ from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import paper_setup
 
 from . import fabric
+from .phases import Phases
 from .slot_radio import SlotRadio
 
 SETPOINT = "SET_POSITION_TARGET_LOCAL_NED"
@@ -86,6 +87,7 @@ class Emulator:
         self._slot = 0  # lockstep: the slot the radio is on (setpoints stamped for other slots are dropped)
         self.started = False
         self.realtime: RealtimeRadio | None = None
+        self.phases = Phases()  # lockstep: where each slot's time goes
         self.run_slots = scenario.run.slots
         self._pending: dict[tuple[int, int], object] = {}  # (slot, m) -> the leader's setpoint message
         self._lock = threading.Lock()
@@ -260,6 +262,8 @@ class Emulator:
         setup = paper_setup(sc, streams=("fading", "pilot_noise", "channel_noise", "loss_uniform"))
         radio = SlotRadio(sc.channel, m_count, hold=sc.swarm.model != "paper")
         who = {"leader": "the leader's slot report"}
+        ph = self.phases
+        ph.start()
         for t in range(self.run_slots):
             with self._lock:
                 self._slot = t
@@ -268,11 +272,14 @@ class Emulator:
             d = {n: setup.draws.take(n, t) for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform")}
             hhat = radio.begin(d["fading"], d["pilot_noise"], d["channel_noise"], d["loss_uniform"])
             self._pubs["csi"].put(fabric.encode_csi(t, hhat))
+            ph.mark("draw + CSI")
             delta = self.board.wait(["leader"], t, timeout, lambda k: who[k])["leader"]
+            ph.mark("wait leader report")
             need = [m for m in range(m_count) if delta[m]]
             self.board.wait_until(lambda: all((t, m + 1) in self._pending for m in need), timeout,
                                   "the leader's setpoint for follower(s) " + ", ".join(
                                       str(m + 1) for m in need if (t, m + 1) not in self._pending), t)
+            ph.mark("wait setpoints")
             s = np.zeros((m_count, 9))
             with self._lock:
                 frames = {m: self._pending.pop((t, m + 1)) for m in need}
@@ -290,6 +297,8 @@ class Emulator:
                                                                                    frames.get(m))):
                     c["follower frames out"] += 1
             self._pubs["radio"].put(fabric.encode_radio(t, out.power, out.lost))
+            ph.mark("radiate + forward")
+            ph.slot_done()
             self.board.prune(t - 2)
 
     def run_realtime(self) -> None:
@@ -305,6 +314,8 @@ class Emulator:
         self._pubs["control"].put(fabric.encode_control("abort", who="link", reason=reason))
 
     def report(self, out=sys.stdout) -> None:
+        if self.phases.slots:
+            print(self.phases.report("link"), file=out)
         for m in sorted(self.counters):
             c = self.counters[m]
             print(f"link {m}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())), file=out)

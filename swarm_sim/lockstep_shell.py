@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from link import fabric
+from link.phases import Phases
 from swarm_scenario.schema import Scenario
 
 from .host import SwarmHost
@@ -36,6 +37,7 @@ class LockstepSim:
         self.m = scenario.swarm.followers
         self.prefix = scenario.zenoh.prefix
         self.board = fabric.SlotBoard()
+        self.phases = Phases()  # where each lockstep slot's time goes
         self.lock = threading.RLock()
         self._stop = threading.Event()
         self._sel = selectors.DefaultSelector()
@@ -164,8 +166,11 @@ class LockstepSim:
         self.publish_slot(0)
         self.flush()
         slot_ms = self.sc.run.slot_ms
+        ph = self.phases
+        ph.start()
         for t in range(slots):
             frames = self.board.wait(["link"], t, timeout, lambda k: "the emulator's slot report")["link"]
+            ph.mark("wait emulator report")
             need = [k for k, m in enumerate(self.followers) if frames[m - 1]]
             stamp = int(round(t * slot_ms))
 
@@ -174,10 +179,14 @@ class LockstepSim:
 
             self.board.wait_until(arrived, timeout, "the emulator's setpoint for follower(s) " + ", ".join(
                 str(self.followers[k]) for k in need if self.host.cores[k].last_setpoint_stamp_ms != stamp), t)
+            ph.mark("wait setpoints")
             with self.lock:
                 self.host.step_slot()
+            ph.mark("step")
             self.publish_slot(t + 1)  # the clock report before the telemetry: the leader needs both
             self.flush()
+            ph.mark("publish + telemetry")
+            ph.slot_done()
             self.board.prune(t - 2)
 
     def run_realtime(self) -> list[float]:

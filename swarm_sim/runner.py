@@ -222,6 +222,7 @@ def run_distributed(scenario: Scenario, followers: list[int], quiet: bool = Fals
         sim.prerun()
         if scenario.run.clock == "lockstep":
             sim.run()
+            print(sim.phases.report("sim"), flush=True)
         else:
             late = np.array(sim.run_realtime()) * 1e3
             if late.size:

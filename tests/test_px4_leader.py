@@ -136,6 +136,26 @@ def test_in_process_flight_semantic_tracks_and_beats_silence():
     assert semantic["transmission_rate_mean"] < 0.3
 
 
+def test_state_from_local_position_and_attitude_without_odometry():
+    from groundstation.leader_core import LeaderCore
+
+    sc = formation()
+    ps = paper_setup(sc)
+    core = LeaderCore(sc, ps.model, engine.policy_context(sc, ps.model), ps.r0)
+    vehicle = Codec(2, 1)
+    msgs = Codec(0, 0).decode(vehicle.encode(Msg("LOCAL_POSITION_NED", {
+        "time_boot_ms": 10, "x": 1.0, "y": 2.0, "z": -3.0, "vx": 0.5, "vy": -0.5, "vz": 0.1})))
+    core.receive(msgs, 0.0)
+    assert core.views[1].state is None  # no body rates yet
+    msgs = Codec(0, 0).decode(vehicle.encode(Msg("ATTITUDE", {
+        "time_boot_ms": 10, "roll": 0.1, "pitch": 0.0, "yaw": 0.0, "rollspeed": 0.01, "pitchspeed": 0.02,
+        "yawspeed": 0.03})))
+    routed = core.receive(msgs, 0.0)
+    assert list(routed) == [1]  # system 2 is follower 2
+    np.testing.assert_allclose(core.views[1].state, [1.0, 2.0, -3.0, 0.5, -0.5, 0.1, 0.01, 0.02, 0.03], rtol=1e-6)
+    assert core.views[0].state is None
+
+
 def test_split_frames_gives_one_frame_per_tlog_record():
     c = Codec(245, 190)
     frames = [c.encode(Msg("HEARTBEAT", {"type": 6, "autopilot": 8, "base_mode": 0, "custom_mode": 0,
@@ -173,6 +193,9 @@ def _check_flight(out, slots):
     for sysid, final in v["final"].items():
         assert final["landed_state"] == 1 and not final["armed"], (sysid, final)  # landed, disarmed
         assert 0.5 * slots * 0.05 < final["position"][0] < 1.5 * slots * 0.05 + 1.0  # went north with the target
+        # targets are spaced like the homes, so in each vehicle's own frame (about its home) it stays at east 0:
+        # a wrong home offset would show here as +-3 m
+        assert abs(final["position"][1]) < 0.5, (sysid, final)
     assert summary["average_error_cost"] < 3.0  # measured ~0.8 (sum of the three vehicles' squared errors)
     assert summary["transmission_rate_mean"] < 0.6  # measured 0.155
     assert v["keepalives"] > 0
