@@ -38,7 +38,7 @@ from mavwire.codec import Codec
 from .connections import Connection, default_urls, open_all
 from .engine import policy_context
 from . import leader_flight
-from .leader_core import LeaderCore
+from .leader_core import KEEPALIVE_STAMP, POSITION_ONLY, LeaderCore
 from .leader_flight import SetupError
 
 _TLOG_TIME = struct.Struct(">Q")
@@ -407,10 +407,16 @@ class LeaderProcess:
         hhat = None if mimo else np.broadcast_to(np.eye(9), (self.m, 9, 9)).copy()
         every = max(1, slots // 20)
         self.offboard_lost = np.zeros(self.m, dtype=int)
+        self.recovering: dict[int, leader_flight.Recovery] = {}
+        self.recovered = 0
         self.stale = 0
         t0 = time.time() + (0.5 if mimo else 0.0)
+        flight = sc.leader.flight
+        all_lost = no_csi = None  # since when every vehicle is lost; the first slot without CSI
+        announced = time.monotonic()
         if mimo:
             self._pubs["control"].put(fabric.encode_control("start", slots=slots, t0=t0))
+        self._hold_until(t0)
         pending = None  # (slot, delta, power, lateness): recorded when the next slot's state is seen
         for t in range(slots + 1):
             start = t0 + t * slot_s
@@ -434,22 +440,41 @@ class LeaderProcess:
             if t == slots:
                 break
             if all(v.lost for v in views):
-                raise SetupError("every vehicle is lost")
+                all_lost = now if all_lost is None else all_lost
+                if now - all_lost > flight.all_lost_timeout_s:
+                    raise SetupError(f"every vehicle has been lost for {flight.all_lost_timeout_s:g} s")
+            else:
+                all_lost = None
             if mimo:
+                if now - announced >= 1.0:  # again every second: an emulator restarted mid-run joins in
+                    self._pubs["control"].put(fabric.encode_control("start", slots=slots, t0=t0))
+                    announced = now
                 try:
                     self.board.wait_until(lambda: self.board.get("csi", t) is not None,
                                           max(0.0, start + slot_s - margin - time.time()), "CSI", t)
+                    if no_csi is not None:
+                        print(f"leader: CSI from the channel emulator again at slot {t} (none for {t - no_csi}"
+                              " slots)", file=self.out, flush=True)
+                        no_csi = None
                 except fabric.Missing:
                     self.stale += 1
+                    no_csi = t if no_csi is None else no_csi
+                    if t - no_csi == 20:
+                        print(f"leader: no CSI from the channel emulator since slot {no_csi}", file=self.out,
+                              flush=True)
                 hhat = self.board.get("csi", t, hhat)
                 if hhat is None:
                     hhat = np.broadcast_to(np.eye(9, sc.channel.n_t), (self.m, 9, sc.channel.n_t)).copy()
             with self.lock:
                 decision, frames = self.core.decide(t, hhat)
-                alive = np.array([not v.lost for v in views])
+                alive = np.array([not v.lost and k not in self.recovering for k, v in enumerate(views)])
+                recovery_frames = self._recover(now, t)
             delta = decision.delta & alive
             for k, f in frames.items():
                 if delta[k]:
+                    self.send(k, f)
+            for k, fs in recovery_frames.items():
+                for f in fs:
                     self.send(k, f)
             if mimo:
                 self._pubs["clock/leader"].put(fabric.encode_flags(t, delta))
@@ -462,11 +487,27 @@ class LeaderProcess:
                 print(f"progress {t + 1}/{slots}", file=self.out, flush=True)
         return "completed", log
 
+    def _hold_until(self, t0: float) -> None:
+        """Until the first slot, keep the offboard stream going: each vehicle's takeoff setpoint (or hold
+        where it is), every 0.1 s, so that the gap before the policy's first decision does not count
+        against PX4's offboard-loss timeout."""
+        held = getattr(self, "held", None)
+        while time.time() < t0 - 0.01:
+            with self.lock:
+                frames = [self.core.setpoint(k, held[k], KEEPALIVE_STAMP, POSITION_ONLY) if held is not None
+                          else self.core.keepalive(k) for k in range(self.m)]
+            for k, f in enumerate(frames):
+                self.send(k, f)
+            time.sleep(max(0.0, min(0.1, t0 - 0.01 - time.time())))
+
     def _check_vehicles(self, now: float, hb_timeout: float) -> None:
-        """Mark vehicles lost / back by their heartbeat, and count slots a vehicle is seen out of OFFBOARD."""
+        """Mark vehicles lost / back by their heartbeat, count slots a vehicle is seen out of OFFBOARD, and
+        (``leader.flight.recover``) start taking back a vehicle that is heard but not flying in OFFBOARD."""
+        flight = self.sc.leader.flight
         for k, v in enumerate(self.core.views):
             if not v.lost and now - v.heartbeat_at > hb_timeout:
                 v.lost = True
+                self.recovering.pop(k, None)
                 print(f"leader: vehicle {v.sysid} lost (no heartbeat for {hb_timeout:g} s)", file=self.out, flush=True)
             elif v.lost and now - v.heartbeat_at < hb_timeout:
                 v.lost = False
@@ -475,6 +516,29 @@ class LeaderProcess:
                 if self.offboard_lost[k] == 0:
                     print(f"leader: vehicle {v.sysid} is out of OFFBOARD", file=self.out, flush=True)
                 self.offboard_lost[k] += 1
+            if flight.recover and not v.lost and not (v.in_offboard and v.armed) and k not in self.recovering:
+                print(f"leader: taking vehicle {v.sysid} back (mode {leader_flight.mode_name(v.custom_mode)}, "
+                      f"{'armed' if v.armed else 'disarmed'})", file=self.out, flush=True)
+                self.recovering[k] = leader_flight.Recovery(k, leader_flight.takeoff_altitude(self.sc),
+                                                            self.sc.leader.connection.stream_before_offboard_s)
+
+    def _recover(self, now: float, t: int) -> dict[int, list[bytes]]:
+        """One slot of every vehicle being taken back; a vehicle that is ready rejoins the policy."""
+        out = {}
+        for k, rec in list(self.recovering.items()):
+            frames, ready = rec.step(self.core, now)
+            out[k] = frames
+            if ready:
+                del self.recovering[k]
+                self.recovered += 1
+                held = rec.goal.copy()
+                held[:3] += self.core.offsets[k]  # the policy's frame
+                restart = getattr(self.core.policy, "restart", None)
+                if restart is not None:
+                    restart(k, held, t)
+                print(f"leader: vehicle {self.core.views[k].sysid} taken back at slot {t}", file=self.out,
+                      flush=True)
+        return out
 
     def vehicle_result(self, status: str, log, report: dict | None, wall: float):
         """The results of a run with flying vehicles (what the leader measured itself)."""
@@ -491,6 +555,7 @@ class LeaderProcess:
             "sysids": [v.sysid for v in self.core.views],
             "offboard_lost_slots": [int(n) for n in getattr(self, "offboard_lost", np.zeros(self.m, dtype=int))],
             "keepalives": int(getattr(policy, "keepalives", 0)),
+            "taken_back": int(getattr(self, "recovered", 0)),
             "stale_slots": int(getattr(self, "stale", 0)),
             "final": {str(k): v for k, v in (report or {}).items()},
         }

@@ -24,7 +24,7 @@ from mavwire import px4
 from mavwire.codec import mav
 from swarm_sim.geo import geodetic_to_ned
 
-from .leader_core import POSITION_ONLY
+from .leader_core import KEEPALIVE_STAMP, POSITION_ONLY
 
 GPS_AND_PREARM = mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_PREARM_CHECK
 
@@ -148,12 +148,7 @@ def leave(leader, action: str, timeout: float) -> dict[int, dict]:
             time.sleep(0.1)
     report = {}
     for v in views:
-        mode = None
-        if v.custom_mode is not None:
-            main, sub = px4.decode_custom_mode(v.custom_mode)
-            found = px4.mode_from_main_sub(main, sub)
-            mode = found.name if found else f"{main}/{sub}"
-        report[v.sysid] = {"mode": mode, "armed": v.armed, "lost": v.lost,
+        report[v.sysid] = {"mode": mode_name(v.custom_mode), "armed": v.armed, "lost": v.lost,
                            "landed_state": v.landed_state,
                            "position": None if v.state is None else [float(x) for x in v.state[:3]]}
     for sysid, r in report.items():
@@ -164,7 +159,53 @@ def leave(leader, action: str, timeout: float) -> dict[int, dict]:
     return report
 
 
+def mode_name(custom_mode: int | None) -> str | None:
+    """PX4's name of a heartbeat's custom_mode (HOLD, OFFBOARD, ...), or main/sub if it has none."""
+    if custom_mode is None:
+        return None
+    main, sub = px4.decode_custom_mode(custom_mode)
+    found = px4.mode_from_main_sub(main, sub)
+    return found.name if found else f"{main}/{sub}"
+
+
 def _left(view, action: str) -> bool:
     if action == "land":
         return view.landed_state == mav.MAV_LANDED_STATE_ON_GROUND and not view.armed
     return view.custom_mode == px4.FlightMode.HOLD.custom_mode
+
+
+class Recovery:
+    """Take one vehicle back into a running flight: it came back after being lost, or fell out of OFFBOARD.
+
+    Paced by the slots (no thread of its own), in PX4's order: stream hold-position setpoints for
+    ``stream_s``, then DO_SET_MODE OFFBOARD and arm (each again every second until the heartbeat shows
+    it), then climb straight up to ``altitude`` (none if it is 0); ``step`` returns the frames to send this slot and
+    whether the vehicle is ready to rejoin the policy.
+    """
+
+    def __init__(self, k: int, altitude: float, stream_s: float):
+        self.k, self.altitude, self.stream_s = k, altitude, stream_s
+        self.since: float | None = None
+        self.last_command = -math.inf
+        self.goal: np.ndarray | None = None
+
+    def step(self, core, now: float) -> tuple[list[bytes], bool]:
+        v, k = core.views[self.k], self.k
+        if self.since is None:
+            self.since = now
+        if v.state is None:
+            return [], False
+        if v.in_offboard and v.armed:
+            if self.altitude <= 0.0:  # no takeoff (the paper's model): in OFFBOARD and armed is enough
+                self.goal = v.state.copy()
+                return [core.keepalive(k)], True
+            if self.goal is None:
+                self.goal = np.concatenate([[v.state[0], v.state[1], -self.altitude], np.zeros(6)])
+            frame = core.setpoint(k, self.goal, KEEPALIVE_STAMP, POSITION_ONLY)
+            return [frame], abs(v.state[2] - self.goal[2]) < 0.3
+        frames = [core.keepalive(k)]
+        if now - self.since >= self.stream_s and now - self.last_command >= 1.0:
+            frames.append(core.set_mode(k, px4.FlightMode.OFFBOARD) if not v.in_offboard
+                          else core.command(k, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0))
+            self.last_command = now
+        return frames, False

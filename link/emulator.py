@@ -22,6 +22,7 @@ by the channel, malformed.
 """
 from __future__ import annotations
 
+import math
 import selectors
 import socket
 import sys
@@ -344,8 +345,17 @@ class RealtimeRadio:
     def frame(self, m: int, msg) -> None:
         emu = self.emu
         with self.lock:
-            if self.slot < 0:
-                return
+            if self.slot < 0:  # before the first slot, as before the run: passed through
+                emu.counters[m]["setpoints before the first slot passed through"] += 1
+                data = bytes(msg.get_msgbuf())
+                slot_open = False
+            else:
+                slot_open = True
+        if not slot_open:
+            if emu._ports[("follower", m)].send(data):
+                emu.counters[m]["follower frames out"] += 1
+            return
+        with self.lock:
             stamp_slot = int(round(msg.time_boot_ms / emu.sc.run.slot_ms))
             if stamp_slot < self.slot:
                 self.late += 1
@@ -380,7 +390,17 @@ class RealtimeRadio:
     def run(self, slots: int) -> None:
         emu = self.emu
         setup = paper_setup(emu.sc, streams=("fading", "pilot_noise", "channel_noise", "loss_uniform"))
+        # an emulator (re)started into a running run joins at the current slot; the slots it missed are
+        # drawn and discarded, so that every slot's channel is the one the first emulator would have drawn
+        late = time.time() - self.t0  # more than a second: restarted (a slow start only begins late)
+        first = min(slots, math.ceil(late / self.slot_s)) if late > 1.0 else 0
+        if first:
+            print(f"link: joining a running run at slot {first}", flush=True)
         for t in range(slots):
+            if t < first:
+                for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform"):
+                    setup.draws.take(n, t)
+                continue
             boundary = self.t0 + t * self.slot_s
             delay = boundary - time.time()
             if delay > 0:

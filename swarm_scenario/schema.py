@@ -337,6 +337,12 @@ class FlightConfig:
         choices=("local", "shared")))
     heartbeat_timeout_s: float = field(default=3.0, metadata=spec(
         "A vehicle silent this long is marked lost (3 heartbeat periods).", unit="s", gt=0.0, le=600.0))
+    all_lost_timeout_s: float = field(default=20.0, metadata=spec(
+        "The run gives up when every vehicle has been lost this long; until then it goes on (the link may come"
+        " back: a restarted channel emulator, a radio back in range).", unit="s", gt=0.0, le=3600.0))
+    recover: bool = field(default=True, metadata=spec(
+        "Take a vehicle back during the run when it is heard but not flying in OFFBOARD (it restarted, or"
+        " failed safe after a lost link): stream, OFFBOARD, arm, climb, then it rejoins the policy."))
 
 
 @dataclass(frozen=True)

@@ -141,3 +141,85 @@ def test_leader_and_followers_on_two_hosts(tmp_path, namespaces, fabric, secure)
     engine = run(scenario(base={k: v for k, v in table.items() if k != "zenoh"}))  # (its files are per host)
     cost = np.array([float(r["error_cost"]) for r in csv.DictReader((tmp_path / "out" / "slots.csv").open())])
     np.testing.assert_array_equal(cost, engine.log.cost)  # across "hosts" too, bit for bit
+
+
+def _sh_ok(*args: str) -> None:
+    subprocess.run(args, capture_output=True)
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_network_trouble_between_the_hosts_degrades_the_run_and_never_deadlocks(tmp_path, namespaces, clock):
+    """Mid-run the veth between the two hosts goes down for 2 s, then comes back shaped by a token bucket
+    (`tc qdisc tbf`: the kernel here has no netem, so no random delay or loss; the bucket queues, delays
+    and, when full, drops).  Lockstep waits it out and ends bit-identical to the in-process engine;
+    real time goes on through it, with the slots it could not serve counted as stale or missed."""
+    ns = namespaces
+    slots = 300
+    table = merge(SMALL, {"run": {"name": "trouble", "slots": slots, "seed": 5, "lockstep_timeout_s": 10.0,
+                                  "clock": clock, "slot_ms": 50.0},
+                          "sim": {"api_remote_base": 24540, "api_local_base": 24580, "gcs_link": False},
+                          "link": {"follower_remote_base": 25540, "follower_local_base": 25580},
+                          "zenoh": {"prefix": "test/trouble"}})
+    path = tmp_path / "trouble.toml"
+    path.write_text(toml_table(table))
+    zl = f"tcp/{ns['ip_L']}:27447"
+
+    def start(namespace, name, *args):
+        log = open(tmp_path / f"{name}.log", "wb")
+        return subprocess.Popen(["ip", "netns", "exec", namespace, sys.executable, "-m", "groundstation.cli", *args],
+                                cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+
+    on_l = ["--set", f'zenoh.connect=["{zl}"]', "--set", f'zenoh.listen=["tcp/{ns["ip_L"]}:0"]']
+    on_f = ["--set", f'zenoh.connect=["{zl}"]', "--set", f'zenoh.listen=["tcp/{ns["ip_F"]}:0"]']
+    veths = [(ns["L"], f"vl{ns['L'][3:]}"), (ns["F"], f"vf{ns['F'][3:]}")]
+    procs = []
+    try:
+        leader = start(ns["L"], "leader", "leader", str(path), "--out", str(tmp_path / "out"), "--no-plots",
+                       "--set", f'zenoh.listen=["{zl}"]')
+        procs.append(leader)
+        procs.append(start(ns["L"], "link-leader", "link", str(path), "--side", "leader", *on_l))
+        procs.append(start(ns["F"], "link-follower", "link", str(path), "--side", "follower", *on_f))
+        procs.append(start(ns["F"], "sim", "sim", str(path), "--distributed", "--quiet",
+                           "--set", "sim.api_remote_base=25540", "--set", "sim.api_local_base=25580", *on_f))
+        deadline = time.monotonic() + 120
+        while f"progress {slots // 20 * 3}/{slots}" not in (tmp_path / "leader.log").read_text():
+            assert time.monotonic() < deadline and leader.poll() is None, (tmp_path / "leader.log").read_text()
+            time.sleep(0.05)
+        for n, dev in veths:  # the cable is pulled for 2 s ...
+            sh("ip", "-n", n, "link", "set", dev, "down")
+        time.sleep(2.0)
+        for n, dev in veths:  # ... and comes back as a slow, queueing link
+            sh("ip", "-n", n, "link", "set", dev, "up")
+            sh("ip", "netns", "exec", n, "tc", "qdisc", "add", "dev", dev, "root", "tbf", "rate", "600kbit",
+               "burst", "16kbit", "latency", "100ms")
+        code = leader.wait(timeout=240)
+        logs = "\n".join(f"--- {p.name}\n{p.read_text()}" for p in sorted(tmp_path.glob("*.log")))
+        assert code == 0, logs
+        drops = subprocess.run(["ip", "netns", "exec", ns["F"], "tc", "-s", "qdisc", "show", "dev", veths[1][1]],
+                               capture_output=True, text=True).stdout
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+        for n, dev in veths:
+            _sh_ok("ip", "netns", "exec", n, "tc", "qdisc", "del", "dev", dev, "root")
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["slots_completed"] == slots, summary
+    # measured (2 cores): lockstep 300 slots in 15.6 s, bit-identical; real time 255 of 300 slots decided on
+    # stale inputs, 10 deadline misses, average error cost 17,227 (lockstep: 24.7), 2,607 packets dropped by tbf
+    print(clock, summary["wall_time_s"], summary["timing"], drops.replace("\n", " | "))
+    cost = np.array([float(r["error_cost"]) for r in csv.DictReader((tmp_path / "out" / "slots.csv").open())])
+    if clock == "lockstep":  # the trouble only cost time
+        engine = run(scenario(base={k: v for k, v in table.items() if k != "zenoh"}))
+        np.testing.assert_array_equal(cost, engine.log.cost)
+    else:  # it went on in real time and the trouble shows in what it measured
+        import re
+
+        stale = re.search(r"(\d+) slots decided on stale inputs", (tmp_path / "leader.log").read_text())
+        assert stale and int(stale.group(1)) > 0 or summary["timing"]["deadline_misses"] > 0, summary
+        assert np.all(np.isfinite(cost))

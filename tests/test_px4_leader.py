@@ -250,7 +250,8 @@ def test_keepalive_keeps_a_silent_policy_in_offboard(tmp_path, max_silence):
     ports = sim_ports(3)
     scen = _write(tmp_path, "static.toml", ports, run={"slots": 100},
                   swarm={"formation_velocity_mps": [0.0, 0.0, 0.0]}, leader={"flight": {"max_silence_s": max_silence,
-                                                                                        "takeoff_altitude_m": 2.5}})
+                                                                                        "takeoff_altitude_m": 2.5,
+                                                                                        "recover": False}})
     sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
     out = tmp_path / "out"
     urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
@@ -329,4 +330,225 @@ def test_ctrl_c_mid_flight_lands_everyone_and_keeps_the_partial_result(tmp_path)
             assert final["landed_state"] == 1 and not final["armed"]
     finally:
         leader.stop()
+        sim.stop()
+
+
+# -- faults: kill -9 of a vehicle, of the leader ------------------------------------------------------
+class GcsWatch:
+    """A pymavlink client on the GCS port (where every vehicle's GCS link sends, as to QGroundControl): the
+    last heartbeat and local position of each system id, read by a thread, to see what the vehicles do."""
+
+    def __init__(self, port: int):
+        import threading
+
+        from pymavlink import mavutil
+
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=250)
+        self.heartbeat: dict[int, tuple[float, int, bool]] = {}  # sysid -> (monotonic time, custom_mode, armed)
+        self.z: dict[int, float] = {}
+        self._stop = False
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        import time
+
+        from pymavlink import mavutil
+
+        while not self._stop:
+            msg = self.conn.recv_match(type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=True, timeout=0.2)
+            if msg is None or msg.get_srcComponent() != 1:
+                continue
+            sysid = msg.get_srcSystem()
+            if msg.get_type() == "HEARTBEAT":
+                armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.heartbeat[sysid] = (time.monotonic(), msg.custom_mode, armed)
+            else:
+                self.z[sysid] = msg.z
+
+    def mode(self, sysid: int):
+        from mavwire import px4
+
+        hb = self.heartbeat.get(sysid)
+        return None if hb is None else (px4.decode_custom_mode(hb[1]), hb[2])
+
+    def close(self):
+        self._stop = True
+        self.thread.join(timeout=2)
+        self.conn.close()
+
+
+def _wait_for(pred, timeout: float, what: str, *procs):
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not pred():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}\n" + "\n".join(p.output()[-3000:]
+                                                                                           for p in procs)
+        time.sleep(0.05)
+    return time.monotonic()
+
+
+def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_is_taken_back(tmp_path):
+    """kill -9 of one vehicle's simulator: the leader marks it lost within 3 heartbeat periods, keeps the
+    other two in OFFBOARD on their targets, and when the simulator comes back takes it back (OFFBOARD, arm,
+    climb) into the policy; at the end all three land."""
+    import os
+    import signal
+    import time
+
+    from mavwire import px4
+
+    ports = sim_ports(3)
+    scen = _write(tmp_path, "kill.toml", ports, run={"slots": 700})
+    watch = GcsWatch(ports["gcs_remote_port"])
+
+    def start_sim(m, tag=""):
+        return Proc(swarm("sim", str(scen), "--followers", str(m), "--duration", "150"), tmp_path / f"sim{m}{tag}.log")
+
+    sims = {m: start_sim(m) for m in (1, 2, 3)}
+    out = tmp_path / "out"
+    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
+    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
+    procs = (leader, *sims.values())
+    offboard = (px4.OFFBOARD, 0)
+    try:
+        _wait_for(lambda: "progress 70/700" in leader.output(), 90, "the run to start", *procs)
+        os.kill(sims[2].pid, signal.SIGKILL)
+        killed = time.monotonic()
+        sims[2].p.wait(timeout=10)
+        lost = _wait_for(lambda: "vehicle 2 lost" in leader.output(), 10, "vehicle 2 lost", *procs)
+        assert lost - killed < 3.5, lost - killed  # 3 s after its last heartbeat, at most 3 s after the kill
+        time.sleep(2.0)  # the others keep flying in OFFBOARD meanwhile (the GCS link shows it)
+        for m in (1, 3):
+            assert watch.mode(m) == (offboard, True), (m, watch.mode(m))
+            assert time.monotonic() - watch.heartbeat[m][0] < 2.0
+        sims[2] = start_sim(2, "-restarted")
+        procs = (leader, *sims.values())
+        _wait_for(lambda: "vehicle 2 taken back" in leader.output(), 60, "vehicle 2 taken back", *procs)
+        assert watch.mode(2) == (offboard, True)
+        assert watch.z[2] < -2.0  # flying again at the takeoff altitude (NED: z up is negative)
+        leader.p.wait(timeout=120)
+        text = leader.output()
+        assert leader.p.returncode == 0, text
+        assert "vehicle 2 heard again" in text and "taking vehicle 2 back" in text
+        summary = json.loads((out / "summary.json").read_text())
+        v = summary["vehicles"]
+        assert summary["status"] == "completed" and summary["slots_completed"] == 700
+        assert v["taken_back"] == 1
+        assert v["offboard_lost_slots"][0] == 0 and v["offboard_lost_slots"][2] == 0  # the others never left it
+        assert v["offboard_lost_slots"][1] > 0  # the restarted vehicle, until it was in OFFBOARD again
+        for sysid, final in v["final"].items():
+            assert final["landed_state"] == 1 and not final["armed"], (sysid, final)
+        # vehicle 2 rejoined the formation: after the takeback it went north with the target, like the others
+        # (measured: 35.00 m north, vehicle 1 35.03 m)
+        assert abs(v["final"]["2"]["position"][0] - v["final"]["1"]["position"][0]) < 2.0, v["final"]
+    finally:
+        watch.close()
+        leader.stop()
+        for s in sims.values():
+            s.stop()
+
+
+def test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does(tmp_path):
+    """kill -9 of the leader mid-flight: the offboard stream stops, and after COM_OF_LOSS_T (1 s) every
+    vehicle leaves OFFBOARD for its failsafe (Hold, still armed, in the air), seen on the GCS link."""
+    import os
+    import signal
+    import time
+
+    from mavwire import px4
+
+    ports = sim_ports(3)
+    scen = _write(tmp_path, "killleader.toml", ports, run={"slots": 4000})
+    watch = GcsWatch(ports["gcs_remote_port"])
+    sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
+    out = tmp_path / "out"
+    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
+    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
+    hold = px4.FlightMode.HOLD.value
+    try:
+        _wait_for(lambda: "progress 200/4000" in leader.output(), 90, "the run to start", leader, sim)
+        assert all(watch.mode(m) == ((px4.OFFBOARD, 0), True) for m in (1, 2, 3))
+        os.kill(leader.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        leader.p.wait(timeout=10)
+        held = _wait_for(lambda: all(watch.mode(m) == (hold, True) for m in (1, 2, 3)), 10, "Hold", leader, sim)
+        assert held - killed < 2.5, held - killed  # 1 s without setpoints, plus up to one heartbeat (1 Hz)
+        time.sleep(1.0)
+        for m in (1, 2, 3):
+            assert watch.mode(m) == (hold, True) and watch.z[m] < -1.5, (m, watch.mode(m), watch.z.get(m))
+        assert sim.alive()
+    finally:
+        watch.close()
+        leader.stop()
+        sim.stop()
+
+
+def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_one_lets_the_run_go_on(tmp_path):
+    """kill -9 of `swarm link` between the leader and the vehicles: no setpoints reach them, so they fall to
+    their failsafe (Hold); the leader hears nothing either and reports every vehicle lost and the CSI gone, but
+    keeps the run (leader.flight.all_lost_timeout_s).  The same `swarm link` started again joins the running
+    run at the current slot (the leader announces its start every second), the leader takes the three vehicles
+    back, and the run completes; everyone lands."""
+    import os
+    import signal
+    import time
+
+    from mavwire import px4
+    from swarm_sim.host import free_tcp_port
+
+    vehicles, leader_side = sim_ports(3), sim_ports(3)
+    v, lead = vehicles["api_remote_base"], leader_side["api_remote_base"]
+    zport = free_tcp_port()
+    mimo = {"medium": "mimo", "n_t": 12, "csi": "pilot", "noise_var": 1e-4, "pilot_power_dbw": 30.0}
+    scen = _write(tmp_path, "mimo.toml", vehicles, run={"slots": 900}, channel=mimo)
+    watch = GcsWatch(vehicles["gcs_remote_port"])
+    sim = Proc(swarm("sim", str(scen), "--duration", "170"), tmp_path / "sim.log")
+
+    def start_link(tag=""):
+        return Proc(swarm("link", str(scen), "--set", f"link.follower_remote_base={v}",
+                          "--set", f"link.follower_local_base={vehicles['api_local_base']}",
+                          "--set", f"sim.api_remote_base={lead}",
+                          "--set", f"sim.api_local_base={leader_side['api_local_base']}",
+                          "--set", f'zenoh.listen=["tcp/127.0.0.1:{zport}"]'), tmp_path / f"link{tag}.log")
+
+    link = start_link()
+    out = tmp_path / "out"
+    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", "--set", f"sim.api_remote_base={lead}",
+                        "--set", f'zenoh.connect=["tcp/127.0.0.1:{zport}"]'), tmp_path / "leader.log")
+    hold, offboard = px4.FlightMode.HOLD.value, ((px4.OFFBOARD, 0), True)
+    try:
+        _wait_for(lambda: "progress 135/900" in leader.output(), 90, "the run to start", leader, link, sim)
+        assert all(watch.mode(m) == offboard for m in (1, 2, 3))
+        os.kill(link.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        link.p.wait(timeout=10)
+        held = _wait_for(lambda: all(watch.mode(m) == (hold, True) for m in (1, 2, 3)), 10, "Hold", leader, sim)
+        assert held - killed < 2.5, held - killed  # COM_OF_LOSS_T 1 s, plus up to one heartbeat
+        _wait_for(lambda: all(f"vehicle {m} lost" in leader.output() for m in (1, 2, 3)), 10, "lost", leader)
+        assert "no CSI from the channel emulator since slot" in leader.output()
+        assert leader.alive()
+        link = start_link("-restarted")
+        _wait_for(lambda: leader.output().count("taken back") == 3, 60, "three takebacks", leader, link, sim)
+        # the Zenoh session comes back after the UDP path (the leader's peer retries its connect endpoint
+        # with back-off); until then the new emulator passes setpoints through as before a run's start
+        _wait_for(lambda: "CSI from the channel emulator again" in leader.output(), 30, "CSI", leader, link)
+        assert "joining a running run at slot" in link.output()
+        assert all(watch.mode(m) == offboard for m in (1, 2, 3))
+        leader.p.wait(timeout=120)
+        text = leader.output()
+        assert leader.p.returncode == 0, text + link.output()
+        summary = json.loads((out / "summary.json").read_text())
+        vs = summary["vehicles"]
+        assert summary["status"] == "completed" and summary["slots_completed"] == 900
+        assert vs["taken_back"] == 3 and min(vs["offboard_lost_slots"]) > 0
+        for sysid, final in vs["final"].items():
+            assert final["landed_state"] == 1 and not final["armed"], (sysid, final)
+        link.p.wait(timeout=30)  # the leader's done ends the restarted emulator too
+        assert link.p.returncode == 0, link.output()
+    finally:
+        watch.close()
+        leader.stop()
+        link.stop()
         sim.stop()

@@ -188,6 +188,14 @@ class KeepAlive:
             raise AttributeError(name)
         return getattr(self.inner, name)
 
+    def restart(self, k: int, s: np.ndarray, slot: int) -> None:
+        """Follower ``k`` was taken back by the leader and holds ``s`` (9,) since ``slot``."""
+        if self.wire is not None:
+            self.wire[k] = s
+        self.last_tx[k] = slot
+        if hasattr(self.inner, "sent") and getattr(self.inner, "held", None) is not None:
+            self.inner.sent(np.array([k]), s[None, :])
+
     def decide(self, obs: Observation) -> Decision:
         from link import radio
 
