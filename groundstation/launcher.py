@@ -15,9 +15,16 @@ The launcher
 Port plan (instance i = m - 1): the leader listens on L + i, the emulator's leader side binds L + 100 + i
 (where PX4 instance i would send from), the followers send to F + i (the emulator's follower side) from
 F + 100 + i.  ``--ports scenario`` uses the scenario's ports instead (e.g. PX4's standard ones).
+
+MAVLink signing (``[signing]``): the launcher checks the key before it starts anything (a missing or bad key
+file or environment variable is an error naming the key, and no process starts); the children read the key
+themselves, from the same file or from the environment they inherit - it never crosses a command line, a log
+or the results.  Each child's exit report has ``signing-stats`` lines; ``summary.json`` gathers them under
+``signing`` (where the key came from, never the key, and every endpoint's counters).
 """
 from __future__ import annotations
 
+import json
 import os
 import random
 import signal
@@ -102,6 +109,35 @@ def plan(scenario: Scenario, ports: str, folder: Path) -> tuple[list[str], dict[
     return common, per, endpoint
 
 
+def signing_counters(children: list[Child]) -> dict[str, dict]:
+    """The ``signing-stats`` lines of the children's logs: {role: counters}."""
+    out: dict[str, dict] = {}
+    for c in children:
+        try:
+            lines = c.log.read_text(errors="replace").splitlines()
+        except FileNotFoundError:
+            continue
+        for ln in lines:
+            if not ln.startswith("signing-stats "):
+                continue
+            try:
+                entry = json.loads(ln[len("signing-stats "):])
+                role = str(entry.pop("role"))
+                out[role] = {k: int(v) for k, v in entry.items()}
+            except (ValueError, KeyError, TypeError, AttributeError):
+                continue
+    return out
+
+
+def _signing_summary(scenario: Scenario, children: list[Child]) -> dict:
+    sg = scenario.signing
+    counters = signing_counters(children)
+    rejected = {role: sum(c.get(k, 0) for k in ("unsigned_rejected", "bad_signature", "replayed", "stale"))
+                for role, c in counters.items()}
+    return {"enabled": True, "key_source": f"file {sg.key_file}" if sg.key_file else f"environment {sg.key_env}",
+            "require_signed": sg.require_signed, "rejected": rejected, "counters": counters}
+
+
 def _spawn(name: str, args: list[str], folder: Path) -> Child:
     log = folder / "logs" / f"{name}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
@@ -118,6 +154,9 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
     """Run a scenario as separate processes; returns (exit status, results folder)."""
     from dataclasses import replace
 
+    from swarm_scenario.signing_key import load_key
+
+    load_key(scenario.signing, scenario_path)  # a missing or bad key stops the run before any process starts
     protocols = scenario.zenoh.protocols
     if protocols is not None and "tcp" not in protocols:
         raise ScenarioError([(scenario_path, "zenoh.protocols", f"{list(protocols)} refuses tcp, but swarm run joins "
@@ -206,8 +245,13 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
         terminate([c.proc for c in children])
         for s, h in old.items():
             signal.signal(s, h)
+        signing = _signing_summary(scenario, children) if scenario.signing.enabled else None
         if failure is not None:
             print(f"run stopped: {failure}", file=sys.stderr)
+            refused = {role: n for role, n in (signing or {}).get("rejected", {}).items() if n}
+            if refused:
+                print("  signing rejected frames: " + ", ".join(f"{role} {n}" for role, n in refused.items())
+                      + " (counters in summary.json; another key, or a process without signing?)", file=sys.stderr)
             for c in children:
                 if c.tail():
                     print(f"  {c.name} (exit {c.proc.returncode}):\n{c.tail()}", file=sys.stderr)
@@ -216,6 +260,8 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
         result.summary["wall_time_s"] = time.monotonic() - started
         if failure is not None:
             result.summary["stopped_because"] = failure
+        if signing is not None:
+            result.summary["signing"] = signing
         collector.close()
         control.undeclare()
         session.close()

@@ -11,6 +11,11 @@ leader side: it cannot tell them apart).  It
    every follower's ODOMETRY of the slot, takes the slot's CSI from Zenoh, runs the scenario's policy,
    sends the setpoints of the followers with delta = 1 and publishes its slot report (``P/clock/leader``).
 
+With ``[signing]`` on, the leader signs everything it sends (link id ``signing.leader_link_id``) and verifies
+what it reads: telemetry without a valid signature (only RADIO_STATUS may come unsigned, as in QGroundControl)
+never reaches the views and is counted; only a signed frame lets a vehicle's address be learnt.  A run where
+nothing verifies (another key somewhere) fails at discovery with the counters in the message.
+
 Every datagram to and from follower m goes into ``<tlog-dir>/follower-<m>.tlog`` (pymavlink's tlog
 format: 8-byte big-endian microseconds, then the MAVLink frame; ``mavlogdump.py`` reads it).
 """
@@ -33,6 +38,7 @@ from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import paper_setup
 
 from mavwire.codec import Codec
+from mavwire.signing import Signing, for_role
 
 from .connections import Connection, default_urls, open_all
 from .engine import policy_context
@@ -87,14 +93,17 @@ class LeaderProcess:
     """Sockets, Zenoh and the run loop around a :class:`LeaderCore`."""
 
     def __init__(self, scenario: Scenario, session, tlog_dir: Path | None, out=sys.stdout,
-                 urls: list[str] | None = None):
+                 urls: list[str] | None = None, key: bytes | None = None):
         self.sc = scenario
         self.session = session
         self.out = out
         self.m = scenario.swarm.followers
         ps = paper_setup(scenario, streams=())
         self.setup = ps
-        self.core = LeaderCore(scenario, ps.model, policy_context(scenario, ps.model, r0=ps.r0), ps.r0)
+        #: signs what the leader sends and verifies what it reads (None: signing off)
+        self.signing: Signing | None = None if key is None else for_role(scenario.signing, key, "leader")
+        self.core = LeaderCore(scenario, ps.model, policy_context(scenario, ps.model, r0=ps.r0), ps.r0,
+                               self.signing)
         self.board = fabric.SlotBoard()
         self.lock = threading.RLock()
         self._stop = threading.Event()
@@ -113,7 +122,7 @@ class LeaderProcess:
     def open(self) -> None:
         self.conns = open_all(self.urls)
         for i, conn in enumerate(self.conns):
-            self._decoders.append(Codec(0, 0))
+            self._decoders.append(Codec(0, 0, self.signing))
             self._sel.register(conn, selectors.EVENT_READ, i)
         if self.session is None:
             return
@@ -182,6 +191,8 @@ class LeaderProcess:
                 with self.lock:
                     routed = self.core.receive(msgs, now)
                 for k, got in routed.items():
+                    if not any(decoder.trusted(m) for m in got):  # (signing: an unsigned RADIO_STATUS)
+                        continue
                     conn.heard(self.core.views[k].sysid, addr)
                     if self._conn_of[k] is None:
                         self._conn_of[k] = conn
@@ -217,8 +228,32 @@ class LeaderProcess:
         views = self.core.views
         if not self._wait(lambda: all(math.isfinite(v.heartbeat_at) for v in views), c.discovery_timeout_s):
             missing = [v.sysid for v in views if not math.isfinite(v.heartbeat_at)]
-            raise SetupError(f"no heartbeat from follower(s) {missing} within {c.discovery_timeout_s:g} s")
+            raise SetupError(f"no heartbeat from follower(s) {missing} within {c.discovery_timeout_s:g} s"
+                             + self._signing_hint())
         print(f"leader: {self.m} followers discovered", file=self.out, flush=True)
+
+    def _signing_hint(self) -> str:
+        """What signing refused so far, for an error message ("" without signing)."""
+        if self.signing is None:
+            return ""
+        st = self.signing.stats
+        hint = f"; signing: {st.good} frames verified, {st.rejected} rejected ({st.bad_signature} bad signature, " \
+               f"{st.unsigned_rejected} unsigned, {st.replayed} replayed, {st.stale} stale)"
+        if st.bad_signature:
+            hint += " - signed with another key: do all processes have the scenario's key?"
+        elif st.unsigned_rejected:
+            hint += " - the followers do not sign: is [signing] enabled for them?"
+        return hint
+
+    def report_signing(self) -> None:
+        """The exit line of the signing counters, and one ``signing-stats`` JSON line for ``swarm run``."""
+        import json
+
+        if self.signing is None:
+            return
+        print(f"leader signing: {self.signing.stats.line()}", file=self.out)
+        print("signing-stats " + json.dumps({"role": "leader", **self.signing.stats.as_dict()}), file=self.out,
+              flush=True)
 
     def _stream(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -528,9 +563,12 @@ def main(args, scenario: Scenario) -> int:
     """
     import signal
 
+    from swarm_scenario.signing_key import load_key
+
     from .collector import Collector
     from .results import write_results
 
+    key = load_key(scenario.signing, args.scenario)  # before anything opens: a missing key is a clear error
     flying = leader_flight.flies(scenario)
     out_dir = Path(args.out) if args.out else None
     tlog_dir = Path(args.tlog_dir) if args.tlog_dir else (out_dir / "tlogs" if out_dir else None)
@@ -543,7 +581,7 @@ def main(args, scenario: Scenario) -> int:
         for url in urls:
             parse_url(url)  # a bad URL is a ScenarioError naming it, before anything opens
     session = fabric.open_session(scenario.zenoh) if (not flying or scenario.channel.medium != "direct") else None
-    leader = LeaderProcess(scenario, session, tlog_dir, urls=urls)
+    leader = LeaderProcess(scenario, session, tlog_dir, urls=urls, key=key)
     collector = None
     if out_dir is not None and not flying:
         ps = leader.setup
@@ -617,6 +655,7 @@ def main(args, scenario: Scenario) -> int:
             write_results(out_dir, result, plots=not getattr(args, "no_plots", False))
             print(f"results: {out_dir}", flush=True)
         leader.close()
+        leader.report_signing()
         if session is not None:
             session.close()
     return code

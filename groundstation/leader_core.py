@@ -56,11 +56,12 @@ class FollowerView:
 class LeaderCore:
     """Views of M followers plus the message builders and the slot decision."""
 
-    def __init__(self, scenario: Scenario, model: PaperModel, ctx, r0: np.ndarray):
+    def __init__(self, scenario: Scenario, model: PaperModel, ctx, r0: np.ndarray, signing=None):
         self.sc = scenario
         self.m = scenario.swarm.followers
         c = scenario.leader.connection
-        self.codecs = [Codec(c.sysid, c.compid) for _ in range(self.m)]
+        # with a mavwire.signing.Signing: every frame signed, with one monotonic timestamp for all followers
+        self.codecs = [Codec(c.sysid, c.compid, signing) for _ in range(self.m)]
         sysids = list(c.sysids) if c.sysids is not None else list(range(1, self.m + 1))
         self.views = [FollowerView(sysid) for sysid in sysids]
         self.index = {sysid: k for k, sysid in enumerate(sysids)}

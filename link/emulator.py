@@ -19,6 +19,14 @@ Two halves joined by Zenoh, so they can run on different hosts (``--side leader|
 
 Counters per follower link: frames in / out each way, setpoints dropped by policy (delta = 0), dropped
 by the channel, malformed.
+
+With MAVLink signing (``[signing]``) the emulator sits in the trust domain, as a radio modem would: it verifies
+every frame from the leader (one replay table per follower: the leader's frames for one follower arrive in
+order, those for different followers need not) and drops what is unsigned, wrongly signed, replayed or stale;
+other messages pass through as they are (still signed by the leader); the setpoints it perturbs (and the noise
+it delivers) it re-signs with its own link id (``signing.emulator_link_id``: the followers keep a separate
+replay stream for it).  Follower telemetry is verified too before it is forwarded.  A port re-points at a new
+sender only for a datagram with a frame signed with the key, so forged traffic cannot divert the link.
 """
 from __future__ import annotations
 
@@ -32,6 +40,7 @@ from collections import Counter, defaultdict
 import numpy as np
 
 from mavwire.codec import Codec, Msg, mav
+from mavwire.signing import Signing, SigningStats, for_role
 from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import paper_setup
 
@@ -66,7 +75,7 @@ class UdpPort:
 class Emulator:
     """Both halves (or one) of the channel emulator for the followers of a scenario."""
 
-    def __init__(self, scenario: Scenario, session, side: str = "both"):
+    def __init__(self, scenario: Scenario, session, side: str = "both", key: bytes | None = None):
         self.sc = scenario
         self.session = session
         self.side = side
@@ -81,14 +90,34 @@ class Emulator:
         self._pubs: dict[str, object] = {}
         self._subs: list = []
         self._codecs: dict[tuple[int, int], Codec] = {}
-        # one decoder per follower: datagrams of different followers arrive on different Zenoh threads
-        self._decoders = {k + 1: Codec(0, 0) for k in range(self.m)}
+        # one decoder per follower: datagrams of different followers arrive on different Zenoh threads (and, with
+        # signing, the leader's frames for one follower are in order, those for different followers need not be)
+        self.key = key
+        self._decoders = {k + 1: Codec(0, 0, self._verifier()) for k in range(self.m)}
+        self._tx_signing: Signing | None = None if key is None else for_role(scenario.signing, key, "emulator")
+        # with signing: the leader side's own check (when the halves run apart) and the follower telemetry's
+        self._leader_checks = {k + 1: Codec(0, 0, self._verifier()) for k in range(self.m)} if key else {}
+        self._telemetry_checks = {k + 1: Codec(0, 0, self._verifier()) for k in range(self.m)} if key else {}
         self._slot = 0  # lockstep: the slot the radio is on (setpoints stamped for other slots are dropped)
         self.started = False
         self.realtime: RealtimeRadio | None = None
         self.run_slots = scenario.run.slots
         self._pending: dict[tuple[int, int], object] = {}  # (slot, m) -> the leader's setpoint message
         self._lock = threading.Lock()
+
+    def _verifier(self) -> Signing | None:
+        return None if self.key is None else for_role(self.sc.signing, self.key, "emulator")
+
+    def _trusted(self, codec: Codec, data: bytes) -> int:
+        """With signing: how many frames of a datagram are signed with the key (they go on; a datagram without
+        one is dropped and does not re-point the port)."""
+        return sum(codec.trusted(m) for m in codec.decode(data))
+
+    def signing_stats(self, m: int) -> dict[str, SigningStats]:
+        """Follower m's signing counters: frames from the leader, telemetry from the follower."""
+        if self.side == "leader":  # the frames are checked here, before they cross the fabric
+            return {"from leader": self._leader_checks[m].signing.stats}
+        return {"from leader": self._decoders[m].signing.stats, "from follower": self._telemetry_checks[m].signing.stats}
 
     # -- setup ------------------------------------------------------------------------------
     def open(self) -> None:
@@ -148,15 +177,27 @@ class Emulator:
                 except OSError:
                     break
                 side, m = key.data
-                port.peer = addr
+                if self.key is None:
+                    port.peer = addr
                 if side == "leader":
                     self.counters[m]["leader frames in"] += 1
                     if self.side == "both":  # both halves here: hand over directly
-                        self._to_follower(m, data)
+                        trusted = self._to_follower(m, data)
                     else:
-                        self._pubs[f"up/{m}"].put(data)
+                        trusted = self._trusted(self._leader_checks[m], data) if self.key else 1
+                        if trusted:
+                            self._pubs[f"up/{m}"].put(data)
+                        else:
+                            self.counters[m]["untrusted datagrams dropped"] += 1
+                    if trusted and self.key is not None:
+                        port.peer = addr
                 else:
                     self.counters[m]["follower frames in"] += 1
+                    if self.key is not None:
+                        if not self._trusted(self._telemetry_checks[m], data):
+                            self.counters[m]["untrusted telemetry dropped"] += 1
+                            continue
+                        port.peer = addr
                     if self._drop(self.sc.link.telemetry_loss):
                         self.counters[m]["telemetry dropped"] += 1
                         continue
@@ -178,8 +219,10 @@ class Emulator:
         if port is not None and port.send(data):
             self.counters[m]["leader frames out"] += 1
 
-    def _to_follower(self, m: int, data: bytes) -> None:
-        """A datagram from the leader for follower m: setpoints of a running slot go to the radio."""
+    def _to_follower(self, m: int, data: bytes) -> int:
+        """A datagram from the leader for follower m: setpoints of a running slot go to the radio, the rest on to
+        the follower as it is.  Returns how many of its messages came from a trusted sender (see
+        :meth:`mavwire.codec.Codec.trusted`); with signing, only those are forwarded at all."""
         port = self._ports[("follower", m)]
         decoder = self._decoders[m]
         before = decoder.stats.malformed
@@ -187,6 +230,7 @@ class Emulator:
         if decoder.stats.malformed > before:
             self.counters[m]["malformed"] += decoder.stats.malformed - before
         passthrough = b""
+        trusted = sum(decoder.trusted(msg) for msg in msgs)
         for msg in msgs:
             if msg.get_type() == SETPOINT and self.started:
                 if self.realtime is not None:
@@ -207,6 +251,7 @@ class Emulator:
             passthrough += bytes(msg.get_msgbuf())
         if passthrough and port.send(passthrough):
             self.counters[m]["follower frames out"] += 1
+        return trusted
 
     def _on_control(self, sample) -> None:
         try:
@@ -232,9 +277,11 @@ class Emulator:
 
     # -- the radio, slot by slot (follower side) ----------------------------------------------
     def _codec_for(self, sysid: int, compid: int) -> Codec:
+        """The encoder of the frames the radio delivers, with the original sender's ids (and, with signing, the
+        emulator's own link id and timestamps)."""
         c = self._codecs.get((sysid, compid))
         if c is None:
-            c = self._codecs[(sysid, compid)] = Codec(sysid, compid)
+            c = self._codecs[(sysid, compid)] = Codec(sysid, compid, self._tx_signing)
         return c
 
     def _frame(self, m: int, slot: int, uhat: np.ndarray, original) -> bytes:
@@ -305,9 +352,20 @@ class Emulator:
         self._pubs["control"].put(fabric.encode_control("abort", who="link", reason=reason))
 
     def report(self, out=sys.stdout) -> None:
+        """Counters per follower; with signing also its counters (and one ``signing-stats`` JSON line per follower
+        and direction, which ``swarm run`` gathers into summary.json)."""
+        import json
+
         for m in sorted(self.counters):
             c = self.counters[m]
             print(f"link {m}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())), file=out)
+        if self.key is not None:
+            for m in range(1, self.m + 1):
+                for way, st in self.signing_stats(m).items():
+                    print(f"link {m} signing {way}: {st.line()}", file=out)
+                    print("signing-stats " + json.dumps({"role": f"link {m} {way}", **st.as_dict()}), file=out)
+            st = self._tx_signing.stats
+            print("signing-stats " + json.dumps({"role": "link re-signed", **st.as_dict()}), file=out)
         out.flush()
 
 
@@ -348,7 +406,8 @@ class RealtimeRadio:
                 return
             self.sent[m - 1] = True
             data = emu._frame(m, self.slot, uhat, msg)
-        if emu._ports[("follower", m)].send(data):
+            sent = emu._ports[("follower", m)].send(data)  # under the lock: signed timestamps leave in order
+        if sent:
             emu.counters[m]["follower frames out"] += 1
 
     def _close_slot(self) -> None:
@@ -361,8 +420,8 @@ class RealtimeRadio:
                     noise_frames.append((int(k) + 1, emu._frame(int(k) + 1, t, self.radio.noise_only(int(k)), None)))
                     self.sent[k] = True
             report = (fabric.encode_radio(t, self.power, self.lost), fabric.encode_flags(t, self.sent))
-        for m, data in noise_frames:
-            emu._ports[("follower", m)].send(data)
+            for m, data in noise_frames:  # under the lock: signed timestamps leave in order
+                emu._ports[("follower", m)].send(data)
         emu._pubs["radio"].put(report[0])
         emu._pubs["clock/link"].put(report[1])
 
@@ -394,8 +453,11 @@ def main(args, scenario: Scenario) -> int:
     """``swarm link``: run the emulator until the run is done, aborted, or Ctrl-C."""
     import signal
 
+    from swarm_scenario.signing_key import load_key
+
+    key = load_key(scenario.signing, args.scenario)  # before any session or socket: a missing key is a clear error
     session = fabric.open_session(scenario.zenoh)
-    emu = Emulator(scenario, session, side=args.side)
+    emu = Emulator(scenario, session, side=args.side, key=key)
     try:
         emu.open()
     except OSError as exc:
@@ -404,7 +466,7 @@ def main(args, scenario: Scenario) -> int:
         print(f"error: cannot bind the emulator's UDP ports ({exc})", file=sys.stderr)
         return 2
     print(f"link: {scenario.swarm.followers} followers, side {args.side}, clock {scenario.run.clock}, "
-          f"zenoh prefix {scenario.zenoh.prefix}", flush=True)
+          f"zenoh prefix {scenario.zenoh.prefix}, signing {'on' if key is not None else 'off'}", flush=True)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: (stop.set(), emu.board.abort({"who": "link", "reason": "signal"})))

@@ -6,6 +6,10 @@ robust parsing for decoding.  A datagram is parsed on its own: bytes left over f
 packet are dropped with the datagram, never glued to the next one.  Anything that fails to parse
 (bad prefix, bad CRC, a message id outside the common dialect, truncated frame, an empty datagram, or any
 exception from the decoder) is counted as malformed; nothing raises.
+
+With a :class:`~mavwire.signing.Signing`, every frame it encodes is signed (pymavlink signs it; the timestamp is
+ours, see :mod:`mavwire.signing`) and every well-formed frame it decodes is verified: what the signing policy
+refuses (unsigned, wrongly signed, replayed, stale) is counted in ``signing.stats`` and not delivered.
 """
 from __future__ import annotations
 
@@ -13,6 +17,8 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from .signing import Signing
 
 #: The dialect module, for enum constants (``mav.MAV_CMD_...``).
 mav = mavlink2
@@ -28,7 +34,7 @@ class Msg:
 
 @dataclass
 class CodecStats:
-    """Counters of one codec."""
+    """Counters of one codec (``messages_in``: well-formed messages, before any signing check)."""
 
     datagrams_in: int = 0
     messages_in: int = 0
@@ -83,11 +89,18 @@ def _float32_safe(v):
 class Codec:
     """Encoder/decoder for one MAVLink endpoint (system id, component id)."""
 
-    def __init__(self, sysid: int, compid: int):
+    def __init__(self, sysid: int, compid: int, signing: Signing | None = None):
         self.sysid = sysid
         self.compid = compid
-        self._mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self._mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)  # decodes (never checks signatures)
         self._mav.robust_parsing = True
+        self.signing = signing
+        self._tx = self._mav
+        if signing is not None:  # a second object signs: pymavlink's own check_signature must never run on input
+            self._tx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+            self._tx.signing.secret_key = signing.key
+            self._tx.signing.link_id = signing.link_id
+            self._tx.signing.sign_outgoing = True
         self.seq = 0
         self.stats = CodecStats()
 
@@ -98,11 +111,14 @@ class Codec:
         a diverging simulation must still be able to say so on the wire.
         """
         cls = message_class(msg.name)
-        self._mav.seq = self.seq
+        mav = self._tx
+        mav.seq = self.seq
+        if self.signing is not None:
+            mav.signing.timestamp = self.signing.next_timestamp()
         try:
-            data = cls(**msg.fields).pack(self._mav)
-        except OverflowError:  # rare: only then pay for the conversion
-            data = cls(**{k: _float32_safe(v) for k, v in msg.fields.items()}).pack(self._mav)
+            data = cls(**msg.fields).pack(mav)
+        except OverflowError:  # rare: only then pay for the conversion (raised before anything is signed)
+            data = cls(**{k: _float32_safe(v) for k, v in msg.fields.items()}).pack(mav)
         self.seq = (self.seq + 1) & 0xFF
         self.stats.messages_out += 1
         self.stats.bytes_out += len(data)
@@ -129,7 +145,7 @@ class Codec:
             else:
                 out.append(m)
         self.stats.messages_in += len(out)
-        return out
+        return self._admitted(out)
 
     def decode(self, datagram: bytes) -> list:
         """All well-formed messages of one datagram; the rest is counted in ``stats.malformed``."""
@@ -159,4 +175,15 @@ class Codec:
         mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
         mav.have_prefix_error = False
         self.stats.messages_in += len(out)
-        return out
+        return self._admitted(out)
+
+    def _admitted(self, msgs: list) -> list:
+        """The messages the signing policy lets through (all of them without signing)."""
+        if self.signing is None:
+            return msgs
+        return [m for m in msgs if self.signing.admit(m)]
+
+    def trusted(self, msg) -> bool:
+        """Whether a delivered message may re-point a link at its sender: signed with the key, or no signing
+        required (a message accepted unsigned, such as a HEARTBEAT, is delivered but not trusted)."""
+        return self.signing is None or self.signing.trusted(msg)

@@ -10,6 +10,7 @@ from typing import Any, Iterable
 
 from .schema import Scenario, SweepFile, TradeoffFile
 from .validate import ScenarioError, build
+from .signing_key import key_file_problems
 from .zenoh_files import FILE_KEYS, zenoh_file_problems
 
 
@@ -103,8 +104,8 @@ def read_toml(path: str | os.PathLike) -> dict:
 
 
 def _resolve_trace(obj, path: Path):
-    """Make the scenario's file references (replay.trace, swarm.matrices, the [zenoh] files) absolute, relative to
-    its file; reject [zenoh] files that are missing or of the wrong kind."""
+    """Make the scenario's file references (replay.trace, swarm.matrices, the [zenoh] files, signing.key_file)
+    absolute, relative to its file; reject [zenoh] files and key files that are missing or of the wrong kind."""
     def absolute(ref: str) -> str:
         return ref if os.path.isabs(ref) else str((path.parent / ref).resolve())
 
@@ -116,6 +117,11 @@ def _resolve_trace(obj, path: Path):
     if files:
         obj = dataclasses.replace(obj, zenoh=dataclasses.replace(obj.zenoh, **files))
         problems = zenoh_file_problems(obj.zenoh, str(path))
+        if problems:
+            raise ScenarioError(problems)
+    if obj.signing.key_file is not None:
+        obj = dataclasses.replace(obj, signing=dataclasses.replace(obj.signing, key_file=absolute(obj.signing.key_file)))
+        problems = key_file_problems(obj.signing, str(path))
         if problems:
             raise ScenarioError(problems)
     return obj

@@ -579,6 +579,63 @@ class ZenohConfig:
             yield "user", f"{self.user!r} contains ':' (credentials files are user:password lines)"
 
 
+#: Messages PX4 accepts unsigned when signing is on (``unsigned_messages`` in
+#: src/modules/mavlink/mavlink_sign_control.cpp; a HEARTBEAT is not among them).
+PX4_UNSIGNED = ("RADIO_STATUS", "ADSB_VEHICLE", "COLLISION")
+
+
+@dataclass(frozen=True)
+class SigningConfig:
+    """``[signing]``: MAVLink 2 message signing between leader, channel emulator and followers (docs/protocol.md).
+
+    One 32-byte secret key per scenario, from a file (``key_file``, relative to the scenario) or an environment
+    variable (``key_env``); the key itself is never in the scenario, in the results or in a log.  With signing
+    on, every process signs what it sends and drops what is unsigned, signed with another key, replayed or stale
+    (counted in its stats); the emulator verifies the leader's frames and re-signs the setpoints it perturbs
+    with its own link id.
+    """
+
+    enabled: bool = field(default=False, metadata=spec(
+        "Sign every MAVLink frame sent and verify every frame received (needs key_file or key_env)."))
+    key_file: str | None = field(default=None, metadata=spec(
+        "File holding the key: 32 raw bytes, or 64 hexadecimal characters (a trailing newline is fine); relative"
+        " to the scenario file. Keep it private (chmod 600)."))
+    key_env: str | None = field(default=None, metadata=spec(
+        "Name of an environment variable holding the key as 64 hexadecimal characters (checked when a process"
+        " starts; swarm run passes its environment to the processes it starts)."))
+    require_signed: bool = field(default=True, metadata=spec(
+        "Drop frames without a valid signature (followers still accept unsigned_messages, the leader RADIO_STATUS,"
+        " as QGroundControl; the emulator nothing); false: accept them and only count them (PX4's optional"
+        " signing, e.g. for a MAVSDK client, which cannot sign)."))
+    unsigned_messages: tuple[str, ...] = field(default=PX4_UNSIGNED, metadata=spec(
+        "Messages a follower accepts unsigned (PX4's list). They are delivered but never re-point a link."))
+    leader_link_id: int = field(default=1, metadata=spec("Link id in the leader's signatures.", ge=0, le=255))
+    emulator_link_id: int = field(default=2, metadata=spec(
+        "Link id in the signatures of the setpoints the channel emulator re-signs (must differ from the"
+        " leader's: same key and system id, another replay stream).", ge=0, le=255))
+    follower_link_id: int | tuple[int, ...] = field(default=0, metadata=spec(
+        "Link id in the followers' signatures: one for all, or one per follower (streams are told apart by"
+        " system id anyway).", ge=0, le=255))
+
+    def _check(self):
+        if self.key_file is not None and self.key_env is not None:
+            yield "key_env", "set key_file or key_env, not both"
+        elif self.enabled and self.key_file is None and self.key_env is None:
+            yield "key_file", "signing is enabled but no key is given: set key_file or key_env"
+        if self.key_env is not None and not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", self.key_env):
+            yield "key_env", f"{self.key_env!r} is not an environment variable name"
+        if self.leader_link_id == self.emulator_link_id:
+            yield "emulator_link_id", f"is the leader's link id {self.leader_link_id}: the followers would take the" \
+                                      " emulator's re-signed setpoints and the leader's frames for one replay stream"
+        if self.unsigned_messages != PX4_UNSIGNED:
+            from mavwire.codec import has_message  # the dialect is the codec's (imported only when needed)
+
+            for i, name in enumerate(self.unsigned_messages):
+                if has_message(name):
+                    continue
+                yield f"unsigned_messages[{i}]", f"{name!r} is not a message of the common dialect"
+
+
 @dataclass(frozen=True)
 class ReplayConfig:
     """``[replay]``: run on the draws pinned by a recorded trace instead of fresh ones."""
@@ -599,6 +656,7 @@ class Scenario:
     link: LinkConfig = field(default_factory=LinkConfig, metadata=spec("[link]"))
     zenoh: ZenohConfig = field(default_factory=ZenohConfig, metadata=spec("[zenoh]"))
     replay: ReplayConfig = field(default_factory=ReplayConfig, metadata=spec("[replay]"))
+    signing: SigningConfig = field(default_factory=SigningConfig, metadata=spec("[signing]"))
 
     def _check(self):
         ids = self.leader.connection.sysids
@@ -619,6 +677,9 @@ class Scenario:
             if self.leader.policy == "semantic" and self.leader.power.peak_dbw is not None:
                 yield "leader.power.peak_dbw", "per-slot caps are not supported by the hold-aware semantic policy" \
                                                " of flying followers (use average_dbw)"
+        links = self.signing.follower_link_id
+        if isinstance(links, tuple) and len(links) != self.swarm.followers:
+            yield "signing.follower_link_id", f"has {len(links)} entries but swarm.followers = {self.swarm.followers}"
         b = self.leader.baselines
         if isinstance(b.sigma, tuple) and len(b.sigma) != self.swarm.followers:
             yield ("leader.baselines.sigma",

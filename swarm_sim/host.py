@@ -123,10 +123,15 @@ def parse_followers(spec: str | None, count: int) -> list[int]:
     return sorted(out)
 
 
-def build_host(scenario: Scenario, followers: list[int], now: float = 0.0, neighbours=None) -> SwarmHost:
-    """The host of the given followers (1-based) of a scenario, with the scenario's physics."""
+def build_host(scenario: Scenario, followers: list[int], now: float = 0.0, neighbours=None,
+               key: bytes | None = None) -> SwarmHost:
+    """The host of the given followers (1-based) of a scenario, with the scenario's physics; with ``key``
+    (``[signing]`` enabled) each follower signs and verifies with its own :class:`~mavwire.signing.Signing`."""
+    from mavwire.signing import for_role
+
     sw = scenario.swarm
-    cores = [VehicleCore(VehicleConfig.for_follower(m, sw, scenario.sim), now) for m in followers]
+    cores = [VehicleCore(VehicleConfig.for_follower(m, sw, scenario.sim), now,
+                         None if key is None else for_role(scenario.signing, key, "follower", m)) for m in followers]
     slot_s = scenario.run.slot_ms / 1000.0
     if sw.model == "paper":
         from .paper_physics import PaperPhysics

@@ -53,12 +53,12 @@ def _neighbour_exchange(scenario: Scenario, followers: list[int]):
     return session, ZenohNeighbours(session, scenario.zenoh.prefix, x0, [m - 1 for m in followers])
 
 
-async def _serve(scenario: Scenario, followers: list[int], duration: float | None) -> UdpSim:
+async def _serve(scenario: Scenario, followers: list[int], duration: float | None, key: bytes | None) -> UdpSim:
     session = neighbours = None
     if scenario.swarm.model == "paper" and len(followers) < scenario.swarm.followers:
         session, neighbours = _neighbour_exchange(scenario, followers)
     try:
-        sim = await _serve_with(scenario, followers, duration, neighbours)
+        sim = await _serve_with(scenario, followers, duration, neighbours, key)
         if neighbours is not None:
             sim.neighbour_stats = (neighbours.received, neighbours.malformed)
         return sim
@@ -75,8 +75,9 @@ def _state_publisher(neighbours, followers: list[int]):
     return publish
 
 
-async def _serve_with(scenario: Scenario, followers: list[int], duration: float | None, neighbours) -> UdpSim:
-    host = build_host(scenario, followers, neighbours=None if neighbours is None else neighbours.get)
+async def _serve_with(scenario: Scenario, followers: list[int], duration: float | None, neighbours,
+                      key: bytes | None) -> UdpSim:
+    host = build_host(scenario, followers, neighbours=None if neighbours is None else neighbours.get, key=key)
     sim = UdpSim(host, scenario.sim, followers,
                  on_slot=None if neighbours is None else _state_publisher(neighbours, followers))
     try:
@@ -96,16 +97,32 @@ async def _serve_with(scenario: Scenario, followers: list[int], duration: float 
     return sim
 
 
-def run_in_process(scenario: Scenario, followers: list[int], duration: float | None, quiet: bool = False) -> int:
+def report(host, followers: list[int], out=sys.stdout) -> None:
+    """The followers' exit report: traffic, setpoints, commands, mode; with signing, its counters (one line each,
+    then one ``signing-stats`` JSON line per follower, which ``swarm run`` gathers into summary.json)."""
+    import json
+
+    for k, m in enumerate(followers):
+        core = host.cores[k]
+        line = (f"follower {m}: {core.codec.stats.datagrams_in} datagrams in, {core.codec.stats.malformed} malformed, "
+                f"{core.stats['setpoints']} setpoints, {core.stats['commands']} commands, "
+                f"mode {core.status.mode.name}, {'armed' if core.status.armed else 'disarmed'}")
+        sig = core.codec.signing
+        if sig is not None:
+            line += f"; signing: {sig.stats.line()}"
+        print(line, file=out)
+        if sig is not None:
+            print("signing-stats " + json.dumps({"role": f"follower {m}", **sig.stats.as_dict()}), file=out)
+    out.flush()
+
+
+def run_in_process(scenario: Scenario, followers: list[int], duration: float | None, quiet: bool = False,
+                   key: bytes | None = None) -> int:
     if not quiet:
         banner(scenario, followers)
-    sim = asyncio.run(_serve(scenario, followers, duration))
+    sim = asyncio.run(_serve(scenario, followers, duration, key))
     if not quiet:
-        for k, m in enumerate(followers):
-            core = sim.host.cores[k]
-            print(f"follower {m}: {core.codec.stats.datagrams_in} datagrams in, {core.codec.stats.malformed} malformed, "
-                  f"{core.stats['setpoints']} setpoints, {core.stats['commands']} commands, "
-                  f"mode {core.status.mode.name}, {'armed' if core.status.armed else 'disarmed'}")
+        report(sim.host, followers)
         stats = getattr(sim, "neighbour_stats", None)
         if stats is not None:
             print(f"neighbour states received over zenoh: {stats[0]} ({stats[1]} malformed)")
@@ -178,7 +195,7 @@ def terminate(procs: list[subprocess.Popen], grace: float = GRACE_S) -> None:
             p.wait()
 
 
-def run_distributed(scenario: Scenario, followers: list[int], quiet: bool = False) -> int:
+def run_distributed(scenario: Scenario, followers: list[int], quiet: bool = False, key: bytes | None = None) -> int:
     """Followers of a ``swarm run``: real time until the leader's start, then the Zenoh slot clock."""
     from link import fabric
 
@@ -194,7 +211,7 @@ def run_distributed(scenario: Scenario, followers: list[int], quiet: bool = Fals
         x0 = paper_setup(scenario, streams=()).x0
         neighbours = ZenohNeighbours(session, scenario.zenoh.prefix, x0, [m - 1 for m in followers],
                                      wait_s=scenario.run.lockstep_timeout_s)
-    host = build_host(scenario, followers, neighbours=None if neighbours is None else neighbours.get)
+    host = build_host(scenario, followers, neighbours=None if neighbours is None else neighbours.get, key=key)
     sim = LockstepSim(scenario, host, followers, session, neighbours)
     code = 0
     try:
@@ -242,17 +259,22 @@ def run_distributed(scenario: Scenario, followers: list[int], quiet: bool = Fals
         if neighbours is not None:
             neighbours.close()
         session.close()
+        with sim.lock:
+            report(host, followers)
     return code
 
 
 def main(args, scenario: Scenario, overrides: list[str]) -> int:
+    from swarm_scenario.signing_key import load_key
+
     check_ports(scenario, args.scenario)
+    key = load_key(scenario.signing, args.scenario)  # before anything binds: a missing key is a clear error
     try:
         followers = parse_followers(args.followers, scenario.swarm.followers)
     except ValueError as exc:
         raise ScenarioError([("--followers", args.followers or "", str(exc))]) from None
     if getattr(args, "distributed", False):
-        return run_distributed(scenario, followers, quiet=args.quiet)
+        return run_distributed(scenario, followers, quiet=args.quiet, key=key)
     if args.one_process_each and len(followers) > 1:
         return run_one_process_each(args.scenario, overrides, followers, args.duration)
-    return run_in_process(scenario, followers, args.duration, quiet=args.quiet)
+    return run_in_process(scenario, followers, args.duration, quiet=args.quiet, key=key)

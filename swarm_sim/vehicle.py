@@ -7,6 +7,11 @@ per link.  It never touches a socket or a clock: the host passes ``now`` (simula
 boot) into every call, so the same core runs free in real time or stepped slot by slot.
 
 Links are names ("api", "gcs"); replies go out on the link a request came in on.
+
+With a :class:`~mavwire.signing.Signing` (MAVLink 2 signing, ``[signing]``), every frame the core sends is
+signed and every frame it receives is verified by its codec first: unsigned, wrongly signed, replayed and stale
+frames never reach a handler (commands, setpoints, parameters: everything but the few messages PX4 accepts
+unsigned) and are counted in ``codec.signing.stats``.
 """
 from __future__ import annotations
 
@@ -18,6 +23,7 @@ import numpy as np
 
 from mavwire import px4
 from mavwire.codec import Codec, Msg, has_message, mav, message_name
+from mavwire.signing import Signing
 from swarm_scenario.schema import SimConfig, SwarmConfig
 
 from . import telemetry as tm
@@ -122,9 +128,9 @@ def _setpoint_problem(m, mask: int, body_frame: bool, model: str) -> str | None:
 class VehicleCore:
     """One PX4-like follower (see module docstring)."""
 
-    def __init__(self, cfg: VehicleConfig, now: float = 0.0):
+    def __init__(self, cfg: VehicleConfig, now: float = 0.0, signing: Signing | None = None):
         self.cfg = cfg
-        self.codec = Codec(cfg.sysid, COMPID)
+        self.codec = Codec(cfg.sysid, COMPID, signing)
         self.status = Status()
         self.params = ParamTable(cfg.params)
         self.battery = tm.Battery()
@@ -150,21 +156,26 @@ class VehicleCore:
 
     # -- input ------------------------------------------------------------------------------
     def receive(self, link: str, data: bytes, now: float) -> int:
-        """Handle one datagram that arrived on ``link``; returns how many well-formed messages it held.
+        """Handle one datagram that arrived on ``link``; returns how many of its messages came from a trusted
+        sender: without signing, the well-formed ones; with signing, those signed with the key; never one with
+        our own ids (an echo, or someone posing as us).  The shells let only such a sender re-point a link.
 
-        Never raises on bad input: what does not decode is counted in ``codec.stats.malformed``.
+        Never raises on bad input: what does not decode is counted in ``codec.stats.malformed``, what signing
+        refuses in ``codec.signing.stats``.
         """
         msgs = self.codec.decode(data)
+        trusted = 0
         for msg in msgs:
             if msg.get_srcSystem() == self.cfg.sysid and msg.get_srcComponent() == COMPID:
                 self.stats["message with our own id ignored"] += 1  # our own echo, or someone posing as us
                 continue
+            trusted += self.codec.trusted(msg)
             handler = _HANDLERS.get(msg.get_type())
             if handler is None:
                 self.stats[f"unhandled {msg.get_type()}"] += 1
                 continue
             handler(self, link, msg, now)
-        return len(msgs)
+        return trusted
 
     def _send(self, link: str, msg: Msg) -> None:
         self._out[link].append(self.codec.encode(msg))
