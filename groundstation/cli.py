@@ -4,7 +4,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from swarm_scenario.validate import ScenarioError
@@ -51,7 +53,7 @@ def cmd_run(args) -> int:
     from swarm_scenario.load import is_sweep_file, load_scenario
 
     from .engine import run, save_trace
-    from .results import default_folder, write_results
+    from .results import ResultsStream, default_folder
 
     overrides = _overrides(args)
     scenario = load_scenario(args.scenario, overrides)
@@ -74,12 +76,29 @@ def cmd_run(args) -> int:
             print(f"plots:   {folder / 'error_cost.png'}, {folder / 'delta.png'}, {folder / 'power.png'}")
         print(f"tlogs:   {folder / 'tlogs'}")
         return code
-    result = run(scenario, record=args.record_trace is not None,
-                 progress=None if args.quiet else _progress_printer(scenario.run.slots))
-    if not args.quiet:
-        print(file=sys.stderr)
     folder = Path(args.out) if args.out else default_folder(args.results_root, scenario.run.name)
-    write_results(folder, result, plots=not args.no_plots)
+    stream = ResultsStream(folder, scenario, engine="in-process")
+    stop = threading.Event()
+
+    def on_signal(*_):  # SIGINT and SIGTERM alike: before the slots start, stop now; then end the run cleanly
+        if stream.log is None:
+            raise KeyboardInterrupt
+        stop.set()
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            result = run(scenario, record=args.record_trace is not None, stream=stream, stop=stop,
+                         progress=None if args.quiet else _progress_printer(scenario.run.slots))
+        except Exception as exc:
+            stream.fail(f"{type(exc).__name__}: {exc}")
+            raise
+        if not args.quiet:
+            print(file=sys.stderr)
+        stream.finish(result, plots=not args.no_plots)  # a signal now only sets ``stop``: the folder completes
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
     if args.record_trace is not None:
         save_trace(result, args.record_trace)
     _print_summary(result.summary)
@@ -160,6 +179,11 @@ def cmd_report(args) -> int:
 
     from .sweep import read_rows
 
+    if args.folder is None:  # one path: a run's results folder
+        return _run_report(args, Path(args.sweep))
+    if args.write or args.json:
+        raise ScenarioError([("--write" if args.write else "--json", "", "only for a run's results folder "
+                              "(swarm report FOLDER), not a sweep's")])
     folder = Path(args.folder)
     rows = read_rows(folder / "sweep.csv")
     status = folder / "status.json"
@@ -172,6 +196,27 @@ def cmd_report(args) -> int:
     sweep_file, _ = load_sweep(args.sweep)
     _report(sweep_file.sweep, rows, folder, complete)
     return 0
+
+
+def _run_report(args, folder: Path) -> int:
+    """``swarm report FOLDER``: finished, running, died, failed or unknown; the summary, rebuilt if need be."""
+    from . import run_report
+
+    st = run_report.inspect(folder)
+    if args.json:
+        print(json.dumps({"state": st.state, "slots": st.slots, "rebuilt": st.rebuilt, "notes": st.notes,
+                          "summary": st.summary}, indent=2, sort_keys=True, allow_nan=False))
+    else:
+        print(f"{folder}: {run_report.headline(st)}")
+        for note in st.notes:
+            print(f"  note: {note}")
+        if st.summary is not None:
+            if st.rebuilt:
+                print("  summary rebuilt from the rows on disk (power to the 9 digits of power.csv):")
+            _print_summary(st.summary)
+    if args.write:
+        print(f"summary: {run_report.write_rebuilt(st)}")
+    return 0 if st.state in ("finished", "running") else 1
 
 
 def cmd_sim(args) -> int:
@@ -457,10 +502,19 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--quiet", action="store_true", help="no progress bar")
     cp.set_defaults(func=cmd_compare)
 
-    rp = sub.add_parser("report", help="re-aggregate a finished (or partial) sweep folder: figure, report, claims",
-                        description="Rebuild the figure, report.md and claims.json of a sweep from its sweep.csv.")
-    rp.add_argument("sweep", help="the sweep file the folder was made from")
-    rp.add_argument("folder", help="the sweep's output folder (holds sweep.csv)")
+    rp = sub.add_parser("report", help="what a run's results folder holds (finished, running, died), or re-aggregate "
+                                       "a sweep folder",
+                        description="swarm report FOLDER: say whether a run's results folder is finished (and how), "
+                                    "still running, or left by a process that died or failed; without summary.json, "
+                                    "rebuild the summary from the rows on disk (--write saves it). "
+                                    "swarm report SWEEP FOLDER: rebuild the figure, report.md and claims.json of a "
+                                    "sweep from its sweep.csv. Exit status 1 for a died, failed or unknown run.")
+    rp.add_argument("sweep", metavar="SWEEP_OR_FOLDER",
+                    help="a run's results folder; or the sweep file a sweep folder was made from")
+    rp.add_argument("folder", nargs="?", help="with a sweep file: the sweep's output folder (holds sweep.csv)")
+    rp.add_argument("--write", action="store_true", help="a died or failed run: save the rebuilt summary as its "
+                                                         "summary.json (marked rebuilt_from_csv)")
+    rp.add_argument("--json", action="store_true", help="print the state and the summary as JSON")
     rp.set_defaults(func=cmd_report)
 
     t = sub.add_parser("trace", help="record or inspect traces (every random draw of a run)",
@@ -495,6 +549,10 @@ def main(argv: list[str] | None = None) -> int:
         # Several threads (sockets, Zenoh callbacks, the slot loop) hand work to each other every slot; a
         # thread woken by another waits for the GIL up to the switch interval (5 ms by default).
         sys.setswitchinterval(0.0002)
+    if args.command in ("sweep", "compare", "trace"):
+        # SIGTERM (a service manager, a batch system, kill) stops these as Ctrl-C does: the rows and the
+        # partial marker are kept (the other commands install handlers of their own for both signals)
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
     from .policies import BaselineDesignError, RiccatiDesignError
 
     try:

@@ -5,6 +5,11 @@ radiated power, losses) and the true state of every follower after the slot (``P
 float64, published by the simulators).  It records slots in order as they complete, so what it holds
 at any moment is a valid prefix of the run; :meth:`Collector.result` turns it into the same
 ``RunResult`` (per-slot log and summary) that :func:`groundstation.engine.run` returns.
+
+With a :class:`~groundstation.results.ResultsStream` it also writes the slots to the results folder as
+they complete (whoever owns the collector finishes the stream).  In real time a slot's row waits for
+the leader's timing report of that slot (``P/timing``), at most :data:`TIMING_HOLD` slots; a report that
+comes later still lands in the log, and the tables are then rewritten whole at the end.
 """
 from __future__ import annotations
 
@@ -20,6 +25,9 @@ from swarm_sim.paper_model import PaperModel
 
 from .metrics import SlotLog
 from .stability import generic_ranks, theorem3_value
+
+#: Real time: how many recorded slots may wait for their timing report before their rows are written anyway.
+TIMING_HOLD = 50
 
 
 @dataclass
@@ -43,7 +51,7 @@ class Collector:
     """Assembles the per-slot metrics of a distributed run (see module docstring)."""
 
     def __init__(self, scenario: Scenario, session, model: PaperModel, x0: np.ndarray, r0: np.ndarray,
-                 trace_path: str | None = None):
+                 trace_path: str | None = None, stream=None):
         self.sc = scenario
         self.model = model
         self.m = scenario.swarm.followers
@@ -58,6 +66,10 @@ class Collector:
         self.stopped = False  # diverged: nothing more is recorded
         self.malformed = 0
         self.started_at = time.perf_counter()
+        self.stream = stream
+        self._realtime = scenario.run.clock == "realtime"
+        if stream is not None:
+            stream.begin(self.log)
         p = scenario.zenoh.prefix
         self._subs = [
             fabric.subscribe(session, f"{p}/clock/leader", self._on_delta),
@@ -72,6 +84,11 @@ class Collector:
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
+
+    def finish(self, result: "DistributedResult", plots: bool = True):
+        """Complete the results folder of the stream (after :meth:`close`); returns its path."""
+        with self._lock:
+            return self.stream.finish(result, plots=plots)
 
     @property
     def completed(self) -> int:
@@ -109,6 +126,8 @@ class Collector:
         with self._lock:
             if slot < self.log.completed:  # already recorded: fill in
                 self.log.lateness[slot], self.log.missed[slot] = late, missed
+                if self.stream is not None:
+                    self.stream.amend(slot)
             else:
                 self._timing[slot] = (late, missed)
 
@@ -161,6 +180,23 @@ class Collector:
             if not self.log.record(t, float(np.sum(err * err)), delta, lost, power, theorem3_value(delta, self.ranks)):
                 self.stopped = True
             self.record_times.append(time.perf_counter())
+        if self.stream is not None:
+            self.stream.advance(self._final())
+
+    def _final(self) -> int:
+        """How many recorded slots have their rows final (caller holds the lock)."""
+        n = self.log.completed
+        if not self._realtime:
+            return n
+        a = self.stream.written
+        waiting = np.flatnonzero(np.isnan(self.log.lateness[a:n]))
+        return max(a + int(waiting[0]) if waiting.size else n, n - TIMING_HOLD)
+
+    def tick(self) -> None:
+        """Write what is due even when no slot completes (the owner calls this now and then)."""
+        if self.stream is not None:
+            with self._lock:
+                self.stream.advance(self._final())
 
     def wait_for(self, slots: int, timeout: float) -> bool:
         deadline = time.monotonic() + timeout

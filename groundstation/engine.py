@@ -97,8 +97,15 @@ class RunResult:
 
 
 def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], None] | None = None,
-        progress_every: int = 100, setup: Setup | None = None, policy=None) -> RunResult:
-    """Run a scenario in process.  Ctrl-C ends it early with a valid partial result."""
+        progress_every: int = 100, setup: Setup | None = None, policy=None, stream=None,
+        stop=None) -> RunResult:
+    """Run a scenario in process.  Ctrl-C ends it early with a valid partial result.
+
+    ``stream`` (a :class:`groundstation.results.ResultsStream`) gets the slot log when the run starts and
+    every slot as it is recorded, so the results folder fills as the run goes; the caller finishes it.
+    ``stop`` (a ``threading.Event``): once set, the run ends before its next slot, as interrupted (what
+    ``swarm run --in-process`` does on SIGINT and SIGTERM).
+    """
     setup = setup or prepare(scenario, record=record)
     cfg = scenario
     ch = cfg.channel
@@ -120,9 +127,15 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
         plant = QuadrotorPlant(x, cfg.run.slot_ms / 1000.0)
         x = plant.state()
     status = "completed"
+    if stream is not None:
+        stream.begin(log)
+    advance = stream.advance if stream is not None else None
     start = time.perf_counter()
     try:
         for t in range(slots):
+            if stop is not None and stop.is_set():
+                status = "interrupted"
+                break
             d = setup.draws.slot(t)
             hhat = slot_radio.begin(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
             decision = policy.decide(Observation(t, wire(x), r, hhat))
@@ -138,6 +151,8 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
             if not log.record(t, cost, decision.delta, out.lost, out.power,
                               theorem3_value(decision.delta, ranks)):
                 break
+            if advance is not None:
+                advance()
             if progress is not None and (t + 1) % progress_every == 0:
                 progress(t + 1)
     except KeyboardInterrupt:

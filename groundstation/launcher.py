@@ -7,10 +7,13 @@ The launcher
    to it - peer to peer, no router, no multicast);
 2. starts ``swarm sim --distributed`` (all followers in one process, or one each), ``swarm link`` and
    ``swarm leader`` as child processes in their own sessions;
-3. gathers the run's metrics from Zenoh (:class:`~groundstation.collector.Collector`) and shows progress;
+3. gathers the run's metrics from Zenoh (:class:`~groundstation.collector.Collector`), writes them to
+   the results folder as slots complete (:class:`~groundstation.results.ResultsStream`) and shows progress;
 4. when the leader is done - or any child fails, or Ctrl-C / SIGTERM arrives - stops every child it
-   started (SIGTERM, then SIGKILL after a grace period, by PID) and writes the results folder of the
-   in-process engine's format: complete, or partial and marked so (``summary.json`` ``status``).
+   started (SIGTERM, then SIGKILL after a grace period, by PID) and completes the results folder of the
+   in-process engine's format: complete, or partial and marked so (``summary.json`` ``status``).  If the
+   launcher itself is killed, the folder keeps the slots written so far and a ``status.json`` saying
+   running (``swarm report FOLDER``).
 
 Port plan (instance i = m - 1): the leader listens on L + i, the emulator's leader side binds L + 100 + i
 (where PX4 instance i would send from), the followers send to F + i (the emulator's follower side) from
@@ -35,7 +38,7 @@ from swarm_sim.paper_model import paper_setup
 from swarm_sim.runner import terminate
 
 from .collector import Collector
-from .results import default_folder, write_results
+from .results import ResultsStream, default_folder
 
 
 def _free_block(offsets: list[int], rng: random.Random) -> int:
@@ -130,7 +133,8 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
     sc = replace(scenario, zenoh=replace(scenario.zenoh, prefix=prefix))
     session = fabric.open_session(sc.zenoh, listen=[endpoint], connect=[])  # (restrict_keys: this run's prefix)
     ps = paper_setup(sc, streams=())
-    collector = Collector(sc, session, ps.model, ps.x0, ps.r0, ps.trace_path)
+    collector = Collector(sc, session, ps.model, ps.x0, ps.r0, ps.trace_path,
+                         stream=ResultsStream(folder, sc, engine="distributed"))
     control = fabric.reliable_publisher(session, f"{prefix}/control")
 
     def sets(name: str) -> list[str]:
@@ -186,6 +190,7 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
                 k = int(width * shown / max(total, 1))
                 sys.stderr.write(f"\r[{'#' * k}{'.' * (width - k)}] {shown}/{total} slots")
                 sys.stderr.flush()
+            collector.tick()
             time.sleep(0.05)
         if status == "completed":
             collector.wait_for(total, 5.0)
@@ -204,8 +209,6 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
         while time.monotonic() < deadline and any(c.proc.poll() is None for c in children):
             time.sleep(0.05)
         terminate([c.proc for c in children])
-        for s, h in old.items():
-            signal.signal(s, h)
         if failure is not None:
             print(f"run stopped: {failure}", file=sys.stderr)
             for c in children:
@@ -219,5 +222,7 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
         collector.close()
         control.undeclare()
         session.close()
-        write_results(folder, result, plots=plots)
+        collector.finish(result, plots=plots)  # (a signal now only sets the flag: the folder completes)
+        for s, h in old.items():
+            signal.signal(s, h)
     return code, folder

@@ -108,6 +108,7 @@ class LeaderProcess:
         self._subs = []
         self.decisions: list[np.ndarray] = []
         self.vehicle_log = None  # the slot log of a run with flying vehicles (run_vehicles)
+        self.stream = None  # with flying vehicles and --out: the results folder written as the run goes
 
     # -- setup ------------------------------------------------------------------------------
     def open(self) -> None:
@@ -393,6 +394,9 @@ class LeaderProcess:
             x0 = self.core.observation(0, np.zeros((self.m, 9, sc.channel.n_t))).x
         log = SlotLog(slots, self.m, float(np.sum((x0 - self.core.r) ** 2)), sc.run.divergence_factor)
         self.vehicle_log = log  # kept when the run ends early (Ctrl-C, a lost link): the slots so far
+        stream = self.stream
+        if stream is not None:
+            stream.begin(log)
         ranks = generic_ranks(self.core.model.b, sc.channel.n_t)
         hhat = None if mimo else np.broadcast_to(np.eye(9), (self.m, 9, 9)).copy()
         every = max(1, slots // 20)
@@ -421,6 +425,8 @@ class LeaderProcess:
                     return "diverged", log
                 log.lateness[pt] = plate
                 log.missed[pt] = plate > slot_s
+                if stream is not None:
+                    stream.advance()
             if t == slots:
                 break
             if all(v.lost for v in views):
@@ -529,7 +535,7 @@ def main(args, scenario: Scenario) -> int:
     import signal
 
     from .collector import Collector
-    from .results import write_results
+    from .results import ResultsStream
 
     flying = leader_flight.flies(scenario)
     out_dir = Path(args.out) if args.out else None
@@ -544,10 +550,6 @@ def main(args, scenario: Scenario) -> int:
             parse_url(url)  # a bad URL is a ScenarioError naming it, before anything opens
     session = fabric.open_session(scenario.zenoh) if (not flying or scenario.channel.medium != "direct") else None
     leader = LeaderProcess(scenario, session, tlog_dir, urls=urls)
-    collector = None
-    if out_dir is not None and not flying:
-        ps = leader.setup
-        collector = Collector(scenario, session, ps.model, ps.x0, ps.r0, ps.trace_path)
     try:
         leader.open()
     except OSError as exc:
@@ -556,6 +558,13 @@ def main(args, scenario: Scenario) -> int:
             session.close()
         print(f"error: cannot open the leader's MAVLink connections ({exc})", file=sys.stderr)
         return 2
+    collector = None
+    if out_dir is not None and not flying:  # the results folder fills as slots complete
+        ps = leader.setup
+        collector = Collector(scenario, session, ps.model, ps.x0, ps.r0, ps.trace_path,
+                              stream=ResultsStream(out_dir, scenario, engine="distributed"))
+    elif out_dir is not None:
+        leader.stream = ResultsStream(out_dir, scenario, engine="vehicles")
     interrupted = threading.Event()
 
     def on_signal(*_):
@@ -610,11 +619,11 @@ def main(args, scenario: Scenario) -> int:
             collector.wait_for(len(leader.decisions), 2.0)
             result = collector.result(status)
             collector.close()
-            write_results(out_dir, result, plots=not getattr(args, "no_plots", False))
+            collector.finish(result, plots=not getattr(args, "no_plots", False))
             print(f"results: {out_dir}", flush=True)
         elif out_dir is not None and flying:
             result = leader.vehicle_result(status, log or leader.vehicle_log, report, time.perf_counter() - started)
-            write_results(out_dir, result, plots=not getattr(args, "no_plots", False))
+            leader.stream.finish(result, plots=not getattr(args, "no_plots", False))
             print(f"results: {out_dir}", flush=True)
         leader.close()
         if session is not None:

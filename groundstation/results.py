@@ -1,6 +1,6 @@
 """The results folder of a run: per-slot CSVs, ``summary.json``, the resolved scenario, plots.
 
-Layout (every file written atomically: a temporary file in the folder, then ``os.replace``)::
+Layout::
 
     scenario.toml   the scenario as run (all defaults filled in), replayable with `swarm run`
     slots.csv       slot, error_cost, power_w, transmissions, lost, theorem3, lateness_ms,
@@ -8,15 +8,33 @@ Layout (every file written atomically: a temporary file in the folder, then ``os
                     slot; the last two only in distributed real-time runs)
     delta.csv       slot, then delta of each follower (0/1), one row per slot
     power.csv       slot, then each follower's radiated power ||z_m||^2 in W
-    summary.json    the run summary (written last; its ``status`` says completed, diverged or
-                    interrupted)
+    status.json     only while the run is going: {"status": "running", "slots_completed": N (rows on
+                    disk when it was written), pid, host, ...}, or "failed" with an error if the
+                    process gave up
+    summary.json    the run summary (written last; its ``status`` says completed, diverged,
+                    interrupted or failed)
     *.png           error cost vs slot, delta raster, transmit power
+
+Durable results (:class:`ResultsStream`, docs/reliability.md): a run writes ``scenario.toml`` and the
+CSV headers when it starts, appends the rows of its slots a block at a time as they complete (every
+``run.flush_slots`` slots or ``run.flush_s`` seconds, whichever comes first; one ``write`` per file
+per block, so the rows on disk end at a block boundary) and rewrites ``status.json`` (atomically)
+after a block, at most every ``run.flush_s`` seconds (its ``slots_completed`` may lag the rows by that).  At the end it writes the last rows, the plots and ``summary.json``, then removes
+``status.json``: the final tables are byte for byte what :func:`write_results` writes at the end of
+the same run.  A process killed outright (SIGKILL, a crash) leaves the rows up to its last block and a
+``status.json`` that still says running; ``swarm report FOLDER`` tells that apart from a run still
+going and rebuilds the summary from the rows (:mod:`groundstation.run_report`).
+
+``scenario.toml``, ``summary.json`` and ``status.json`` are written atomically (a temporary file in
+the folder, then ``os.replace``); so are the CSVs by :func:`write_results`.
 """
 from __future__ import annotations
 
-import io
+import contextlib
 import json
 import os
+import socket
+import time
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -39,33 +57,55 @@ def default_folder(root: str | os.PathLike, name: str) -> Path:
     return out
 
 
-def _csv(header: list[str], columns: list[np.ndarray], formats: list[str]) -> str:
-    buf = io.StringIO()
-    buf.write(",".join(header) + "\n")
+SLOTS_HEADER = ["slot", "error_cost", "power_w", "transmissions", "lost", "theorem3", "lateness_ms",
+                "deadline_missed"]
+SLOTS_FORMATS = ["%d", "%.17g", "%.17g", "%d", "%d", "%.6g", "%.4f", "%d"]
+TABLES = ("slots.csv", "delta.csv", "power.csv")
+
+
+def _rows(columns: list[np.ndarray], formats: list[str], chunk: int = 4096) -> str:
+    """Rows of a table, each ``format % row`` exactly as ``np.savetxt`` writes it (a row's text depends on
+    that row only), formatted ``chunk`` rows per ``%`` operation (about 4 times faster than np.savetxt)."""
     table = np.column_stack(columns) if columns else np.empty((0, 0))
-    np.savetxt(buf, table, fmt=formats, delimiter=",")
-    return buf.getvalue()
+    if table.size == 0:
+        return ""
+    line = ",".join(formats) + "\n"
+    return "".join((line * len(block)) % tuple(block.ravel().tolist())
+                   for block in (table[i: i + chunk] for i in range(0, len(table), chunk)))
+
+
+def table_headers(log: SlotLog) -> dict[str, str]:
+    """The header line of each per-slot CSV file."""
+    followers = ",".join(f"f{i + 1}" for i in range(log.followers))
+    return {"slots.csv": ",".join(SLOTS_HEADER) + "\n", "delta.csv": f"slot,{followers}\n",
+            "power.csv": f"slot,{followers}\n"}
+
+
+def table_rows(log: SlotLog, a: int, b: int, *, initial: bool = False) -> dict[str, str]:
+    """The rows of slots ``a .. b-1`` in each CSV file (with ``initial``, slots.csv's row 0 first).
+
+    Row k >= 1 of slots.csv is the state after slot k - 1; delta.csv and power.csv have one row per slot.
+    """
+    m = log.followers
+    delta, power = log.delta[a:b], log.power[a:b]
+    tx = delta.sum(axis=1)
+    lost = (log.lost[a:b] & delta).sum(axis=1)
+    total = power.sum(axis=1)
+    cols = [np.arange(a + 1, b + 1), log.cost[a + 1: b + 1], total, tx, lost, log.theorem3[a:b],
+            log.lateness[a:b] * 1e3, log.missed[a:b]]
+    if initial:
+        first = [0, log.cost[0], 0.0, 0, 0, np.nan, np.nan, 0]
+        cols = [np.concatenate([[v], c]) for v, c in zip(first, cols)]
+    slot = np.arange(a, b)
+    return {"slots.csv": _rows(cols, SLOTS_FORMATS),
+            "delta.csv": _rows([slot, *delta.T], ["%d"] * (m + 1)),
+            "power.csv": _rows([slot, *power.T], ["%d"] + ["%.9g"] * m)}
 
 
 def slot_tables(log: SlotLog) -> dict[str, str]:
     """The three per-slot CSV files as text."""
-    n, m = log.completed, log.followers
-    slot0 = np.arange(0, n + 1)
-    tx = np.concatenate([[0], log.delta[:n].sum(axis=1)])
-    lost = np.concatenate([[0], (log.lost[:n] & log.delta[:n]).sum(axis=1)])
-    power = np.concatenate([[0.0], log.power[:n].sum(axis=1)])
-    th3 = np.concatenate([[np.nan], log.theorem3[:n]])
-    late = np.concatenate([[np.nan], log.lateness[:n] * 1e3])
-    missed = np.concatenate([[0], log.missed[:n]])
-    slots = _csv(["slot", "error_cost", "power_w", "transmissions", "lost", "theorem3", "lateness_ms",
-                  "deadline_missed"],
-                 [slot0, log.cost[: n + 1], power, tx, lost, th3, late, missed],
-                 ["%d", "%.17g", "%.17g", "%d", "%d", "%.6g", "%.4f", "%d"])
-    slot = np.arange(n)
-    followers = [f"f{i + 1}" for i in range(m)]
-    delta = _csv(["slot", *followers], [slot, *log.delta[:n].T], ["%d"] * (m + 1))
-    pw = _csv(["slot", *followers], [slot, *log.power[:n].T], ["%d"] + ["%.9g"] * m)
-    return {"slots.csv": slots, "delta.csv": delta, "power.csv": pw}
+    heads, rows = table_headers(log), table_rows(log, 0, log.completed, initial=True)
+    return {name: heads[name] + rows[name] for name in TABLES}
 
 
 def write_results(folder: str | os.PathLike, result, *, plots: bool = True) -> Path:
@@ -81,3 +121,164 @@ def write_results(folder: str | os.PathLike, result, *, plots: bool = True) -> P
         plot_run(result.log, result.summary, folder)
     atomic_write(folder / "summary.json", json.dumps(result.summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
     return folder
+
+
+def _process_start(pid: int) -> int | None:
+    """The start time of a process (clock ticks since boot, Linux), to tell it from a later one with its PID."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return int(fh.read().rsplit(")", 1)[1].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
+
+
+class ResultsStream:
+    """The per-slot tables of a run written to its results folder as the run goes (module docstring).
+
+    The run calls :meth:`begin` with its :class:`SlotLog`, :meth:`advance` after every slot it records
+    (cheap: it writes only when a block is due), and :meth:`finish` with its result at the end.  Whoever
+    owns the log calls it, from one thread at a time.  ``advance(upto)`` writes only the first ``upto``
+    slots (rows not final yet are held back); a row changed after it was written is reported with
+    :meth:`amend` and the tables are then rewritten whole at the end.
+    """
+
+    def __init__(self, folder: str | os.PathLike, scenario, *, engine: str):
+        self.folder = Path(folder)
+        self.scenario = scenario
+        self.engine = engine
+        run = scenario.run
+        self.flush_slots, self.flush_s, self.fsync = run.flush_slots, run.flush_s, run.flush_fsync
+        self.log: SlotLog | None = None
+        self.written = 0  # slots whose rows are on disk
+        self.blocks = 0
+        self.amended = False
+        self._fds: dict[str, int] = {}
+        self._size: dict[str, int] = {}
+        self._due = 0.0
+        self._status_due = 0.0
+        self._started = datetime.now(timezone.utc)
+
+    # -- the run ------------------------------------------------------------------------------
+    def begin(self, log: SlotLog) -> None:
+        """Start the folder: scenario.toml, the CSV headers (and row 0), status.json "running"."""
+        if self.log is not None:
+            raise RuntimeError("this results stream has begun already")
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for stale in ("summary.json", "status.json"):  # a previous run's, in a reused --out folder
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.folder / stale)
+        atomic_write(self.folder / "scenario.toml", dump_toml(to_table(self.scenario)))
+        heads, row0 = table_headers(log), table_rows(log, 0, 0, initial=True)
+        for name in TABLES:
+            text = (heads[name] + row0[name]).encode()
+            atomic_write(self.folder / name, text)  # the header is whole or absent
+            self._fds[name] = os.open(self.folder / name, os.O_WRONLY | os.O_APPEND)
+            self._size[name] = len(text)
+        self.log = log
+        self._due = time.monotonic() + self.flush_s
+        self._write_status("running")
+
+    def advance(self, upto: int | None = None) -> None:
+        """After a slot is recorded: write a block if ``flush_slots`` slots or ``flush_s`` seconds are due."""
+        n = self.log.completed if upto is None else upto
+        pending = n - self.written
+        if pending >= self.flush_slots or (pending > 0 and time.monotonic() >= self._due):
+            self.flush(n)
+
+    def flush(self, upto: int | None = None) -> None:
+        """Append the rows of slots ``written .. upto-1`` (default: every recorded slot), one write per file."""
+        log = self.log
+        n = log.completed if upto is None else min(upto, log.completed)
+        self._due = time.monotonic() + self.flush_s
+        if n <= self.written or not self._fds:
+            return
+        data = {name: text.encode() for name, text in table_rows(log, self.written, n).items()}
+        size, written = dict(self._size), self.written
+        try:
+            for name in TABLES:
+                _write_all(self._fds[name], data[name])
+            if self.fsync:
+                for fd in self._fds.values():
+                    os.fsync(fd)
+            self._size = {name: size[name] + len(data[name]) for name in TABLES}
+            self.written = n
+        except BaseException:  # (Ctrl-C in the middle of a block): back to the last block boundary
+            for name, fd in self._fds.items():
+                os.ftruncate(fd, size[name])
+            self._size, self.written = size, written
+            raise
+        self.blocks += 1
+        if time.monotonic() >= self._status_due:  # (a rename costs about a block's formatting: not every block)
+            self._write_status("running")
+
+    def amend(self, slot: int) -> None:
+        """Slot ``slot``'s row changed after it was recorded (e.g. its timing came late)."""
+        if slot < self.written:
+            self.amended = True
+
+    def fail(self, reason: str) -> None:
+        """The run gave up with an error: write what is recorded and say so in status.json."""
+        if self.log is None:
+            return
+        with contextlib.suppress(Exception):
+            self.flush()
+        self._close()
+        self._write_status("failed", error=reason)
+
+    # -- the end ------------------------------------------------------------------------------
+    def finish(self, result, *, plots: bool = True) -> Path:
+        """The last rows, the plots, summary.json; returns the folder.  Same files as :func:`write_results`."""
+        if self.log is None or result.log is not self.log:  # never begun (the run did not start)
+            self._close()
+            write_results(self.folder, result, plots=plots)
+        else:
+            self.flush()
+            if self._fds:
+                for fd in self._fds.values():
+                    os.fsync(fd)
+            self._close()
+            if self.amended:
+                for name, text in slot_tables(self.log).items():
+                    atomic_write(self.folder / name, text)
+            atomic_write(self.folder / "scenario.toml", dump_toml(to_table(result.setup.scenario)))
+            if plots:
+                from .plots import plot_run
+
+                plot_run(result.log, result.summary, self.folder)
+            atomic_write(self.folder / "summary.json",
+                         json.dumps(result.summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.folder / "status.json")
+        return self.folder
+
+    def _close(self) -> None:
+        for fd in self._fds.values():
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        self._fds.clear()
+
+    def _write_status(self, status: str, **extra) -> None:
+        self._status_due = time.monotonic() + self.flush_s
+        pid = os.getpid()
+        body = {
+            "status": status,
+            "slots_completed": self.written,
+            "slots_requested": self.log.slots,
+            "followers": self.log.followers,
+            "engine": self.engine,
+            "pid": pid,
+            "pid_start": _process_start(pid),
+            "host": socket.gethostname(),
+            "started_at": self._started.isoformat(timespec="milliseconds"),
+            "updated_at": datetime.now(timezone.utc).isoformat(timespec="milliseconds"),
+            "flush_slots": self.flush_slots,
+            "flush_s": self.flush_s,
+            **extra,
+        }
+        atomic_write(self.folder / "status.json", json.dumps(body, indent=2) + "\n", fsync=self.fsync)

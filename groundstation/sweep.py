@@ -82,6 +82,8 @@ def run_point(point: Point) -> dict:
     from .engine import run
 
     s = run(point.scenario).summary
+    if s["status"] == "interrupted":  # Ctrl-C / SIGTERM in the middle of this run: not a finished row
+        raise KeyboardInterrupt
     return {
         **dict(point.tags),
         "value": point.value,

@@ -1,7 +1,8 @@
 """Atomic file writes: a temporary file in the target's folder, fsync, then ``os.replace``.
 
 A reader sees the old file or the new one, never half of one; an interrupted write leaves no
-temporary file behind.
+temporary file behind.  ``fsync=False`` skips the fsync: still atomic for a process that dies (the
+rename is), not against a power loss - for small files rewritten often (a run's ``status.json``).
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from typing import BinaryIO, Iterator
 
 
 @contextlib.contextmanager
-def atomic_open(path: str | os.PathLike) -> Iterator[BinaryIO]:
+def atomic_open(path: str | os.PathLike, fsync: bool = True) -> Iterator[BinaryIO]:
     """Open ``path`` for writing in binary; the file appears only when the block ends without error."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -22,7 +23,8 @@ def atomic_open(path: str | os.PathLike) -> Iterator[BinaryIO]:
         with os.fdopen(fd, "wb") as fh:
             yield fh
             fh.flush()
-            os.fsync(fh.fileno())
+            if fsync:
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -30,7 +32,7 @@ def atomic_open(path: str | os.PathLike) -> Iterator[BinaryIO]:
         raise
 
 
-def atomic_write(path: str | os.PathLike, data: bytes | str) -> None:
+def atomic_write(path: str | os.PathLike, data: bytes | str, fsync: bool = True) -> None:
     """Write ``data`` (text is UTF-8 encoded) to ``path`` atomically."""
-    with atomic_open(path) as fh:
+    with atomic_open(path, fsync) as fh:
         fh.write(data.encode() if isinstance(data, str) else data)

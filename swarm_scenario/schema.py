@@ -57,6 +57,17 @@ class RunConfig:
     lockstep_timeout_s: float = field(default=10.0, metadata=spec(
         "Lockstep: how long a process waits for another before it names it missing and the run stops.",
         unit="s", gt=0.0, le=3600.0))
+    flush_slots: int = field(default=100, metadata=spec(
+        "Results folder: the per-slot CSVs are appended to as the run goes, a block at a time: after this many"
+        " new slots, or flush_s after the last block, whichever comes first (docs/reliability.md, 'Durable"
+        " results').", unit="slots", ge=1, le=1_000_000))
+    flush_s: float = field(default=1.0, metadata=spec(
+        "Results folder: longest time completed slots wait before they are written (see flush_slots); also how"
+        " often, at most, status.json (the progress marker of a run still going) is rewritten.",
+        unit="s", gt=0.0, le=3600.0))
+    flush_fsync: bool = field(default=False, metadata=spec(
+        "Results folder: also fsync every block (survives a power loss or a kernel crash, not only the death of"
+        " the process; slower on real disks)."))
 
 
 @dataclass(frozen=True)
