@@ -375,7 +375,7 @@ def test_report_on_a_running_run_and_on_folders_that_are_not_runs(tmp_path):
 
 # -- D5: a bad flush setting is named -----------------------------------------------------------------------
 @pytest.mark.parametrize("key, value, reason", [("flush_slots", 0, ">= 1"), ("flush_s", 0.0, "> 0"),
-                                                 ("flush_fsync", "yes", "bool")])
+                                                 ("flush_fsync", "yes", "expected true or false")])
 def test_bad_flush_settings_are_rejected_naming_the_key(key, value, reason):
     with pytest.raises(ScenarioError) as err:
         scenario({"run": {key: value}})
