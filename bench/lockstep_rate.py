@@ -25,14 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from groundstation.engine import run  # noqa: E402
 from groundstation.launcher import run_distributed  # noqa: E402
 from swarm_scenario.load import dump_toml, load_scenario, merge  # noqa: E402
+from bench.feasible import FEASIBLE  # noqa: E402
 
-BASE = {
-    "run": {"name": "bench", "seed": 1},
-    "swarm": {"a_spectral_radius": 0.95, "x0": 0.01, "r0": 1.0},
-    "channel": {"n_t": 12, "noise_var": 0.01, "noise_only_when_received": True, "pilot_power_dbw": 20.0},
-    "leader": {"policy": "semantic", "p_on": 0.0, "power": {"scope": "total", "average_dbw": 8.0}},
-    "zenoh": {"prefix": "bench"},
-}
+BASE = merge(FEASIBLE, {"run": {"name": "bench", "seed": 1}, "zenoh": {"prefix": "bench"}})
 
 
 def scenario_file(folder: Path, m: int, slots: int, clock: str) -> Path:

@@ -28,15 +28,10 @@ from groundstation.engine import prepare  # noqa: E402
 from groundstation.policies import Observation, make_policy  # noqa: E402
 from groundstation.policies.paper import PaperPolicy  # noqa: E402
 from link.csi import estimate  # noqa: E402
-from swarm_scenario.load import scenario_from_table  # noqa: E402
+from swarm_scenario.load import merge, scenario_from_table  # noqa: E402
+from bench.feasible import FEASIBLE  # noqa: E402
 
-BASE = {
-    "run": {"name": "bench", "seed": 1, "slots": 10},
-    "swarm": {"a_spectral_radius": 0.95, "x0": 0.01, "r0": 1.0},
-    "channel": {"n_t": 12, "noise_var": 0.01, "noise_only_when_received": True, "csi": "pilot",
-                "pilot_power_dbw": 20.0},
-    "leader": {"policy": "semantic", "p_on": 0.0, "power": {"scope": "total", "average_dbw": 8.0}},
-}
+BASE = merge(FEASIBLE, {"run": {"name": "bench", "seed": 1, "slots": 10}})
 
 
 def observations(setup, slots: int, seed: int):

@@ -62,6 +62,18 @@ def namespaces():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
+def stop_all(procs: list[subprocess.Popen]) -> None:
+    """SIGTERM each process still running, SIGKILL after 5 s, by PID."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
 def _secure(tmp_path, ns) -> tuple[dict, dict]:
     """docs/deploy.md "Security": mutual TLS only, a certificate per host, passwords, keys kept to the prefix."""
     d = tmp_path / "pki"
@@ -128,14 +140,7 @@ def test_leader_and_followers_on_two_hosts(tmp_path, namespaces, fabric, secure)
         logs = "\n".join(f"--- {p.name}\n{p.read_text()}" for p in sorted(tmp_path.glob("*.log")))
         assert code == 0, logs
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        stop_all(procs)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["slots_completed"] == 60
     engine = run(scenario(base={k: v for k, v in table.items() if k != "zenoh"}))  # (its files are per host)
@@ -198,14 +203,7 @@ def test_network_trouble_between_the_hosts_degrades_the_run_and_never_deadlocks(
         drops = subprocess.run(["ip", "netns", "exec", ns["F"], "tc", "-s", "qdisc", "show", "dev", veths[1][1]],
                                capture_output=True, text=True).stdout
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        stop_all(procs)
         for n, dev in veths:
             _sh_ok("ip", "netns", "exec", n, "tc", "qdisc", "del", "dev", dev, "root")
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
