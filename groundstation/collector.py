@@ -10,6 +10,10 @@ With a :class:`~groundstation.results.ResultsStream` it also writes the slots to
 they complete (whoever owns the collector finishes the stream).  In real time a slot's row waits for
 the leader's timing report of that slot (``P/timing``), at most :data:`TIMING_HOLD` slots; a report that
 comes later still lands in the log, and the tables are then rewritten whole at the end.
+
+A follower the leader declares lost (lockstep, ``lost`` on ``P/control``) is recorded from its lost slot
+on with its state frozen at the last one recorded (it is not where the leader wants it, and the error
+cost says so); ``summary.json`` names it under ``lost_followers`` ({follower: slot}).
 """
 from __future__ import annotations
 
@@ -63,6 +67,8 @@ class Collector:
         self._delta: dict[int, np.ndarray] = {}
         self._radio: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._states: dict[int, dict[int, np.ndarray]] = {}
+        self._last = np.array(x0, dtype=float)  # each follower's last recorded state
+        self.lost: dict[int, int] = {}  # follower (0-based) -> the slot the leader lost it at
         self.stopped = False  # diverged: nothing more is recorded
         self.malformed = 0
         self.started_at = time.perf_counter()
@@ -70,6 +76,8 @@ class Collector:
         self._realtime = scenario.run.clock == "realtime"
         if stream is not None:
             stream.begin(self.log)
+        self.record_times: list[float] = []
+        self._timing: dict[int, tuple[float, bool]] = {}
         p = scenario.zenoh.prefix
         self._subs = [
             fabric.subscribe(session, f"{p}/clock/leader", self._on_delta),
@@ -77,9 +85,8 @@ class Collector:
             fabric.subscribe(session, f"{p}/states", self._on_state),
             fabric.subscribe(session, f"{p}/timing", self._on_timing),
             fabric.subscribe(session, f"{p}/timing/sim", self._on_step_timing),
+            fabric.subscribe(session, f"{p}/control", self._on_control),
         ]
-        self.record_times: list[float] = []
-        self._timing: dict[int, tuple[float, bool]] = {}
 
     def close(self) -> None:
         for s in self._subs:
@@ -155,6 +162,22 @@ class Collector:
                 got[m - 1] = xm
             self._advance()
 
+    def _on_control(self, sample) -> None:
+        try:
+            msg = fabric.decode_control(sample.payload.to_bytes())
+            if msg["kind"] != "lost":
+                return
+            if not 1 <= msg["follower"] <= self.m:
+                raise ValueError("follower out of range")
+            self._check_slot(msg["slot"], self.log.slots)
+        except ValueError:
+            self.malformed += 1
+            return
+        with self._lock:
+            k = msg["follower"] - 1
+            self.lost[k] = min(msg["slot"], self.lost.get(k, msg["slot"]))
+            self._advance()
+
     @staticmethod
     def _check_slot(slot: int, last: int) -> None:
         """A slot outside the run is malformed (and would otherwise be kept forever)."""
@@ -165,10 +188,13 @@ class Collector:
         """Record every slot whose three parts are all here, in order (caller holds the lock)."""
         while not self.stopped and self.log.completed < self.log.slots:
             t = self.log.completed
-            states = self._states.get(t + 1)
-            if t not in self._delta or t not in self._radio or states is None or len(states) < self.m:
+            states = self._states.get(t + 1, {})
+            frozen = [m for m, s in self.lost.items() if t + 1 >= s]  # lost: no state of its own from then
+            if t not in self._delta or t not in self._radio or any(
+                    m not in states for m in range(self.m) if m not in frozen):
                 return
-            x = np.array([states[m] for m in range(self.m)])
+            x = np.array([self._last[m] if m in frozen else states[m] for m in range(self.m)])
+            self._last = x
             self._r = self.model.target_step(self._r)
             err = x - self._r
             power, lost = self._radio.pop(t)
@@ -212,6 +238,8 @@ class Collector:
         with self._lock:
             wall = time.perf_counter() - self.started_at
             summary = make_summary(self.sc, self.model, self.log, status, wall, 0.0, None, self.trace_path, engine)
+            if self.lost:
+                summary["lost_followers"] = {str(k + 1): s for k, s in sorted(self.lost.items())}
             rt = self.record_times
             if len(rt) > 20:  # the run's own pace, without start-up: slots 10 .. last
                 summary["slots_per_second"] = (len(rt) - 11) / (rt[-1] - rt[10])

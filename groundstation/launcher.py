@@ -9,7 +9,8 @@ The launcher
    ``swarm leader`` as child processes in their own sessions;
 3. gathers the run's metrics from Zenoh (:class:`~groundstation.collector.Collector`), writes them to
    the results folder as slots complete (:class:`~groundstation.results.ResultsStream`) and shows progress;
-4. when the leader is done - or any child fails, or Ctrl-C / SIGTERM arrives - stops every child it
+4. when the leader is done - or any child fails (in lockstep with ``run.lockstep_drop_followers`` a follower
+   process that dies does not: the leader goes on without it), or Ctrl-C / SIGTERM arrives - stops every child it
    started (SIGTERM, then SIGKILL after a grace period, by PID) and completes the results folder of the
    in-process engine's format: complete, or partial and marked so (``summary.json`` ``status``).  If the
    launcher itself is killed, the folder keeps the slots written so far and a ``status.json`` saying
@@ -207,6 +208,10 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
               flush=True)
         total = scenario.run.slots
         shown = -1
+        # lockstep with run.lockstep_drop_followers: a dead follower process is the leader's to handle (it goes
+        # on without those followers, or stops the run when none is left); the emulator's death still ends it
+        drop = scenario.run.clock == "lockstep" and scenario.run.lockstep_drop_followers
+        reported = set()
         while True:
             if interrupted["flag"]:
                 status, code, failure = "interrupted", 130, "interrupted"
@@ -217,12 +222,17 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
                     status, code = "failed", 3
                     failure = f"the leader (pid {leader.proc.pid}) exited with status {leader.proc.returncode}"
                 break
-            bad = [c for c in dead if c.proc.returncode != 0]
+            bad = [c for c in dead if c.proc.returncode != 0 and not (drop and c.name.startswith("sim"))]
             if bad:  # a follower process or the emulator failed (exiting 0 after the leader's done is fine)
                 c = bad[0]
                 status, code = "failed", 3
                 failure = f"{c.name} (pid {c.proc.pid}) exited with status {c.proc.returncode}"
                 break
+            for c in dead:
+                if c.name.startswith("sim") and c.proc.returncode != 0 and c.name not in reported:
+                    reported.add(c.name)
+                    sys.stderr.write(f"\r{c.name} (pid {c.proc.pid}) exited with status {c.proc.returncode}; the "
+                                     "leader goes on without its followers while others are left (run.lockstep_drop_followers)\n")
             if progress and collector.completed != shown:
                 shown = collector.completed
                 width = 30

@@ -10,6 +10,9 @@ leader side: it cannot tell them apart).  It
 3. publishes ``start`` and then, slot after slot (lockstep): waits for the simulators' slot report and
    every follower's ODOMETRY of the slot, takes the slot's CSI from Zenoh, runs the scenario's policy,
    sends the setpoints of the followers with delta = 1 and publishes its slot report (``P/clock/leader``).
+   A follower it waited ``run.lockstep_timeout_s`` for is lost from that slot on
+   (``run.lockstep_drop_followers``): delta = 0 for it, a ``lost`` message on ``P/control``, and the run
+   goes on with the others (off: the run stops naming it).
 
 With ``[signing]`` on, the leader signs everything it sends (link id ``signing.leader_link_id``) and verifies
 what it reads: telemetry without a valid signature (only RADIO_STATUS may come unsigned, as in QGroundControl)
@@ -120,6 +123,8 @@ class LeaderProcess:
         self.vehicle_log = None  # the slot log of a run with flying vehicles (run_vehicles)
         self.phases = Phases()  # lockstep: where each slot's time goes
         self.stream = None  # with flying vehicles and --out: the results folder written as the run goes
+        #: lockstep (``run.lockstep_drop_followers``): follower k (0-based) -> the slot from which it is lost
+        self.lost: dict[int, int] = {}
 
     # -- setup ------------------------------------------------------------------------------
     def open(self) -> None:
@@ -327,9 +332,13 @@ class LeaderProcess:
         ph = self.phases
         ph.start()
         for t in range(slots):
+            waited = time.monotonic()
             stamps = self._wait_sim(t, timeout)
             ph.mark("wait simulators")
-            self._wait_odometry(t, stamps, timeout)
+            # one budget for both waits (with a floor for ODOMETRY, which follows the step within
+            # milliseconds), so the slot report goes out well before the others' report timeout
+            # (run.lockstep_report_timeout_s) when a follower is dropped
+            self._wait_odometry(t, stamps, max(waited + timeout - time.monotonic(), timeout / 4))
             ph.mark("wait ODOMETRY")
             hhat = self.board.wait(["csi"], t, timeout, lambda k: "the emulator's CSI")["csi"]
             ph.mark("wait CSI")
@@ -340,14 +349,17 @@ class LeaderProcess:
                     if not math.isfinite(cost) or cost > threshold:
                         return "diverged"
                 decision, frames = self.core.decide(t, hhat)
+            delta = decision.delta.copy()
+            delta[list(self.lost)] = False  # a lost follower gets nothing: nobody waits for its setpoint
             ph.mark("decide")
             # the slot report first: it travels by Zenoh, the setpoints by UDP, and the emulator needs both
-            self._pubs["clock/leader"].put(fabric.encode_flags(t, decision.delta))
+            self._pubs["clock/leader"].put(fabric.encode_flags(t, delta))
             for k, f in frames.items():
-                self.send(k, f)
+                if delta[k]:
+                    self.send(k, f)
             ph.mark("send")
             ph.slot_done()
-            self.decisions.append(decision.delta.copy())
+            self.decisions.append(delta)
             self.board.prune(t - 2)
             if (t + 1) % every == 0 or t + 1 == slots:
                 print(f"progress {t + 1}/{slots}", file=self.out, flush=True)
@@ -602,30 +614,52 @@ class LeaderProcess:
         }
         return DistributedResult(DistributedSetup(sc, self.core.model, None), log, summary, wall)
 
+    def _alive(self) -> list[int]:
+        """The followers (0-based) the lockstep run still waits for."""
+        return [k for k in range(self.m) if k not in self.lost]
+
     def _wait_sim(self, t: int, timeout: float) -> dict:
         def covered():
-            stamps = self.board.get("sim", t)
-            return stamps is not None and len(stamps) == self.m
+            stamps = self.board.get("sim", t) or {}
+            return all(k in stamps for k in self._alive())
 
         try:
             self.board.wait_until(covered, timeout, "simulator", t)
         except fabric.Missing:
             stamps = self.board.get("sim", t) or {}
-            missing = [k + 1 for k in range(self.m) if k not in stamps]
-            raise fabric.Missing([f"simulator step of follower(s) {missing}"], t, timeout) from None
-        return self.board.get("sim", t)
+            missing = [k for k in self._alive() if k not in stamps]
+            self._lose(missing, t, fabric.Missing([f"simulator step of follower(s) {[k + 1 for k in missing]}"], t,
+                                                  timeout), f"no simulator step within {timeout:g} s")
+        return self.board.get("sim", t) or {}
 
     def _wait_odometry(self, t: int, stamps: dict, timeout: float) -> None:
         views = self.core.views
 
         def ready():
-            return all(views[k].odometry_usec == stamps[k] for k in range(self.m))
+            return all(views[k].odometry_usec == stamps[k] for k in self._alive())
 
         try:
             self.board.wait_until(ready, timeout, "odometry", t)
         except fabric.Missing:
-            missing = [k + 1 for k in range(self.m) if views[k].odometry_usec != stamps[k]]
-            raise fabric.Missing([f"ODOMETRY of follower(s) {missing}"], t, timeout) from None
+            missing = [k for k in self._alive() if views[k].odometry_usec != stamps[k]]
+            self._lose(missing, t, fabric.Missing([f"ODOMETRY of follower(s) {[k + 1 for k in missing]}"], t,
+                                                  timeout), f"no ODOMETRY within {timeout:g} s")
+
+    def _lose(self, missing: list[int], t: int, exc: fabric.Missing, why: str) -> None:
+        """Followers that did not make slot t: lost from t on (``run.lockstep_drop_followers``), or ``exc``.
+
+        A lost follower gets delta = 0 from slot t (so the emulator never waits for its setpoint), nobody
+        waits for it any more, and every process hears it (``lost`` on ``P/control``: the collector and the
+        neighbours freeze its state).  Losing the last followers stops the run (SetupError)."""
+        if not self.sc.run.lockstep_drop_followers:
+            raise exc
+        if len(missing) == len(self._alive()):
+            raise SetupError(f"every follower is lost: {exc}")
+        for k in missing:
+            self.lost[k] = t
+            self._pubs["control"].put(fabric.encode_control("lost", follower=k + 1, slot=t, reason=why))
+            print(f"leader: follower {k + 1} lost at slot {t} ({why}); the run goes on with "
+                  f"{len(self._alive())} followers, without it", file=self.out, flush=True)
 
     def abort(self, reason: str) -> None:
         self._pubs["control"].put(fabric.encode_control("abort", who="leader", reason=reason))

@@ -321,7 +321,7 @@ class Emulator:
             hhat = radio.begin(d["fading"], d["pilot_noise"], d["channel_noise"], d["loss_uniform"])
             self._pubs["csi"].put(fabric.encode_csi(t, hhat))
             ph.mark("draw + CSI")
-            delta = self.board.wait(["leader"], t, timeout, lambda k: who[k])["leader"]
+            delta = self.board.wait(["leader"], t, sc.run.lockstep_report_timeout_s, lambda k: who[k])["leader"]
             ph.mark("wait leader report")
             need = [m for m in range(m_count) if delta[m]]
             self.board.wait_until(lambda: all((t, m + 1) in self._pending for m in need), timeout,

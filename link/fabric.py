@@ -194,18 +194,22 @@ def encode_control(kind: str, **fields) -> bytes:
 CONTROL_MAX_BYTES = 1 << 16
 #: Most slots a ``start`` may announce (``run.slots`` admits at most this many).
 MAX_SLOTS = 100_000_000
+#: Most followers a ``lost`` may name (``swarm.followers`` admits at most this many).
+MAX_FOLLOWERS = 10_000
 
 
 def decode_control(payload: bytes) -> dict:
     """A control message, its fields checked: ``start`` has ``slots`` (int) and maybe ``t0`` (finite seconds),
-    ``abort`` may have ``who`` and ``reason`` (strings).  Anything else raises ValueError."""
+    ``abort`` may have ``who`` and ``reason`` (strings), ``lost`` (lockstep: the leader goes on without a
+    follower) has ``follower`` (1-based int), ``slot`` (int, the first slot without it) and maybe ``reason``
+    (string).  Anything else raises ValueError."""
     if len(payload) > CONTROL_MAX_BYTES:
         raise ValueError(f"control payload of {len(payload)} bytes is over {CONTROL_MAX_BYTES}")
     try:
         msg = json.loads(payload.decode())
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
         raise ValueError(f"control payload is not JSON ({type(exc).__name__})") from None
-    if not isinstance(msg, dict) or msg.get("kind") not in ("start", "done", "abort"):
+    if not isinstance(msg, dict) or msg.get("kind") not in ("start", "done", "abort", "lost"):
         raise ValueError("control payload has no known kind")
     if msg["kind"] == "start":
         slots, t0 = msg.get("slots"), msg.get("t0", 0.0)
@@ -215,6 +219,14 @@ def decode_control(payload: bytes) -> dict:
             raise ValueError("start: t0 must be a finite number of seconds")
     elif msg["kind"] == "abort" and not all(isinstance(msg.get(k, ""), str) for k in ("who", "reason")):
         raise ValueError("abort: who and reason must be strings")
+    elif msg["kind"] == "lost":
+        follower, slot = msg.get("follower"), msg.get("slot")
+        if type(follower) is not int or not 1 <= follower <= MAX_FOLLOWERS:
+            raise ValueError(f"lost: follower must be an integer in 1..{MAX_FOLLOWERS}")
+        if type(slot) is not int or not 0 <= slot <= MAX_SLOTS:
+            raise ValueError(f"lost: slot must be an integer in 0..{MAX_SLOTS}")
+        if not isinstance(msg.get("reason", ""), str):
+            raise ValueError("lost: reason must be a string")
     return msg
 
 
@@ -258,7 +270,9 @@ class ZenohNeighbours:
     ``get(m, slot)`` returns follower m's state at ``slot`` (0-based m).  In real time it returns the
     newest state received up to that slot (or the initial state); with ``wait_s`` (lockstep) it waits
     up to that long for exactly ``slot``.  The last few slots of every follower are kept, so a
-    neighbour one slot ahead does not hide the state asked for.
+    neighbour one slot ahead does not hide the state asked for.  ``lose(m, slot)`` (the leader went on
+    without follower m from ``slot``): from ``slot`` on ``get`` returns m's newest state before ``slot``,
+    frozen, without waiting, and states of m for ``slot`` or later are ignored.
     """
 
     def __init__(self, session, prefix: str, x0: np.ndarray, hosted: list[int], wait_s: float | None = None):
@@ -268,7 +282,9 @@ class ZenohNeighbours:
         self.malformed = 0
         self.received = 0
         self._cond = threading.Condition()
-        self._history = {m: {0: np.array(x0[m], dtype=float)} for m in range(len(x0))}
+        self._x0 = np.array(x0, dtype=float)
+        self._history = {m: {0: self._x0[m].copy()} for m in range(len(x0))}
+        self._lost: dict[int, int] = {}  # follower (0-based) -> first slot without it
         self.hosted = list(hosted)
         self._publisher = reliable_publisher(session, f"{prefix}/states")
         self._sub = subscribe(session, f"{prefix}/states", self._on_sample)
@@ -284,6 +300,8 @@ class ZenohNeighbours:
         with self._cond:
             self.received += len(followers)
             for m, xm in zip(followers, x):
+                if slot >= self._lost.get(m - 1, slot + 1):
+                    continue  # lost from an earlier slot: frozen
                 hist = self._history[m - 1]
                 hist[slot] = xm
                 for old in sorted(hist)[:-HISTORY]:
@@ -294,13 +312,26 @@ class ZenohNeighbours:
         """The hosted followers' states (K, 9) at ``slot``."""
         self._publisher.put(encode_states(slot, [m + 1 for m in self.hosted], x))
 
+    def lose(self, m: int, slot: int) -> None:
+        """Follower m (0-based) is lost from ``slot`` on (the leader's ``lost``): its state freezes."""
+        with self._cond:
+            self._lost[m] = min(slot, self._lost.get(m, slot))
+            hist = self._history[m]
+            for old in [s for s in hist if s >= self._lost[m]]:
+                del hist[old]
+            if not hist:  # (only if it was lost at slot 0 and its history was dropped)
+                hist[0] = self._x0[m].copy()
+            self._cond.notify_all()
+
     def get(self, m: int, slot: int) -> np.ndarray:
         with self._cond:
             hist = self._history[m]
             if self.wait_s is not None:
-                if not self._cond.wait_for(lambda: slot in hist, timeout=self.wait_s):
+                if not self._cond.wait_for(lambda: slot in hist or m in self._lost, timeout=self.wait_s):
                     raise TimeoutError(f"no state of follower {m + 1} for slot {slot} within {self.wait_s} s")
-                return hist[slot].copy()
+                if slot in hist:
+                    return hist[slot].copy()
+                return hist[max(hist)].copy()  # lost: frozen at its newest state before it was lost
             usable = [s for s in hist if s <= slot]
             return hist[max(usable) if usable else min(hist)].copy()
 

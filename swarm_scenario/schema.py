@@ -55,8 +55,22 @@ class RunConfig:
         "Distributed runs: 'lockstep' (a slot advances when every process is done with it) or 'realtime'"
         " (slot_ms of wall clock).", choices=("lockstep", "realtime")))
     lockstep_timeout_s: float = field(default=10.0, metadata=spec(
-        "Lockstep: how long a process waits for another before it names it missing and the run stops.",
+        "Lockstep: how long a process waits for another before it names it missing and the run stops (a"
+        " follower the leader waits for: see lockstep_drop_followers).",
         unit="s", gt=0.0, le=3600.0))
+    lockstep_drop_followers: bool = field(default=True, metadata=spec(
+        "Lockstep: when the leader has waited lockstep_timeout_s for a follower's simulator step or ODOMETRY, it"
+        " marks that follower lost from that slot on (delta = 0, its state frozen at the last one recorded, named"
+        " in the leader's log and in summary.json lost_followers) and the run goes on with the others; a lost"
+        " follower is not taken back. Off: the run stops with an error naming it, as for any other participant."
+        " Every follower lost stops the run either way."))
+    @property
+    def lockstep_report_timeout_s(self) -> float:
+        """How long the emulator and the followers wait for the slot report of the process before them in the
+        slot (the leader's, the emulator's) [s]: twice ``lockstep_timeout_s`` when the leader drops followers,
+        so that its own wait for a dead follower (at most 1.25 times it) ends first."""
+        return self.lockstep_timeout_s * (2.0 if self.lockstep_drop_followers else 1.0)
+
     flush_slots: int = field(default=100, metadata=spec(
         "Results folder: the per-slot CSVs are appended to as the run goes, a block at a time: after this many"
         " new slots, or flush_s after the last block, whichever comes first (docs/reliability.md, 'Durable"

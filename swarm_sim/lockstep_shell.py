@@ -6,7 +6,9 @@ publishes it; then, slot after slot, the shell waits for the emulator's report t
 delivered (``P/clock/link``) and for the setpoints it announced, steps the host one slot, sends that
 slot's telemetry, and publishes the true states (``P/states``, float64, for metrics and neighbours)
 and ``P/clock/sim``.  Every wait has ``run.lockstep_timeout_s``; a timeout names what is missing and
-publishes an abort, and an abort from anyone else ends this process too.
+publishes an abort, and an abort from anyone else ends this process too.  A follower the leader declares
+lost (``lost`` on ``P/control``, ``run.lockstep_drop_followers``) gets no more setpoints; a neighbour that
+needs its state takes the last one from before it was lost.
 """
 from __future__ import annotations
 
@@ -103,6 +105,9 @@ class LockstepSim:
             return
         if msg["kind"] == "abort":
             self.board.abort(msg)
+        elif msg["kind"] == "lost":  # the leader goes on without a follower: a neighbour's state freezes
+            if self.neighbours is not None and msg["follower"] <= self.m:
+                self.neighbours.lose(msg["follower"] - 1, msg["slot"])
         else:
             self.board.put(msg["kind"], 0, msg)
 
@@ -169,7 +174,8 @@ class LockstepSim:
         ph = self.phases
         ph.start()
         for t in range(slots):
-            frames = self.board.wait(["link"], t, timeout, lambda k: "the emulator's slot report")["link"]
+            frames = self.board.wait(["link"], t, self.sc.run.lockstep_report_timeout_s,
+                                     lambda k: "the emulator's slot report")["link"]
             ph.mark("wait emulator report")
             need = [k for k, m in enumerate(self.followers) if frames[m - 1]]
             stamp = int(round(t * slot_ms))

@@ -117,7 +117,9 @@ def test_replaying_a_trace_distributed_matches_the_engine(tmp_path):
 
 @pytest.mark.parametrize("victim", ["sim", "link", "leader"])
 def test_kill_minus_nine_ends_the_run_with_a_partial_result_and_no_orphans(tmp_path, victim):
-    path = write_scenario(tmp_path, {"run": {"slots": 100000, "lockstep_timeout_s": 3.0}})
+    # (run.lockstep_drop_followers off: a dead simulator stops the run; on, see test_lockstep_faults.py)
+    path = write_scenario(tmp_path, {"run": {"slots": 100000, "lockstep_timeout_s": 3.0,
+                                             "lockstep_drop_followers": False}})
     p = launch(tmp_path, path)
     out = tmp_path / "out"
     wait_slots(p, 20)
@@ -136,7 +138,8 @@ def test_kill_minus_nine_ends_the_run_with_a_partial_result_and_no_orphans(tmp_p
 
 
 def test_a_stalled_participant_is_named_and_the_run_stops(tmp_path):
-    path = write_scenario(tmp_path, {"run": {"slots": 100000, "lockstep_timeout_s": 2.0}})
+    path = write_scenario(tmp_path, {"run": {"slots": 100000, "lockstep_timeout_s": 2.0,
+                                             "lockstep_drop_followers": False}})
     p = launch(tmp_path, path)
     wait_slots(p, 20)
     sim_pid = launched_pids(p)["sim"]

@@ -114,6 +114,11 @@ def test_request_protocol_version_is_unsupported_not_a_crash():
     b'{"kind": "start", "slots": NaN}', b'{"kind": "start", "slots": "10"}', b'{"kind": "start"}',
     b'{"kind": "start", "slots": 10, "t0": 1e999}', b'{"kind": "start", "slots": 10, "t0": ' + b"9" * 400 + b"}",
     b'{"kind": "start", "slots": true}', b'{"kind": "abort", "reason": {"x": 1}}', b"\xff\xfe",
+    b'{"kind": "lost"}', b'{"kind": "lost", "follower": 2}', b'{"kind": "lost", "slot": 3}',
+    b'{"kind": "lost", "follower": 0, "slot": 3}', b'{"kind": "lost", "follower": "2", "slot": 3}',
+    b'{"kind": "lost", "follower": true, "slot": 3}', b'{"kind": "lost", "follower": 2, "slot": -1}',
+    b'{"kind": "lost", "follower": 2, "slot": 3.0}', b'{"kind": "lost", "follower": 2, "slot": 1e999}',
+    b'{"kind": "lost", "follower": 99999999, "slot": 3}', b'{"kind": "lost", "follower": 2, "slot": 3, "reason": 7}',
 ])
 def test_bad_control_payloads_raise_value_error(payload):
     with pytest.raises(ValueError):
@@ -122,7 +127,8 @@ def test_bad_control_payloads_raise_value_error(payload):
 
 def test_control_messages_the_processes_send_still_decode():
     for kind, fields in (("start", {"slots": 10}), ("start", {"slots": 10, "t0": 1.7e9}), ("done", {}),
-                         ("abort", {"who": "leader", "reason": "slot 3: no CSI"})):
+                         ("abort", {"who": "leader", "reason": "slot 3: no CSI"}),
+                         ("lost", {"follower": 2, "slot": 137, "reason": "no simulator step within 2 s"})):
         assert fabric.decode_control(fabric.encode_control(kind, **fields)) == {"kind": kind, **fields}
 
 

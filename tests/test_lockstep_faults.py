@@ -1,0 +1,128 @@
+"""Lockstep without a dead follower (``run.lockstep_drop_followers``): real processes, kill -9, loopback."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import time
+
+import numpy as np
+
+from test_distributed import launch, launched_pids, read_out, wait_slots, write_scenario
+from net_helpers import pid_alive
+
+SLOTS = 300
+TIMEOUT_S = 2.0
+SLOT_MS = 20.0
+
+
+def lost_line(text: str, follower: int):
+    return re.search(rf"leader: follower {follower} lost at slot (\d+) \(([^)]*)\)", text)
+
+
+def last_lockstep_odometry_slot(tlog, slot_ms: float) -> int:
+    """The last slot of a follower's ODOMETRY in the leader's tlog: in lockstep its time_usec steps by exactly one
+    slot from slot 0 (before the start, in real time, it does not)."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tlog))
+    usec = []
+    while (m := log.recv_match(type="ODOMETRY")) is not None:
+        usec.append(m.time_usec)
+    steps = np.diff(usec)
+    n = 0
+    while n < len(steps) and steps[len(steps) - 1 - n] == round(slot_ms * 1000):
+        n += 1
+    assert n > 0, "no lockstep ODOMETRY"
+    return n
+
+
+def test_a_follower_killed_mid_run_is_dropped_and_the_others_run_to_the_end(tmp_path):
+    path = write_scenario(tmp_path, {"run": {"slots": SLOTS, "slot_ms": SLOT_MS, "lockstep_timeout_s": TIMEOUT_S,
+                                             "lockstep_drop_followers": True}})
+    p = launch(tmp_path, path, "--one-process-each")
+    leader_log = tmp_path / "out" / "logs" / "leader.log"
+    try:
+        wait_slots(p, 60)
+        pids = launched_pids(p)
+        assert set(pids) == {"sim-1", "sim-2", "sim-3", "sim-4", "link", "leader"}, pids
+        done_at_kill = max(int(x) for x in re.findall(r"\] (\d+)/\d+ slots", p.output()))
+        os.kill(pids["sim-2"], signal.SIGKILL)
+        killed = time.monotonic()
+        while lost_line(leader_log.read_text(errors="replace"), 2) is None:
+            assert time.monotonic() - killed < 30, leader_log.read_text(errors="replace")
+            time.sleep(0.05)
+        detected_s = time.monotonic() - killed
+        code = p.p.wait(timeout=180)
+    finally:
+        p.stop()
+    text = p.log.read_text(errors="replace")
+    log = leader_log.read_text(errors="replace")
+    assert code == 0, text + log
+    summary, cost, delta = read_out(tmp_path)
+    assert summary["status"] == "completed" and summary["slots_completed"] == SLOTS
+    lost_at = summary["lost_followers"]["2"]
+    assert set(summary["lost_followers"]) == {"2"}
+    m = lost_line(log, 2)
+    assert int(m.group(1)) == lost_at and "within 2 s" in m.group(2), log
+    # the loss is the first slot follower 2 did not make: the one after its last ODOMETRY the leader heard
+    last = last_lockstep_odometry_slot(tmp_path / "out" / "tlogs" / "follower-2.tlog", SLOT_MS)
+    assert lost_at == last + 1, (last, lost_at)
+    # and shortly after the kill (the progress bar lags the run by a few slots)
+    assert done_at_kill <= lost_at <= done_at_kill + 30, (done_at_kill, lost_at)
+    assert TIMEOUT_S - 0.5 < detected_s < 3 * TIMEOUT_S, detected_s
+    after = delta[lost_at:]
+    assert not after[:, 1].any(), "follower 2 was sent setpoints after it was lost"
+    for k in (0, 2, 3):
+        assert after[:, k].any(), f"follower {k + 1} got nothing after follower 2 was lost"
+    assert np.all(np.isfinite(cost))
+    assert summary["processes"]["sim-2"]["exit"] == -signal.SIGKILL
+    assert all(summary["processes"][n]["exit"] == 0 for n in ("sim-1", "sim-3", "sim-4", "link", "leader"))
+    time.sleep(0.5)
+    assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
+    print(f"measured: killed after {done_at_kill} recorded slots, last ODOMETRY of slot {last}, lost at slot "
+          f"{lost_at}, in the leader's log {detected_s:.2f} s after the kill; {summary['wall_time_s']:.1f} s in all")
+
+
+def test_with_the_option_off_a_dead_follower_stops_the_run_naming_it(tmp_path):
+    path = write_scenario(tmp_path, {"run": {"slots": 100000, "lockstep_timeout_s": TIMEOUT_S,
+                                             "lockstep_drop_followers": False}})
+    p = launch(tmp_path, path, "--one-process-each")
+    try:
+        wait_slots(p, 20)
+        pids = launched_pids(p)
+        os.kill(pids["sim-2"], signal.SIGKILL)
+        code = p.p.wait(timeout=60)
+    finally:
+        p.stop()
+    text = p.log.read_text(errors="replace")
+    assert code != 0
+    assert "run stopped: sim-2" in text, text
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["status"] == "failed" and 0 < summary["slots_completed"] < 100000
+    assert "lost_followers" not in summary
+    time.sleep(0.5)
+    assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
+
+
+def test_when_every_follower_is_lost_the_run_stops_with_a_clear_error(tmp_path):
+    """All followers in one process: killing it leaves none, and the leader says so."""
+    path = write_scenario(tmp_path, {"run": {"slots": 100000, "lockstep_timeout_s": TIMEOUT_S,
+                                             "lockstep_drop_followers": True}})
+    p = launch(tmp_path, path)
+    try:
+        wait_slots(p, 20)
+        pids = launched_pids(p)
+        os.kill(pids["sim"], signal.SIGKILL)
+        code = p.p.wait(timeout=60)
+    finally:
+        p.stop()
+    text = p.log.read_text(errors="replace")
+    assert code != 0
+    assert "every follower is lost" in text and "simulator step of follower(s) [1, 2, 3, 4]" in text, text
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["status"] == "failed" and 0 < summary["slots_completed"] < 100000
+    assert "leader" in summary["stopped_because"]
+    time.sleep(0.5)
+    assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
