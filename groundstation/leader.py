@@ -338,7 +338,7 @@ class LeaderProcess:
             # one budget for both waits (with a floor for ODOMETRY, which follows the step within
             # milliseconds), so the slot report goes out well before the others' report timeout
             # (run.lockstep_report_timeout_s) when a follower is dropped
-            self._wait_odometry(t, stamps, max(waited + timeout - time.monotonic(), timeout / 4))
+            self._wait_odometry(t, stamps, max(waited + timeout - time.monotonic(), timeout / 4), timeout)
             ph.mark("wait ODOMETRY")
             hhat = self.board.wait(["csi"], t, timeout, lambda k: "the emulator's CSI")["csi"]
             ph.mark("wait CSI")
@@ -632,14 +632,16 @@ class LeaderProcess:
                                                   timeout), f"no simulator step within {timeout:g} s")
         return self.board.get("sim", t) or {}
 
-    def _wait_odometry(self, t: int, stamps: dict, timeout: float) -> None:
+    def _wait_odometry(self, t: int, stamps: dict, wait: float, timeout: float) -> None:
+        """Wait up to ``wait`` for the ODOMETRY of slot t of every follower still in the run (what is left of
+        the slot's ``timeout``, which the messages name)."""
         views = self.core.views
 
         def ready():
             return all(views[k].odometry_usec == stamps[k] for k in self._alive())
 
         try:
-            self.board.wait_until(ready, timeout, "odometry", t)
+            self.board.wait_until(ready, wait, "odometry", t)
         except fabric.Missing:
             missing = [k for k in self._alive() if views[k].odometry_usec != stamps[k]]
             self._lose(missing, t, fabric.Missing([f"ODOMETRY of follower(s) {[k + 1 for k in missing]}"], t,

@@ -119,10 +119,14 @@ def test_when_every_follower_is_lost_the_run_stops_with_a_clear_error(tmp_path):
     finally:
         p.stop()
     text = p.log.read_text(errors="replace")
+    log = (tmp_path / "out" / "logs" / "leader.log").read_text(errors="replace")
     assert code != 0
-    assert "every follower is lost" in text and "simulator step of follower(s) [1, 2, 3, 4]" in text, text
+    assert "run stopped" in text, text
+    assert re.search(r"leader: every follower is lost: slot \d+: no (simulator step|ODOMETRY) of follower\(s\) "
+                     r"\[1, 2, 3, 4\] within 2 s", log), log
+    assert "lost at slot" not in log  # none was dropped on its own: they went together
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["status"] == "failed" and 0 < summary["slots_completed"] < 100000
-    assert "leader" in summary["stopped_because"]
+    assert summary["stopped_because"] and "lost_followers" not in summary
     time.sleep(0.5)
     assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
