@@ -66,9 +66,11 @@ def test_a_follower_killed_mid_run_is_dropped_and_the_others_run_to_the_end(tmp_
     assert set(summary["lost_followers"]) == {"2"}
     m = lost_line(log, 2)
     assert int(m.group(1)) == lost_at and "within 2 s" in m.group(2), log
-    # the loss is the first slot follower 2 did not make: the one after its last ODOMETRY the leader heard
+    # the loss is the first slot follower 2 did not make: the one after its last ODOMETRY the leader heard, or
+    # that slot itself when the kill fell between the simulator's ODOMETRY (UDP) and its step report (Zenoh)
+    # (seen once in a fresh-clone run: ODOMETRY of slot 88 heard, lost at 88)
     last = last_lockstep_odometry_slot(tmp_path / "out" / "tlogs" / "follower-2.tlog", SLOT_MS)
-    assert lost_at == last + 1, (last, lost_at)
+    assert last <= lost_at <= last + 1, (last, lost_at)
     # and shortly after the kill (the progress bar lags the run by a few slots)
     assert done_at_kill <= lost_at <= done_at_kill + 30, (done_at_kill, lost_at)
     assert TIMEOUT_S - 0.5 < detected_s < 3 * TIMEOUT_S, detected_s
