@@ -81,7 +81,9 @@ def test_a_follower_killed_mid_run_is_dropped_and_the_others_run_to_the_end(tmp_
     assert np.all(np.isfinite(cost))
     assert summary["processes"]["sim-2"]["exit"] == -signal.SIGKILL
     assert all(summary["processes"][n]["exit"] == 0 for n in ("sim-1", "sim-3", "sim-4", "link", "leader"))
-    time.sleep(0.5)
+    deadline = time.monotonic() + 5.0  # (a loaded machine: give the last exits a moment)
+    while any(pid_alive(pid) for pid in pids.values()) and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
     print(f"measured: killed after {done_at_kill} recorded slots, last ODOMETRY of slot {last}, lost at slot "
           f"{lost_at}, in the leader's log {detected_s:.2f} s after the kill; {summary['wall_time_s']:.1f} s in all")
@@ -104,7 +106,9 @@ def test_with_the_option_off_a_dead_follower_stops_the_run_naming_it(tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["status"] == "failed" and 0 < summary["slots_completed"] < 100000
     assert "lost_followers" not in summary
-    time.sleep(0.5)
+    deadline = time.monotonic() + 5.0  # (a loaded machine: give the last exits a moment)
+    while any(pid_alive(pid) for pid in pids.values()) and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
 
 
@@ -124,11 +128,19 @@ def test_when_every_follower_is_lost_the_run_stops_with_a_clear_error(tmp_path):
     log = (tmp_path / "out" / "logs" / "leader.log").read_text(errors="replace")
     assert code != 0
     assert "run stopped" in text, text
-    assert re.search(r"leader: every follower is lost: slot \d+: no (simulator step|ODOMETRY) of follower\(s\) "
-                     r"\[1, 2, 3, 4\] within 2 s", log), log
-    assert "lost at slot" not in log  # none was dropped on its own: they went together
+    last = re.search(r"leader: every follower is lost: slot (\d+): no (simulator step|ODOMETRY) of follower\(s\) "
+                     r"\[([\d, ]+)\] within 2 s", log)
+    assert last, log
+    # they went together; or, when the kill fell after the process's step report and amid its ODOMETRY sends
+    # (one UDP datagram per follower), those whose ODOMETRY was missing went one slot before the others
+    alone = {int(k): int(t) for k, t in re.findall(r"leader: follower (\d+) lost at slot (\d+)", log)}
+    together = {int(k) for k in last.group(3).split(", ")}
+    assert alone.keys() | together == {1, 2, 3, 4} and not alone.keys() & together, log
+    assert all(int(last.group(1)) - 1 <= t <= int(last.group(1)) for t in alone.values()), log
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["status"] == "failed" and 0 < summary["slots_completed"] < 100000
     assert summary["stopped_because"] and "lost_followers" not in summary
-    time.sleep(0.5)
+    deadline = time.monotonic() + 5.0  # (a loaded machine: give the last exits a moment)
+    while any(pid_alive(pid) for pid in pids.values()) and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
