@@ -326,7 +326,7 @@ class LeaderProcess:
         sc = self.sc
         timeout = sc.run.lockstep_timeout_s
         time.sleep(0.2)  # let the last keep-alive setpoints drain before the radio starts
-        self._pubs["control"].put(fabric.encode_control("start", slots=slots))
+        self._announce_start(fabric.encode_control("start", slots=slots), timeout)
         threshold = sc.run.divergence_factor * max(float(np.sum((self.setup.x0 - self.setup.r0) ** 2)), 1.0)
         every = max(1, slots // 20)
         ph = self.phases
@@ -366,6 +366,27 @@ class LeaderProcess:
         self._wait_sim(slots, timeout)  # the state after the last slot is out
         return "completed"
 
+    def _announce_start(self, msg: bytes, timeout: float) -> None:
+        """Publish the run's start until every participant shows it started (slot 0's simulator steps and
+        CSI are in), every 0.5 s for at most ``timeout``.  One publication is not enough: a process whose Zenoh
+        subscription is not matched yet when it goes out never sees it (seen under load with password
+        authentication: the emulator waited for a start that had come and gone).  The same start again changes
+        nothing for a process that has it."""
+        deadline = time.monotonic() + timeout
+
+        def started():
+            stamps = self.board.get("sim", 0) or {}
+            return self.board.get("csi", 0) is not None and all(k in stamps for k in self._alive())
+
+        while True:
+            self._pubs["control"].put(msg)
+            try:
+                self.board.wait_until(started, min(0.5, max(0.0, deadline - time.monotonic())), "start", 0)
+                return
+            except fabric.Missing:
+                if time.monotonic() >= deadline:
+                    return  # the slot's own waits name who is missing
+
     def run_realtime(self, slots: int) -> str:
         """Slots of wall clock from ``t0``: at each slot's start act on what has arrived by then.
 
@@ -378,11 +399,13 @@ class LeaderProcess:
         margin = min(sc.sim.realtime_tick_ms / 1000.0, slot_s / 2)
         time.sleep(0.2)  # let the last keep-alive setpoints drain
         t0 = time.time() + 0.5
-        self._pubs["control"].put(fabric.encode_control("start", slots=slots, t0=t0))
+        announce = fabric.encode_control("start", slots=slots, t0=t0)
+        self._pubs["control"].put(announce)
         every = max(1, slots // 20)
         threshold = sc.run.divergence_factor * max(float(np.sum((self.setup.x0 - self.setup.r0) ** 2)), 1.0)
         self.stale = 0
         hhat = None
+        per_second = max(1, round(1.0 / slot_s))
         for t in range(slots):
             start = t0 + t * slot_s
             wait = start - time.time()
@@ -390,6 +413,8 @@ class LeaderProcess:
                 time.sleep(wait)
             if self.board.aborted is not None:
                 raise fabric.Aborted(self.board.aborted)
+            if t % per_second == 0 and t < 10 * per_second:  # for a process that missed it (_announce_start)
+                self._pubs["control"].put(announce)
             views = self.core.views
 
             def ready():
