@@ -109,6 +109,8 @@ class Collector:
             self.malformed += 1
             return
         with self._lock:
+            if slot < self.log.completed:  # a report sent again (link.fabric.Board.RESEND_S): recorded already
+                return
             self._delta[slot] = delta.astype(bool)
             self._advance()
 
@@ -120,6 +122,8 @@ class Collector:
             self.malformed += 1
             return
         with self._lock:
+            if slot < self.log.completed:  # sent again: recorded already
+                return
             self._radio[slot] = (power, lost)
             self._advance()
 
@@ -157,6 +161,8 @@ class Collector:
             self.malformed += 1
             return
         with self._lock:
+            if slot <= self.log.completed and slot > 0:  # sent again: recorded already (state of slot t is t + 1)
+                return
             got = self._states.setdefault(slot, {})
             for m, xm in zip(followers, x):
                 got[m - 1] = xm

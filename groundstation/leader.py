@@ -331,6 +331,7 @@ class LeaderProcess:
         every = max(1, slots // 20)
         ph = self.phases
         ph.start()
+        self._last_report = None  # the last slot report, published again while the leader waits (Board.RESEND_S)
         for t in range(slots):
             waited = time.monotonic()
             stamps = self._wait_sim(t, timeout)
@@ -340,7 +341,7 @@ class LeaderProcess:
             # (run.lockstep_report_timeout_s) when a follower is dropped
             self._wait_odometry(t, stamps, max(waited + timeout - time.monotonic(), timeout / 4), timeout)
             ph.mark("wait ODOMETRY")
-            hhat = self.board.wait(["csi"], t, timeout, lambda k: "the emulator's CSI")["csi"]
+            hhat = self.board.wait(["csi"], t, timeout, lambda k: "the emulator's CSI", resend=self._resend)["csi"]
             ph.mark("wait CSI")
             with self.lock:
                 if t > 0:
@@ -353,7 +354,8 @@ class LeaderProcess:
             delta[list(self.lost)] = False  # a lost follower gets nothing: nobody waits for its setpoint
             ph.mark("decide")
             # the slot report first: it travels by Zenoh, the setpoints by UDP, and the emulator needs both
-            self._pubs["clock/leader"].put(fabric.encode_flags(t, delta))
+            self._last_report = fabric.encode_flags(t, delta)
+            self._pubs["clock/leader"].put(self._last_report)
             for k, f in frames.items():
                 if delta[k]:
                     self.send(k, f)
@@ -365,6 +367,10 @@ class LeaderProcess:
                 print(f"progress {t + 1}/{slots}", file=self.out, flush=True)
         self._wait_sim(slots, timeout)  # the state after the last slot is out
         return "completed"
+
+    def _resend(self) -> None:
+        if getattr(self, "_last_report", None) is not None:
+            self._pubs["clock/leader"].put(self._last_report)
 
     def _announce_start(self, msg: bytes, timeout: float) -> None:
         """Publish the run's start until every participant shows it started (slot 0's simulator steps and
@@ -649,7 +655,7 @@ class LeaderProcess:
             return all(k in stamps for k in self._alive())
 
         try:
-            self.board.wait_until(covered, timeout, "simulator", t)
+            self.board.wait_until(covered, timeout, "simulator", t, resend=self._resend)
         except fabric.Missing:
             stamps = self.board.get("sim", t) or {}
             missing = [k for k in self._alive() if k not in stamps]

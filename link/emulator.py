@@ -312,6 +312,7 @@ class Emulator:
         who = {"leader": "the leader's slot report"}
         ph = self.phases
         ph.start()
+        sent: list[tuple[str, bytes]] = []  # this slot's CSI and the last slot's reports (Board.RESEND_S)
         for t in range(self.run_slots):
             with self._lock:
                 self._slot = t
@@ -319,9 +320,11 @@ class Emulator:
                     del self._pending[key]
             d = {n: setup.draws.take(n, t) for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform")}
             hhat = radio.begin(d["fading"], d["pilot_noise"], d["channel_noise"], d["loss_uniform"])
-            self._pubs["csi"].put(fabric.encode_csi(t, hhat))
+            sent = [("csi", fabric.encode_csi(t, hhat))] + sent  # what a late peer may still need
+            self._pubs["csi"].put(sent[0][1])
             ph.mark("draw + CSI")
-            delta = self.board.wait(["leader"], t, sc.run.lockstep_report_timeout_s, lambda k: who[k])["leader"]
+            delta = self.board.wait(["leader"], t, sc.run.lockstep_report_timeout_s, lambda k: who[k],
+                                    resend=lambda: [self._pubs[k].put(v) for k, v in sent])["leader"]
             ph.mark("wait leader report")
             need = [m for m in range(m_count) if delta[m]]
             self.board.wait_until(lambda: all((t, m + 1) in self._pending for m in need), timeout,
@@ -334,7 +337,8 @@ class Emulator:
             for m, msg in frames.items():
                 s[m] = [getattr(msg, f) for f in FIELDS]
             out = radio.deliver(s, delta)
-            self._pubs["clock/link"].put(fabric.encode_flags(t, out.sent))  # before the frames: see the leader
+            sent = [("clock/link", fabric.encode_flags(t, out.sent))]
+            self._pubs["clock/link"].put(sent[0][1])  # before the frames: see the leader
             for m in range(m_count):
                 c = self.counters[m + 1]
                 if not delta[m]:
@@ -344,7 +348,8 @@ class Emulator:
                 if out.sent[m] and self._ports[("follower", m + 1)].send(self._frame(m + 1, t, out.uhat[m],
                                                                                    frames.get(m))):
                     c["follower frames out"] += 1
-            self._pubs["radio"].put(fabric.encode_radio(t, out.power, out.lost))
+            sent.append(("radio", fabric.encode_radio(t, out.power, out.lost)))
+            self._pubs["radio"].put(sent[-1][1])
             ph.mark("radiate + forward")
             ph.slot_done()
             self.board.prune(t - 2)

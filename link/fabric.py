@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+import time
 import threading
 
 import numpy as np
@@ -383,23 +384,44 @@ class SlotBoard:
         with self._cond:
             return self._data.get((key, slot), default)
 
-    def wait(self, keys: list[str], slot: int, timeout: float, describe=lambda k: k) -> dict:
-        """Block until every key has a value for ``slot``; raise :class:`Missing` (or Aborted) otherwise."""
+    #: While a participant waits, it publishes its last report again this often (``resend``): Zenoh delivers a
+    #: sample only to the subscriptions matched when it is published, and two peers that learn of each other
+    #: by gossip connect some time after the run may have started (seen in the two-host TLS test: the
+    #: emulator's first slot report never reached the followers).  Receivers take a report again as the same.
+    RESEND_S = 0.5
+
+    def _wait_for(self, ready, timeout: float, resend) -> bool:
+        """``ready()`` under the lock within ``timeout``; every RESEND_S without it, ``resend()`` (outside the
+        lock: a publication may block)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            left = deadline - time.monotonic()
+            with self._cond:
+                if self._cond.wait_for(ready, timeout=max(0.0, left if resend is None else min(left, self.RESEND_S))):
+                    return True
+            if time.monotonic() >= deadline:
+                return False
+            if resend is not None:
+                resend()
+
+    def wait(self, keys: list[str], slot: int, timeout: float, describe=lambda k: k, resend=None) -> dict:
+        """Block until every key has a value for ``slot``; raise :class:`Missing` (or Aborted) otherwise.
+        ``resend``: called every RESEND_S while waiting."""
         def ready():
             return self.aborted is not None or all((k, slot) in self._data for k in keys)
 
+        ok = self._wait_for(ready, timeout, resend)
         with self._cond:
-            ok = self._cond.wait_for(ready, timeout=timeout)
             if self.aborted is not None:
                 raise Aborted(self.aborted)
             if not ok:
                 raise Missing([describe(k) for k in keys if (k, slot) not in self._data], slot, timeout)
             return {k: self._data[(k, slot)] for k in keys}
 
-    def wait_until(self, predicate, timeout: float, what: str, slot: int):
-        """Block until ``predicate()`` (called under the lock) is true."""
+    def wait_until(self, predicate, timeout: float, what: str, slot: int, resend=None):
+        """Block until ``predicate()`` (called under the lock) is true; ``resend`` as for :meth:`wait`."""
+        ok = self._wait_for(lambda: self.aborted is not None or predicate(), timeout, resend)
         with self._cond:
-            ok = self._cond.wait_for(lambda: self.aborted is not None or predicate(), timeout=timeout)
             if self.aborted is not None:
                 raise Aborted(self.aborted)
             if not ok:

@@ -175,7 +175,8 @@ class LockstepSim:
         ph.start()
         for t in range(slots):
             frames = self.board.wait(["link"], t, self.sc.run.lockstep_report_timeout_s,
-                                     lambda k: "the emulator's slot report")["link"]
+                                     lambda k: "the emulator's slot report",
+                                     resend=lambda: self.publish_slot(t))["link"]  # (Board.RESEND_S)
             ph.mark("wait emulator report")
             need = [k for k, m in enumerate(self.followers) if frames[m - 1]]
             stamp = int(round(t * slot_ms))

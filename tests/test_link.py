@@ -108,3 +108,30 @@ def test_snr_outage():
     assert np.all(np.isinf(received_snr(h, z, 0.0)))
     with pytest.raises(ValueError):
         proc.step(np.zeros((2, 2)), None)
+
+
+def test_a_waiting_board_publishes_its_last_report_again_until_the_answer_comes():
+    """SlotBoard.wait(..., resend=): a sample published before its subscriber was matched is lost for good, so a
+    participant that waits sends its last report again every RESEND_S; it stops when the answer is there."""
+    import time
+
+    from link.fabric import Missing, SlotBoard
+
+    board = SlotBoard()
+    calls = []
+
+    def resend():
+        calls.append(time.monotonic())
+        if len(calls) == 3:  # the peer finally hears it and answers
+            board.put("link", 7, "report")
+
+    t0 = time.monotonic()
+    assert board.wait(["link"], 7, 5.0, resend=resend) == {"link": "report"}
+    assert len(calls) == 3 and 3 * SlotBoard.RESEND_S * 0.9 <= time.monotonic() - t0 < 3 * SlotBoard.RESEND_S + 1.0
+    calls.clear()
+    board.put("sim", 8, {0: 1})
+    board.wait_until(lambda: board.get("sim", 8) is not None, 5.0, "sim", 8, resend=resend)
+    assert calls == []  # there already: nothing sent again
+    with pytest.raises(Missing):
+        board.wait(["csi"], 9, 1.2, resend=lambda: calls.append(1))
+    assert len(calls) == 2  # at 0.5 and 1.0 s, then the timeout
