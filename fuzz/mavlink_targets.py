@@ -17,6 +17,7 @@ import numpy as np
 from mavwire import px4
 from mavwire.codec import Codec, Msg, mav
 from swarm_scenario.load import scenario_from_table
+from swarm_sim.host import free_udp_block
 
 from .mavlink_gen import MavlinkInputs
 
@@ -214,24 +215,6 @@ class LeaderTarget:
         return "malformed" if ref_bad else "accepted"
 
 
-def _free_udp_base(count: int, rng: random.Random) -> int:
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - count)
-        socks = []
-        try:
-            for k in range(count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free block of UDP ports on loopback")
-
-
 class EmulatorTarget:
     """The channel emulator's leader-side input (``swarm link``): a real UDP datagram to its leader-side port,
     read by ``pump_udp`` and handled by ``_to_follower`` (the same handler serves ``P/up/<m>`` when the halves
@@ -245,7 +228,7 @@ class EmulatorTarget:
 
         m = 2
         prng = random.Random()  # ports and prefix only: the inputs do not depend on them
-        bases = [_free_udp_base(m, prng) for _ in range(4)]
+        bases = [free_udp_block(range(m), prng, tries=200) for _ in range(4)]
         self.sc = fuzz_scenario("paper", followers=m, extra={
             "sim": {"api_local_base": bases[0], "api_remote_base": bases[1]},
             "link": {"follower_remote_base": bases[2], "follower_local_base": bases[3]},

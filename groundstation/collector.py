@@ -89,8 +89,7 @@ class Collector:
         ]
 
     def close(self) -> None:
-        for s in self._subs:
-            s.undeclare()
+        fabric.undeclare(self._subs)
 
     def finish(self, result: "DistributedResult", plots: bool = True):
         """Complete the results folder of the stream (after :meth:`close`); returns its path."""

@@ -32,7 +32,6 @@ import json
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -42,35 +41,12 @@ from pathlib import Path
 from link import fabric
 from swarm_scenario.schema import Scenario
 from swarm_scenario.validate import ScenarioError
+from swarm_sim.host import free_tcp_port, free_udp_block
 from swarm_sim.paper_model import paper_setup
 from swarm_sim.runner import terminate
 
 from .collector import Collector
 from .results import ResultsStream, default_folder
-
-
-def _free_block(offsets: list[int], rng: random.Random) -> int:
-    for _ in range(500):
-        base = rng.randrange(20000, 60000 - max(offsets))
-        socks = []
-        try:
-            for off in offsets:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + off))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free block of UDP ports on loopback")
-
-
-def _free_tcp() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -91,7 +67,7 @@ def plan(scenario: Scenario, ports: str, folder: Path) -> tuple[list[str], dict[
     """Common overrides, per-child overrides, and the Zenoh endpoint the launcher listens on."""
     m = scenario.swarm.followers
     rng = random.Random(os.getpid() ^ time.time_ns())
-    zport = _free_tcp()
+    zport = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     prefix = f"{scenario.zenoh.prefix}/{scenario.run.name}-{os.getpid()}-{rng.randrange(1 << 30):x}"
     common = [f'zenoh.prefix="{prefix}"', f'zenoh.connect=["{endpoint}"]', 'zenoh.listen=["tcp/127.0.0.1:0"]']
@@ -99,9 +75,9 @@ def plan(scenario: Scenario, ports: str, folder: Path) -> tuple[list[str], dict[
         lr, ll = scenario.sim.api_remote_base, scenario.sim.api_local_base
         fr, fl = scenario.link.follower_remote_base, scenario.link.follower_local_base
     else:
-        lr = _free_block([i for i in range(m)] + [100 + i for i in range(m)], rng)
+        lr = free_udp_block([i for i in range(m)] + [100 + i for i in range(m)], rng)
         ll = lr + 100
-        fr = _free_block([i for i in range(m)] + [100 + i for i in range(m)], rng)
+        fr = free_udp_block([i for i in range(m)] + [100 + i for i in range(m)], rng)
         fl = fr + 100
     leader_side = [f"sim.api_remote_base={lr}", f"sim.api_local_base={ll}"]
     follower_side = [f"link.follower_remote_base={fr}", f"link.follower_local_base={fl}"]

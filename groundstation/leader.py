@@ -143,10 +143,7 @@ class LeaderProcess:
 
     def close(self) -> None:
         self._stop.set()
-        for sub in self._subs:
-            sub.undeclare()
-        for pub in self._pubs.values():
-            pub.undeclare()
+        fabric.undeclare(self._subs, self._pubs.values())
         for conn in self.conns:
             self._sel.unregister(conn)
             conn.close()
@@ -414,11 +411,7 @@ class LeaderProcess:
         per_second = max(1, round(1.0 / slot_s))
         for t in range(slots):
             start = t0 + t * slot_s
-            wait = start - time.time()
-            if wait > 0:
-                time.sleep(wait)
-            if self.board.aborted is not None:
-                raise fabric.Aborted(self.board.aborted)
+            self._sleep_until(start)
             if t % per_second == 0 and t < 10 * per_second:  # for a process that missed it (_announce_start)
                 self._pubs["control"].put(announce)
             views = self.core.views
@@ -502,11 +495,7 @@ class LeaderProcess:
         pending = None  # (slot, delta, power, lateness): recorded when the next slot's state is seen
         for t in range(slots + 1):
             start = t0 + t * slot_s
-            wait = start - time.time()
-            if wait > 0:
-                time.sleep(wait)
-            if self.board.aborted is not None:
-                raise fabric.Aborted(self.board.aborted)
+            self._sleep_until(start)
             now = time.monotonic()
             with self.lock:
                 self._check_vehicles(now, hb_timeout)
@@ -570,6 +559,14 @@ class LeaderProcess:
             if (t + 1) % every == 0 or t + 1 == slots:
                 print(f"progress {t + 1}/{slots}", file=self.out, flush=True)
         return "completed", log
+
+    def _sleep_until(self, start: float) -> None:
+        """Sleep until wall-clock time ``start`` (a real-time slot's beginning); raise if the run was aborted."""
+        wait = start - time.time()
+        if wait > 0:
+            time.sleep(wait)
+        if self.board.aborted is not None:
+            raise fabric.Aborted(self.board.aborted)
 
     def _hold_until(self, t0: float) -> None:
         """Until the first slot, keep the offboard stream going: each vehicle's takeoff setpoint (or hold

@@ -156,10 +156,7 @@ class Emulator:
 
     def close(self) -> None:
         self._stop.set()
-        for sub in self._subs:
-            sub.undeclare()
-        for pub in self._pubs.values():
-            pub.undeclare()
+        fabric.undeclare(self._subs, self._pubs.values())
         for port in self._ports.values():
             self._sel.unregister(port.sock)
             port.close()
@@ -411,30 +408,30 @@ class RealtimeRadio:
             if self.slot < 0:  # before the first slot, as before the run: passed through
                 emu.counters[m]["setpoints before the first slot passed through"] += 1
                 data = bytes(msg.get_msgbuf())
-                slot_open = False
             else:
-                slot_open = True
-        if not slot_open:
-            if emu._ports[("follower", m)].send(data):
-                emu.counters[m]["follower frames out"] += 1
-            return
-        with self.lock:
-            stamp_slot = int(round(msg.time_boot_ms / emu.sc.run.slot_ms))
-            if stamp_slot < self.slot:
-                self.late += 1
-                emu.counters[m]["late setpoints (next slot)"] += 1
-            s_m = np.array([getattr(msg, f) for f in FIELDS], dtype=float)
-            uhat, power, lost = self.radio.deliver_one(m - 1, s_m)
-            self.power[m - 1] += power
-            if lost:
-                self.lost[m - 1] = True
-                emu.counters[m]["dropped by channel"] += 1
-                return
-            self.sent[m - 1] = True
-            data = emu._frame(m, self.slot, uhat, msg)
-            sent = emu._ports[("follower", m)].send(data)  # under the lock: signed timestamps leave in order
+                data = self._radiate(m, msg)
+            # under the lock: signed timestamps leave in order
+            sent = data is not None and emu._ports[("follower", m)].send(data)
         if sent:
             emu.counters[m]["follower frames out"] += 1
+
+    def _radiate(self, m: int, msg) -> bytes | None:
+        """Setpoint ``msg`` for follower m through this slot's channel: the frame the follower receives, or
+        None if the channel lost it (the caller holds the lock)."""
+        emu = self.emu
+        stamp_slot = int(round(msg.time_boot_ms / emu.sc.run.slot_ms))
+        if stamp_slot < self.slot:
+            self.late += 1
+            emu.counters[m]["late setpoints (next slot)"] += 1
+        s_m = np.array([getattr(msg, f) for f in FIELDS], dtype=float)
+        uhat, power, lost = self.radio.deliver_one(m - 1, s_m)
+        self.power[m - 1] += power
+        if lost:
+            self.lost[m - 1] = True
+            emu.counters[m]["dropped by channel"] += 1
+            return None
+        self.sent[m - 1] = True
+        return emu._frame(m, self.slot, uhat, msg)
 
     def _close_slot(self) -> None:
         emu = self.emu

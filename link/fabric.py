@@ -110,6 +110,13 @@ def reliable_publisher(session, key: str):
                                      congestion_control=zenoh.CongestionControl.BLOCK, express=True)
 
 
+def undeclare(*entities) -> None:
+    """Undeclare every subscriber and publisher in the given iterables (a process's shutdown)."""
+    for group in entities:
+        for entity in group:
+            entity.undeclare()
+
+
 def subscribe(session, key: str, callback):
     """A subscriber whose callback runs on Zenoh's own thread (no hand-off to a Python thread).
 

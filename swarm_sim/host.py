@@ -178,6 +178,29 @@ class QuadrotorPhysics:
                          bool(landed[k]), float(thrust[k])) for k in range(len(pos))]
 
 
+def free_udp_block(offsets, rng, tries: int = 500, low: int = 20000, high: int = 60000) -> int:
+    """A base B in [low, high) such that every loopback UDP port B + offset can be bound right now (``rng``: a
+    ``random.Random`` picking the candidates)."""
+    import socket
+
+    offsets = list(offsets)
+    for _ in range(tries):
+        base = rng.randrange(low, high - max(offsets))
+        socks = []
+        try:
+            for off in offsets:
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", base + off))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free block of UDP ports on loopback")
+
+
 def free_tcp_port() -> int:
     """A TCP port on loopback that is free right now (for a Zenoh rendezvous)."""
     import socket

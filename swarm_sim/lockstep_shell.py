@@ -79,10 +79,7 @@ class LockstepSim:
 
     def close(self) -> None:
         self._stop.set()
-        for sub in self._subs:
-            sub.undeclare()
-        for pub in self._pubs.values():
-            pub.undeclare()
+        fabric.undeclare(self._subs, self._pubs.values())
         for s in self._socks.values():
             self._sel.unregister(s)
             s.close()

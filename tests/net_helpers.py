@@ -4,7 +4,6 @@ from __future__ import annotations
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -14,23 +13,10 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def free_udp_block(offsets: list[int], tries: int = 200) -> int:
-    """A base B such that every loopback UDP port B + offset can be bound right now."""
-    rng = random.Random(os.getpid() ^ int(time.time() * 1e6))
-    for _ in range(tries):
-        base = rng.randrange(20000, 30000 - max(offsets))
-        socks = []
-        try:
-            for off in offsets:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", base + off))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port block on loopback")
+    """A base B such that every loopback UDP port B + offset can be bound right now (below the ephemeral range)."""
+    from swarm_sim.host import free_udp_block as free_block
+
+    return free_block(offsets, random.Random(os.getpid() ^ int(time.time() * 1e6)), tries, high=30000)
 
 
 def sim_ports(followers: int) -> dict:
@@ -116,3 +102,11 @@ def make_pki(d: Path, nodes: dict[str, str], cas: tuple[str, ...] = ("ca",)) -> 
         openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key", "-CAcreateserial",
                 "-out", f"{name}.pem", "-days", "2", "-extfile", f"{name}.ext")
     return d
+
+
+def assert_no_orphans(pids, grace: float) -> None:
+    """Every process of ``pids`` is gone within ``grace`` seconds (a run that ended leaves none behind)."""
+    deadline = time.monotonic() + grace
+    while any(pid_alive(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(pid_alive(pid) for pid in pids), "orphans left behind"
