@@ -173,12 +173,7 @@ def compare_at_equal_rate(cfg, rows: list[dict]) -> list[dict]:
                 if theirs_div:
                     why += f"; {label} diverged on {theirs_div} seeds"
                 verdict = {-1: "better", 1: "worse", 0: "undecided"}[sign]
-            first = next(iter(by_seed.values()))
-            out.append({"series": label, "policy": first["policy"], "parameter": first.get("parameter") or "",
-                        "value": value, "verdict": verdict, "why": why,
-                        "rate": _mean([r["transmission_rate"] for r in by_seed.values()]),
-                        "error_ratio": math.exp(sum(diffs) / len(diffs)) if diffs else None,
-                        "power_ratio": _mean(power_ratio)})
+            out.append(_comparison_row(label, value, by_seed, verdict, why, diffs, power_ratio))
     return out
 
 
@@ -200,10 +195,16 @@ def _compare_at_the_point(label_ours: str, ours: dict[int, dict], by: dict) -> l
                 sign, why = paired(diffs, "log error")
                 verdict = {-1: "better", 1: "worse", 0: "undecided"}[sign]
             ratios = [a["average_power_w"] / b["average_power_w"] for a, b in pairs if b["average_power_w"]]
-            first = next(iter(by_seed.values()))
-            out.append({"series": label, "policy": first["policy"], "parameter": first.get("parameter") or "",
-                        "value": value, "verdict": verdict, "why": why,
-                        "rate": _mean([r["transmission_rate"] for r in by_seed.values()]),
-                        "error_ratio": math.exp(sum(diffs) / len(diffs)) if diffs else None,
-                        "power_ratio": _mean(ratios)})
+            out.append(_comparison_row(label, value, by_seed, verdict, why, diffs, ratios))
     return out
+
+
+def _comparison_row(label: str, value, by_seed: dict, verdict: str, why: str, diffs: list[float],
+                    power_ratio: list[float]) -> dict:
+    """One compared point: its series, the verdict, and the geometric-mean error ratio over the seeds."""
+    first = next(iter(by_seed.values()))
+    return {"series": label, "policy": first["policy"], "parameter": first.get("parameter") or "",
+            "value": value, "verdict": verdict, "why": why,
+            "rate": _mean([r["transmission_rate"] for r in by_seed.values()]),
+            "error_ratio": math.exp(sum(diffs) / len(diffs)) if diffs else None,
+            "power_ratio": _mean(power_ratio)}

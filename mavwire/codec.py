@@ -137,6 +137,14 @@ class Codec:
             parsed = []
             self.stats.malformed += 1
             mav.buf, mav.buf_index = bytearray(), 0
+        out = self._well_formed(parsed)
+        self.stats.messages_in += len(out)
+        return self._admitted(out)
+
+    def _well_formed(self, parsed: list) -> list:
+        """The parsed messages that are real ones; the others are counted in ``stats.malformed``.  BAD_DATA: bad
+        prefix, CRC or length.  UNKNOWN_<id>: a message id outside the common dialect, whose CRC cannot be
+        checked (no CRC_EXTRA): indistinguishable from garbage."""
         out = []
         for m in parsed:
             kind = m.get_type()
@@ -144,8 +152,7 @@ class Codec:
                 self.stats.malformed += 1
             else:
                 out.append(m)
-        self.stats.messages_in += len(out)
-        return self._admitted(out)
+        return out
 
     def decode(self, datagram: bytes) -> list:
         """All well-formed messages of one datagram; the rest is counted in ``stats.malformed``."""
@@ -159,15 +166,7 @@ class Codec:
         except Exception:  # a decoder bug or an input pymavlink does not anticipate: count, drop
             parsed = []
             self.stats.malformed += 1
-        out = []
-        for m in parsed:
-            kind = m.get_type()
-            # BAD_DATA: bad prefix, CRC or length.  UNKNOWN_<id>: a message id outside the common
-            # dialect, whose CRC cannot be checked (no CRC_EXTRA): indistinguishable from garbage.
-            if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
-                self.stats.malformed += 1
-            else:
-                out.append(m)
+        out = self._well_formed(parsed)
         if mav.buf_len() > 0:  # a truncated frame at the end of the datagram
             self.stats.malformed += 1
         mav.buf = bytearray()

@@ -13,7 +13,7 @@ import pytest
 
 from conftest import SMALL, scenario
 from groundstation.engine import run
-from net_helpers import Proc, pid_alive, swarm, toml_table
+from net_helpers import Proc, assert_no_orphans, pid_alive, swarm, toml_table
 from swarm_scenario.load import merge
 
 RUN = merge(SMALL, {"run": {"name": "dist", "slots": 80, "seed": 11, "lockstep_timeout_s": 5.0},
@@ -133,8 +133,7 @@ def test_kill_minus_nine_ends_the_run_with_a_partial_result_and_no_orphans(tmp_p
     assert summary["status"] == "failed" and 0 < summary["slots_completed"] < 100000
     rows = list(csv.DictReader((out / "slots.csv").open()))
     assert len(rows) == summary["slots_completed"] + 1
-    time.sleep(0.5)
-    assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
+    assert_no_orphans(pids.values(), grace=0.5)
 
 
 def test_a_stalled_participant_is_named_and_the_run_stops(tmp_path):

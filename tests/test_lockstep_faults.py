@@ -10,7 +10,7 @@ import time
 import numpy as np
 
 from test_distributed import launch, launched_pids, read_out, wait_slots, write_scenario
-from net_helpers import pid_alive
+from net_helpers import assert_no_orphans
 
 SLOTS = 300
 TIMEOUT_S = 2.0
@@ -81,10 +81,7 @@ def test_a_follower_killed_mid_run_is_dropped_and_the_others_run_to_the_end(tmp_
     assert np.all(np.isfinite(cost))
     assert summary["processes"]["sim-2"]["exit"] == -signal.SIGKILL
     assert all(summary["processes"][n]["exit"] == 0 for n in ("sim-1", "sim-3", "sim-4", "link", "leader"))
-    deadline = time.monotonic() + 5.0  # (a loaded machine: give the last exits a moment)
-    while any(pid_alive(pid) for pid in pids.values()) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
+    assert_no_orphans(pids.values(), grace=5.0)  # (a loaded machine: give the last exits a moment)
     print(f"measured: killed after {done_at_kill} recorded slots, last ODOMETRY of slot {last}, lost at slot "
           f"{lost_at}, in the leader's log {detected_s:.2f} s after the kill; {summary['wall_time_s']:.1f} s in all")
 
@@ -106,10 +103,7 @@ def test_with_the_option_off_a_dead_follower_stops_the_run_naming_it(tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["status"] == "failed" and 0 < summary["slots_completed"] < 100000
     assert "lost_followers" not in summary
-    deadline = time.monotonic() + 5.0  # (a loaded machine: give the last exits a moment)
-    while any(pid_alive(pid) for pid in pids.values()) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
+    assert_no_orphans(pids.values(), grace=5.0)  # (a loaded machine: give the last exits a moment)
 
 
 def test_when_every_follower_is_lost_the_run_stops_with_a_clear_error(tmp_path):
@@ -140,7 +134,4 @@ def test_when_every_follower_is_lost_the_run_stops_with_a_clear_error(tmp_path):
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["status"] == "failed" and 0 < summary["slots_completed"] < 100000
     assert summary["stopped_because"] and "lost_followers" not in summary
-    deadline = time.monotonic() + 5.0  # (a loaded machine: give the last exits a moment)
-    while any(pid_alive(pid) for pid in pids.values()) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not any(pid_alive(pid) for pid in pids.values()), "orphans left behind"
+    assert_no_orphans(pids.values(), grace=5.0)  # (a loaded machine: give the last exits a moment)

@@ -185,6 +185,12 @@ def _write(tmp_path, name, ports, **sections):
     return path
 
 
+def _leader(tmp_path, scen, ports, out):
+    """`swarm leader` with one --connect per vehicle, on the ports the 3 vehicles' API links send to."""
+    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
+    return Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
+
+
 def _check_flight(out, slots):
     summary = json.loads((out / "summary.json").read_text())
     v = summary["vehicles"]
@@ -209,8 +215,7 @@ def test_leader_flies_swarm_sim_quadrotors_one_port_each(tmp_path):
     scen = _write(tmp_path, "flight.toml", ports, run={"slots": 160})
     sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
     out = tmp_path / "out"
-    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
-    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
+    leader = _leader(tmp_path, scen, ports, out)
     try:
         leader.p.wait(timeout=150)
         text = leader.output()
@@ -254,8 +259,7 @@ def test_keepalive_keeps_a_silent_policy_in_offboard(tmp_path, max_silence):
                                                                                         "recover": False}})
     sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
     out = tmp_path / "out"
-    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
-    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
+    leader = _leader(tmp_path, scen, ports, out)
     try:
         leader.p.wait(timeout=150)
         assert leader.p.returncode == 0, leader.output()
@@ -312,8 +316,7 @@ def test_ctrl_c_mid_flight_lands_everyone_and_keeps_the_partial_result(tmp_path)
     scen = _write(tmp_path, "long.toml", ports, run={"slots": 4000})
     sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
     out = tmp_path / "out"
-    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
-    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
+    leader = _leader(tmp_path, scen, ports, out)
     try:
         deadline = time.monotonic() + 60
         while "progress 200/4000" not in leader.output():
@@ -408,8 +411,7 @@ def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_
 
     sims = {m: start_sim(m) for m in (1, 2, 3)}
     out = tmp_path / "out"
-    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
-    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
+    leader = _leader(tmp_path, scen, ports, out)
     procs = (leader, *sims.values())
     offboard = (px4.OFFBOARD, 0)
     try:
@@ -464,8 +466,7 @@ def test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does(tmp_path):
     watch = GcsWatch(ports["gcs_remote_port"])
     sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
     out = tmp_path / "out"
-    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
-    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
+    leader = _leader(tmp_path, scen, ports, out)
     hold = px4.FlightMode.HOLD.value
     try:
         _wait_for(lambda: "progress 200/4000" in leader.output(), 90, "the run to start", leader, sim)
