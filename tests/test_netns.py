@@ -62,6 +62,18 @@ def namespaces():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
+def mesh(ns: dict, proto: str = "tcp") -> tuple[list[str], ...]:
+    """docs/deploy.md "Peer to peer": the `--set` options of leader, emulator leader side, emulator follower
+    side and simulator.  Each listens on a fixed port of its host's address and connects to every one started
+    before it, so all six links are asked for explicitly (and retried until they come up): a link left to
+    gossip is tried once, and under load a TLS handshake that times out then never comes (seen in CI: the
+    emulator's halves never linked, nothing crossed for 30 s).  The ports are the test's namespaces' own."""
+    ends = [f"{proto}/{ns['ip_L']}:27447", f"{proto}/{ns['ip_L']}:27448", f"{proto}/{ns['ip_F']}:27449",
+            f"{proto}/{ns['ip_F']}:27450"]
+    return tuple(["--set", f"zenoh.listen={json.dumps([e])}", *(["--set", f"zenoh.connect={json.dumps(ends[:i])}"]
+                                                               if i else [])] for i, e in enumerate(ends))
+
+
 def stop_all(procs: list[subprocess.Popen]) -> None:
     """SIGTERM each process still running, SIGKILL after 5 s, by PID."""
     for p in procs:
@@ -114,10 +126,7 @@ def test_leader_and_followers_on_two_hosts(tmp_path, namespaces, fabric, secure)
                                  *side], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
 
     follower_ports = ["--set", "sim.api_remote_base=25540", "--set", "sim.api_local_base=25580"]
-    # every process connects to the leader and listens on its host's own address, so the peers that
-    # gossip tells about each other can connect directly across the veth
-    on_l = ["--set", f'zenoh.connect=["{zl}"]', "--set", f'zenoh.listen=["{proto}/{ns["ip_L"]}:0"]']
-    on_f = ["--set", f'zenoh.connect=["{zl}"]', "--set", f'zenoh.listen=["{proto}/{ns["ip_F"]}:0"]']
+    leader_args, on_l, link_f, on_f = mesh(ns, proto)
     procs = []
     if fabric == "router":  # a router-mode session on host L; every process is a client of it
         procs.append(start(ns["L"], "router", "router", "--listen", zl, *(["--scenario", str(path)] if secure else [])))
@@ -125,16 +134,13 @@ def test_leader_and_followers_on_two_hosts(tmp_path, namespaces, fabric, secure)
         while "router:" not in (tmp_path / "router.log").read_text() and time.monotonic() < deadline:
             assert procs[-1].poll() is None, (tmp_path / "router.log").read_text()
             time.sleep(0.05)
-        on_l = on_f = ["--set", f'zenoh.connect=["{zl}"]', "--set", "zenoh.mode=client"]
-        leader_args = on_l
-    else:
-        leader_args = ["--set", f'zenoh.listen=["{zl}"]']
+        leader_args = on_l = link_f = on_f = ["--set", f'zenoh.connect=["{zl}"]', "--set", "zenoh.mode=client"]
     try:
         leader = start(ns["L"], "leader", "leader", str(path), "--out", str(tmp_path / "out"), "--no-plots",
                        *leader_args)
         procs.append(leader)
         procs.append(start(ns["L"], "link-leader", "link", str(path), "--side", "leader", *on_l))
-        procs.append(start(ns["F"], "link-follower", "link", str(path), "--side", "follower", *on_f))
+        procs.append(start(ns["F"], "link-follower", "link", str(path), "--side", "follower", *link_f))
         procs.append(start(ns["F"], "sim", "sim", str(path), "--distributed", "--quiet", *follower_ports, *on_f))
         code = leader.wait(timeout=180)
         logs = "\n".join(f"--- {p.name}\n{p.read_text()}" for p in sorted(tmp_path.glob("*.log")))
@@ -167,23 +173,21 @@ def test_network_trouble_between_the_hosts_degrades_the_run_and_never_deadlocks(
                           "zenoh": {"prefix": "test/trouble"}})
     path = tmp_path / "trouble.toml"
     path.write_text(toml_table(table))
-    zl = f"tcp/{ns['ip_L']}:27447"
 
     def start(namespace, name, *args):
         log = open(tmp_path / f"{name}.log", "wb")
         return subprocess.Popen(["ip", "netns", "exec", namespace, sys.executable, "-m", "groundstation.cli", *args],
                                 cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
 
-    on_l = ["--set", f'zenoh.connect=["{zl}"]', "--set", f'zenoh.listen=["tcp/{ns["ip_L"]}:0"]']
-    on_f = ["--set", f'zenoh.connect=["{zl}"]', "--set", f'zenoh.listen=["tcp/{ns["ip_F"]}:0"]']
+    leader_args, on_l, link_f, on_f = mesh(ns)
     veths = [(ns["L"], f"vl{ns['L'][3:]}"), (ns["F"], f"vf{ns['F'][3:]}")]
     procs = []
     try:
         leader = start(ns["L"], "leader", "leader", str(path), "--out", str(tmp_path / "out"), "--no-plots",
-                       "--set", f'zenoh.listen=["{zl}"]')
+                       *leader_args)
         procs.append(leader)
         procs.append(start(ns["L"], "link-leader", "link", str(path), "--side", "leader", *on_l))
-        procs.append(start(ns["F"], "link-follower", "link", str(path), "--side", "follower", *on_f))
+        procs.append(start(ns["F"], "link-follower", "link", str(path), "--side", "follower", *link_f))
         procs.append(start(ns["F"], "sim", "sim", str(path), "--distributed", "--quiet",
                            "--set", "sim.api_remote_base=25540", "--set", "sim.api_local_base=25580", *on_f))
         deadline = time.monotonic() + 120
