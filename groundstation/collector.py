@@ -197,7 +197,7 @@ class Collector:
             frozen = [m for m, s in self.lost.items() if t + 1 >= s]  # lost: no state of its own from then
             if t not in self._delta or t not in self._radio or any(
                     m not in states for m in range(self.m) if m not in frozen):
-                return
+                break  # (not return: the stream below writes what is due; a standalone leader has no tick())
             x = np.array([self._last[m] if m in frozen else states[m] for m in range(self.m)])
             self._last = x
             self._r = self.model.target_step(self._r)

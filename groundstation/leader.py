@@ -10,9 +10,10 @@ leader side: it cannot tell them apart).  It
 3. publishes ``start`` and then, slot after slot (lockstep): waits for the simulators' slot report and
    every follower's ODOMETRY of the slot, takes the slot's CSI from Zenoh, runs the scenario's policy,
    sends the setpoints of the followers with delta = 1 and publishes its slot report (``P/clock/leader``).
-   A follower it waited ``run.lockstep_timeout_s`` for is lost from that slot on
-   (``run.lockstep_drop_followers``): delta = 0 for it, a ``lost`` message on ``P/control``, and the run
-   goes on with the others (off: the run stops naming it).
+   A follower whose simulator left the fabric (its liveliness token went: :mod:`link.presence`) or that it
+   waited ``run.lockstep_timeout_s`` for is lost from that slot on (``run.lockstep_drop_followers``):
+   delta = 0 for it, a ``lost`` message on ``P/control``, and the run goes on with the others (off: the run
+   stops naming it).  An emulator that left stops the run at once, naming it.
 
 With ``[signing]`` on, the leader signs everything it sends (link id ``signing.leader_link_id``) and verifies
 what it reads: telemetry without a valid signature (only RADIO_STATUS may come unsigned, as in QGroundControl)
@@ -34,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from link import fabric
+from link import fabric, presence
 from link.phases import Phases
 from mavwire import px4
 from mavwire.codec import mav
@@ -125,6 +126,8 @@ class LeaderProcess:
         self.stream = None  # with flying vehicles and --out: the results folder written as the run goes
         #: lockstep (``run.lockstep_drop_followers``): follower k (0-based) -> the slot from which it is lost
         self.lost: dict[int, int] = {}
+        #: who is on the fabric (lockstep: a follower or emulator whose process has gone is not waited for)
+        self.presence = presence.Presence(scenario.zenoh.prefix, self.m, self.board.notify)
 
     # -- setup ------------------------------------------------------------------------------
     def open(self) -> None:
@@ -139,7 +142,8 @@ class LeaderProcess:
             self._pubs[key] = fabric.reliable_publisher(self.session, f"{p}/{key}")
         self._subs += [fabric.subscribe(self.session, f"{p}/csi", self._on_csi),
                        fabric.subscribe(self.session, f"{p}/clock/sim", self._on_sim_clock),
-                       fabric.subscribe(self.session, f"{p}/control", self._on_control)]
+                       fabric.subscribe(self.session, f"{p}/control", self._on_control),
+                       presence.watch(self.session, self.presence), presence.declare(self.session, p, "leader")]
 
     def close(self) -> None:
         self._stop.set()
@@ -338,7 +342,8 @@ class LeaderProcess:
             # (run.lockstep_report_timeout_s) when a follower is dropped
             self._wait_odometry(t, stamps, max(waited + timeout - time.monotonic(), timeout / 4), timeout)
             ph.mark("wait ODOMETRY")
-            hhat = self.board.wait(["csi"], t, timeout, lambda k: "the emulator's CSI", resend=self._resend)["csi"]
+            hhat = self.board.wait(["csi"], t, timeout, lambda k: "CSI from the emulator", resend=self._resend,
+                                   gone=self._emulator_gone)["csi"]
             ph.mark("wait CSI")
             with self.lock:
                 if t > 0:
@@ -646,18 +651,23 @@ class LeaderProcess:
         """The followers (0-based) the lockstep run still waits for."""
         return [k for k in range(self.m) if k not in self.lost]
 
+    def _emulator_gone(self) -> str | None:
+        return "the channel emulator left the Zenoh fabric" if self.presence.gone("link") else None
+
+    def _sim_gone(self, k: int) -> bool:
+        return self.presence.gone("sim", k + 1)
+
     def _wait_sim(self, t: int, timeout: float) -> dict:
-        def covered():
+        def covered():  # (a follower whose simulator has left the fabric will not report: not waited for)
             stamps = self.board.get("sim", t) or {}
-            return all(k in stamps for k in self._alive())
+            return all(k in stamps or self._sim_gone(k) for k in self._alive())
 
         try:
             self.board.wait_until(covered, timeout, "simulator", t, resend=self._resend)
         except fabric.Missing:
-            stamps = self.board.get("sim", t) or {}
-            missing = [k for k in self._alive() if k not in stamps]
-            self._lose(missing, t, fabric.Missing([f"simulator step of follower(s) {[k + 1 for k in missing]}"], t,
-                                                  timeout), f"no simulator step within {timeout:g} s")
+            pass
+        stamps = self.board.get("sim", t) or {}
+        self._lose([k for k in self._alive() if k not in stamps], t, "simulator step", timeout)
         return self.board.get("sim", t) or {}
 
     def _wait_odometry(self, t: int, stamps: dict, wait: float, timeout: float) -> None:
@@ -666,29 +676,37 @@ class LeaderProcess:
         views = self.core.views
 
         def ready():
-            return all(views[k].odometry_usec == stamps[k] for k in self._alive())
+            return all(views[k].odometry_usec == stamps[k] or self._sim_gone(k) for k in self._alive())
 
         try:
             self.board.wait_until(ready, wait, "odometry", t)
         except fabric.Missing:
-            missing = [k for k in self._alive() if views[k].odometry_usec != stamps[k]]
-            self._lose(missing, t, fabric.Missing([f"ODOMETRY of follower(s) {[k + 1 for k in missing]}"], t,
-                                                  timeout), f"no ODOMETRY within {timeout:g} s")
+            pass
+        self._lose([k for k in self._alive() if views[k].odometry_usec != stamps[k]], t, "ODOMETRY", timeout)
 
-    def _lose(self, missing: list[int], t: int, exc: fabric.Missing, why: str) -> None:
-        """Followers that did not make slot t: lost from t on (``run.lockstep_drop_followers``), or ``exc``.
+    def _lose(self, missing: list[int], t: int, what: str, timeout: float) -> None:
+        """Followers whose ``what`` of slot t did not come, because their simulator left the fabric or within
+        ``timeout``: lost from t on (``run.lockstep_drop_followers``), or the run stops (fabric.Missing).
 
         A lost follower gets delta = 0 from slot t (so the emulator never waits for its setpoint), nobody
         waits for it any more, and every process hears it (``lost`` on ``P/control``: the collector and the
         neighbours freeze its state).  Losing the last followers stops the run (SetupError)."""
+        if not missing:
+            return
+        gone = [k for k in missing if self._sim_gone(k)]
+        late = [k for k in missing if k not in gone]
+        why = {k: "its simulator left the Zenoh fabric" if k in gone else f"no {what} within {timeout:g} s"
+               for k in missing}
+        exc = fabric.Missing([f"{what} of follower(s) {[k + 1 for k in missing]}"], t, timeout,
+                             None if late else ("their" if len(gone) > 1 else "its") + " simulator left the Zenoh fabric")
         if not self.sc.run.lockstep_drop_followers:
             raise exc
         if len(missing) == len(self._alive()):
             raise SetupError(f"every follower is lost: {exc}")
         for k in missing:
             self.lost[k] = t
-            self._pubs["control"].put(fabric.encode_control("lost", follower=k + 1, slot=t, reason=why))
-            print(f"leader: follower {k + 1} lost at slot {t} ({why}); the run goes on with "
+            self._pubs["control"].put(fabric.encode_control("lost", follower=k + 1, slot=t, reason=why[k]))
+            print(f"leader: follower {k + 1} lost at slot {t} ({why[k]}); the run goes on with "
                   f"{len(self._alive())} followers, without it", file=self.out, flush=True)
 
     def abort(self, reason: str) -> None:
@@ -754,6 +772,7 @@ def main(args, scenario: Scenario) -> int:
     udp.start()
     status, code, log, started, report = "completed", 0, None, time.perf_counter(), None
     farewell = ("done", None)  # what the other processes hear at the end: done, or abort with a reason
+    failure = None  # why the run stopped early (summary.json "stopped_because", as swarm run writes it)
     try:
         leader.discover()
         if flying and scenario.leader.flight.preflight:
@@ -775,7 +794,7 @@ def main(args, scenario: Scenario) -> int:
     except (SetupError, fabric.Missing) as exc:
         print(f"leader: {exc}", file=sys.stderr, flush=True)
         farewell = ("abort", str(exc))
-        status, code = "failed", 3
+        status, code, failure = "failed", 3, str(exc)
     except fabric.Aborted as exc:
         if interrupted.is_set():
             farewell = ("abort", "interrupted by a signal")
@@ -783,7 +802,7 @@ def main(args, scenario: Scenario) -> int:
         else:
             print(f"leader: {exc}", file=sys.stderr, flush=True)
             farewell = (None, None)  # someone else aborted: everyone knows
-            status, code = "failed", 3
+            status, code, failure = "failed", 3, str(exc)
     finally:
         if flying:  # before the farewell: an emulator in front of the vehicles forwards the landing
             action = leader_flight.exit_action(scenario)
@@ -796,6 +815,8 @@ def main(args, scenario: Scenario) -> int:
         if collector is not None:
             collector.wait_for(len(leader.decisions), 2.0)
             result = collector.result(status)
+            if failure is not None:
+                result.summary["stopped_because"] = failure
             collector.close()
             collector.finish(result, plots=not getattr(args, "no_plots", False))
             print(f"results: {out_dir}", flush=True)

@@ -45,7 +45,7 @@ from mavwire.signing import Signing, SigningStats, for_role
 from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import paper_setup
 
-from . import fabric
+from . import fabric, presence
 from .phases import Phases
 from .slot_radio import SlotRadio
 
@@ -149,6 +149,11 @@ class Emulator:
             self._subs.append(fabric.subscribe(self.session, f"{p}/clock/leader", self._on_leader_clock))
         self._pubs["control"] = fabric.reliable_publisher(self.session, f"{p}/control")
         self._subs.append(fabric.subscribe(self.session, f"{p}/control", self._on_control))
+        self.presence = presence.Presence(p, self.m, self.board.notify)  # (a dead leader is not waited for)
+        self._subs += [presence.watch(self.session, self.presence), presence.declare(self.session, p, "link", self.side)]
+
+    def _leader_gone(self) -> str | None:
+        return "the leader left the Zenoh fabric" if self.presence.gone("leader") else None
 
     def _register(self, key, port: UdpPort) -> None:
         self._ports[key] = port
@@ -302,11 +307,11 @@ class Emulator:
         sc, m_count = self.sc, self.m
         timeout = sc.run.lockstep_timeout_s
         self.board.wait_until(lambda: self.board.get("start", 0) is not None, timeout=max(timeout, 600.0),
-                              what="the leader's start", slot=0)
+                              what="start from the leader", slot=0)
         self.started = True
         setup = paper_setup(sc, streams=("fading", "pilot_noise", "channel_noise", "loss_uniform"))
         radio = SlotRadio(sc.channel, m_count, hold=sc.swarm.model != "paper")
-        who = {"leader": "the leader's slot report"}
+        who = {"leader": "slot report from the leader"}
         ph = self.phases
         ph.start()
         sent: list[tuple[str, bytes]] = []  # this slot's CSI and the last slot's reports (Board.RESEND_S)
@@ -321,12 +326,14 @@ class Emulator:
             self._pubs["csi"].put(sent[0][1])
             ph.mark("draw + CSI")
             delta = self.board.wait(["leader"], t, sc.run.lockstep_report_timeout_s, lambda k: who[k],
-                                    resend=lambda: [self._pubs[k].put(v) for k, v in sent])["leader"]
+                                    resend=lambda: [self._pubs[k].put(v) for k, v in sent],
+                                    gone=self._leader_gone)["leader"]
             ph.mark("wait leader report")
             need = [m for m in range(m_count) if delta[m]]
             self.board.wait_until(lambda: all((t, m + 1) in self._pending for m in need), timeout,
-                                  "the leader's setpoint for follower(s) " + ", ".join(
-                                      str(m + 1) for m in need if (t, m + 1) not in self._pending), t)
+                                  "setpoint from the leader for follower(s) " + ", ".join(
+                                      str(m + 1) for m in need if (t, m + 1) not in self._pending), t,
+                                  gone=self._leader_gone)
             ph.mark("wait setpoints")
             s = np.zeros((m_count, 9))
             with self._lock:
@@ -353,7 +360,7 @@ class Emulator:
 
     def run_realtime(self) -> None:
         """Follower side, real time: slots of wall clock from the leader's start time ``t0``."""
-        self.board.wait_until(lambda: self.board.get("start", 0) is not None, 600.0, "the leader's start", 0)
+        self.board.wait_until(lambda: self.board.get("start", 0) is not None, 600.0, "start from the leader", 0)
         msg = self.board.get("start", 0)
         rt = RealtimeRadio(self, float(msg["t0"]))
         self.realtime = rt
@@ -512,11 +519,11 @@ def main(args, scenario: Scenario) -> int:
         if args.side in ("follower", "both") and scenario.run.clock == "lockstep":
             emu.run_lockstep()
             emu.board.wait_until(lambda: emu.board.get("done", 0) is not None or stop.is_set(), timeout=30.0,
-                                 what="the leader's done", slot=emu.run_slots)
+                                 what="done from the leader", slot=emu.run_slots)
         elif args.side in ("follower", "both"):
             emu.run_realtime()
             emu.board.wait_until(lambda: emu.board.get("done", 0) is not None or stop.is_set(), timeout=linger,
-                                 what="the leader's done", slot=emu.run_slots)
+                                 what="done from the leader", slot=emu.run_slots)
         else:
             while not stop.is_set() and emu.board.aborted is None and emu.board.get("done", 0) is None:
                 time.sleep(0.1)

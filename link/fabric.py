@@ -17,7 +17,8 @@ Keys (``P`` = ``zenoh.prefix``; M followers, N_t antennas; all integers little-e
     P/radio          u64 slot, M x f64 radiated power, M x u8 lost: the radio's report of the slot
     P/timing         u64 slot, f64 lateness s, u8 missed: real time, when the leader's decision went out
     P/timing/sim     the same layout: real time, how late a simulator stepped the slot (its clock's jitter)
-    P/control        JSON: {"kind": "start" | "done" | "abort", ...}
+    P/control        JSON: {"kind": "start" | "done" | "abort" | "lost", ...}
+    P/alive/...      liveliness tokens: who is on the fabric (link.presence)
 """
 from __future__ import annotations
 
@@ -351,10 +352,11 @@ class ZenohNeighbours:
 class Missing(TimeoutError):
     """A lockstep wait ran out: ``what`` names each missing participant or message."""
 
-    def __init__(self, what: list[str], slot: int, timeout: float):
+    def __init__(self, what: list[str], slot: int, timeout: float, why: str | None = None):
         self.what = what
         self.slot = slot
-        super().__init__(f"slot {slot}: no {', '.join(what)} within {timeout:g} s")
+        self.why = why  # a participant left the fabric (link.presence), instead of the timeout running out
+        super().__init__(f"slot {slot}: no {', '.join(what)} " + (f"({why})" if why else f"within {timeout:g} s"))
 
 
 class SlotBoard:
@@ -397,42 +399,45 @@ class SlotBoard:
     #: emulator's first slot report never reached the followers).  Receivers take a report again as the same.
     RESEND_S = 0.5
 
-    def _wait_for(self, ready, timeout: float, resend) -> bool:
+    def _wait_for(self, ready, timeout: float, resend, gone=None) -> bool:
         """``ready()`` under the lock within ``timeout``; every RESEND_S without it, ``resend()`` (outside the
-        lock: a publication may block)."""
+        lock: a publication may block).  ``gone()``: why what is awaited will never come (a participant left,
+        :mod:`link.presence`), or None; once it says so the wait ends (False)."""
         deadline = time.monotonic() + timeout
+        done = ready if gone is None else (lambda: ready() or gone() is not None)
         while True:
             left = deadline - time.monotonic()
             with self._cond:
-                if self._cond.wait_for(ready, timeout=max(0.0, left if resend is None else min(left, self.RESEND_S))):
-                    return True
+                if self._cond.wait_for(done, timeout=max(0.0, left if resend is None else min(left, self.RESEND_S))):
+                    return ready()
             if time.monotonic() >= deadline:
                 return False
             if resend is not None:
                 resend()
 
-    def wait(self, keys: list[str], slot: int, timeout: float, describe=lambda k: k, resend=None) -> dict:
+    def wait(self, keys: list[str], slot: int, timeout: float, describe=lambda k: k, resend=None, gone=None) -> dict:
         """Block until every key has a value for ``slot``; raise :class:`Missing` (or Aborted) otherwise.
-        ``resend``: called every RESEND_S while waiting."""
+        ``resend``: called every RESEND_S while waiting; ``gone``: as for :meth:`_wait_for`."""
         def ready():
             return self.aborted is not None or all((k, slot) in self._data for k in keys)
 
-        ok = self._wait_for(ready, timeout, resend)
+        ok = self._wait_for(ready, timeout, resend, gone)
         with self._cond:
             if self.aborted is not None:
                 raise Aborted(self.aborted)
             if not ok:
-                raise Missing([describe(k) for k in keys if (k, slot) not in self._data], slot, timeout)
+                raise Missing([describe(k) for k in keys if (k, slot) not in self._data], slot, timeout,
+                              gone() if gone is not None else None)
             return {k: self._data[(k, slot)] for k in keys}
 
-    def wait_until(self, predicate, timeout: float, what: str, slot: int, resend=None):
-        """Block until ``predicate()`` (called under the lock) is true; ``resend`` as for :meth:`wait`."""
-        ok = self._wait_for(lambda: self.aborted is not None or predicate(), timeout, resend)
+    def wait_until(self, predicate, timeout: float, what: str, slot: int, resend=None, gone=None):
+        """Block until ``predicate()`` (called under the lock) is true; ``resend``, ``gone`` as for :meth:`wait`."""
+        ok = self._wait_for(lambda: self.aborted is not None or predicate(), timeout, resend, gone)
         with self._cond:
             if self.aborted is not None:
                 raise Aborted(self.aborted)
             if not ok:
-                raise Missing([what], slot, timeout)
+                raise Missing([what], slot, timeout, gone() if gone is not None else None)
 
     def notify(self) -> None:
         with self._cond:

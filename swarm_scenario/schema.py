@@ -56,11 +56,12 @@ class RunConfig:
         " (slot_ms of wall clock).", choices=("lockstep", "realtime")))
     lockstep_timeout_s: float = field(default=10.0, metadata=spec(
         "Lockstep: how long a process waits for another before it names it missing and the run stops (a"
-        " follower the leader waits for: see lockstep_drop_followers).",
+        " follower the leader waits for: see lockstep_drop_followers). A process that has died is not waited"
+        " for: its Zenoh liveliness token goes with it and the wait ends at once, naming it.",
         unit="s", gt=0.0, le=3600.0))
     lockstep_drop_followers: bool = field(default=True, metadata=spec(
-        "Lockstep: when the leader has waited lockstep_timeout_s for a follower's simulator step or ODOMETRY, it"
-        " marks that follower lost from that slot on (delta = 0, its state frozen at the last one recorded, named"
+        "Lockstep: when a follower's simulator has left the Zenoh fabric (its process died), or the leader has"
+        " waited lockstep_timeout_s for its simulator step or ODOMETRY, the leader marks that follower lost from that slot on (delta = 0, its state frozen at the last one recorded, named"
         " in the leader's log and in summary.json lost_followers) and the run goes on with the others; a lost"
         " follower is not taken back. Off: the run stops with an error naming it, as for any other participant."
         " Every follower lost stops the run either way."))

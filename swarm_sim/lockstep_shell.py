@@ -6,7 +6,9 @@ publishes it; then, slot after slot, the shell waits for the emulator's report t
 delivered (``P/clock/link``) and for the setpoints it announced, steps the host one slot, sends that
 slot's telemetry, and publishes the true states (``P/states``, float64, for metrics and neighbours)
 and ``P/clock/sim``.  Every wait has ``run.lockstep_timeout_s``; a timeout names what is missing and
-publishes an abort, and an abort from anyone else ends this process too.  A follower the leader declares
+publishes an abort, and an abort from anyone else ends this process too.  The process holds a liveliness
+token per follower it hosts (:mod:`link.presence`), and a wait for a leader or emulator whose token has gone
+ends at once, naming it.  A follower the leader declares
 lost (``lost`` on ``P/control``, ``run.lockstep_drop_followers``) gets no more setpoints; a neighbour that
 needs its state takes the last one from before it was lost.
 """
@@ -19,7 +21,7 @@ import time
 
 import numpy as np
 
-from link import fabric
+from link import fabric, presence
 from link.phases import Phases
 from swarm_scenario.schema import Scenario
 
@@ -76,6 +78,15 @@ class LockstepSim:
             self._pubs["states"] = fabric.reliable_publisher(self.session, f"{p}/states")
         self._subs.append(fabric.subscribe(self.session, f"{p}/clock/link", self._on_link_clock))
         self._subs.append(fabric.subscribe(self.session, f"{p}/control", self._on_control))
+        self.presence = presence.Presence(p, self.m, self.board.notify)  # (a dead leader or emulator: stop at once)
+        self._subs.append(presence.watch(self.session, self.presence))
+        self._subs += [presence.declare(self.session, p, "sim", m) for m in self.followers]
+
+    def _emulator_gone(self) -> str | None:
+        return "the channel emulator left the Zenoh fabric" if self.presence.gone("link") else None
+
+    def _gone(self) -> str | None:
+        return "the leader left the Zenoh fabric" if self.presence.gone("leader") else self._emulator_gone()
 
     def close(self) -> None:
         self._stop.set()
@@ -172,8 +183,8 @@ class LockstepSim:
         ph.start()
         for t in range(slots):
             frames = self.board.wait(["link"], t, self.sc.run.lockstep_report_timeout_s,
-                                     lambda k: "the emulator's slot report",
-                                     resend=lambda: self.publish_slot(t))["link"]  # (Board.RESEND_S)
+                                     lambda k: "slot report from the emulator",
+                                     resend=lambda: self.publish_slot(t), gone=self._gone)["link"]  # (RESEND_S)
             ph.mark("wait emulator report")
             need = [k for k, m in enumerate(self.followers) if frames[m - 1]]
             stamp = int(round(t * slot_ms))
@@ -181,8 +192,9 @@ class LockstepSim:
             def arrived() -> bool:
                 return all(self.host.cores[k].last_setpoint_stamp_ms == stamp for k in need)
 
-            self.board.wait_until(arrived, timeout, "the emulator's setpoint for follower(s) " + ", ".join(
-                str(self.followers[k]) for k in need if self.host.cores[k].last_setpoint_stamp_ms != stamp), t)
+            self.board.wait_until(arrived, timeout, "setpoint from the emulator for follower(s) " + ", ".join(
+                str(self.followers[k]) for k in need if self.host.cores[k].last_setpoint_stamp_ms != stamp), t,
+                gone=self._emulator_gone)
             ph.mark("wait setpoints")
             with self.lock:
                 self.host.step_slot()

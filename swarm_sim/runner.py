@@ -246,7 +246,7 @@ def run_distributed(scenario: Scenario, followers: list[int], quiet: bool = Fals
                 print(f"sim: slot steps late by p50 {np.percentile(late, 50):.3f} ms, p99 {np.percentile(late, 99):.3f}"
                       f" ms, max {late.max():.3f} ms; {int(np.sum(late > scenario.run.slot_ms))} steps more than a "
                       "slot late", flush=True)
-        sim.board.wait_until(lambda: sim.board.get("done", 0) is not None, 30.0, "the leader's done", 0)
+        sim.board.wait_until(lambda: sim.board.get("done", 0) is not None, 30.0, "done from the leader", 0)
     except fabric.Aborted as exc:
         if not stop["flag"]:
             print(f"sim: {exc}", file=sys.stderr)

@@ -8,9 +8,11 @@ import signal
 import time
 
 import numpy as np
+import pytest
 
 from test_distributed import launch, launched_pids, read_out, wait_slots, write_scenario
-from net_helpers import assert_no_orphans
+from net_helpers import Proc, assert_no_orphans, sim_ports, swarm
+from swarm_sim.host import free_tcp_port
 
 SLOTS = 300
 TIMEOUT_S = 2.0
@@ -38,8 +40,13 @@ def last_lockstep_odometry_slot(tlog, slot_ms: float) -> int:
     return n
 
 
-def test_a_follower_killed_mid_run_is_dropped_and_the_others_run_to_the_end(tmp_path):
-    path = write_scenario(tmp_path, {"run": {"slots": SLOTS, "slot_ms": SLOT_MS, "lockstep_timeout_s": TIMEOUT_S,
+@pytest.mark.parametrize("fault", ["kill", "stall"])
+def test_a_follower_killed_or_stalled_mid_run_is_dropped_and_the_others_run_to_the_end(tmp_path, fault):
+    """kill -9: its liveliness token goes with its TCP links, and the leader drops it at once, long before the
+    lockstep timeout (30 s here).  SIGSTOP: the token stays for a Zenoh lease (10 s), so the 2 s timeout drops
+    it; the test then kills the stopped process."""
+    timeout = 30.0 if fault == "kill" else TIMEOUT_S
+    path = write_scenario(tmp_path, {"run": {"slots": SLOTS, "slot_ms": SLOT_MS, "lockstep_timeout_s": timeout,
                                              "lockstep_drop_followers": True}})
     p = launch(tmp_path, path, "--one-process-each")
     leader_log = tmp_path / "out" / "logs" / "leader.log"
@@ -48,12 +55,14 @@ def test_a_follower_killed_mid_run_is_dropped_and_the_others_run_to_the_end(tmp_
         pids = launched_pids(p)
         assert set(pids) == {"sim-1", "sim-2", "sim-3", "sim-4", "link", "leader"}, pids
         done_at_kill = max(int(x) for x in re.findall(r"\] (\d+)/\d+ slots", p.output()))
-        os.kill(pids["sim-2"], signal.SIGKILL)
+        os.kill(pids["sim-2"], signal.SIGKILL if fault == "kill" else signal.SIGSTOP)
         killed = time.monotonic()
         while lost_line(leader_log.read_text(errors="replace"), 2) is None:
             assert time.monotonic() - killed < 30, leader_log.read_text(errors="replace")
-            time.sleep(0.05)
+            time.sleep(0.02)
         detected_s = time.monotonic() - killed
+        if fault == "stall":
+            os.kill(pids["sim-2"], signal.SIGKILL)
         code = p.p.wait(timeout=180)
     finally:
         p.stop()
@@ -65,7 +74,8 @@ def test_a_follower_killed_mid_run_is_dropped_and_the_others_run_to_the_end(tmp_
     lost_at = summary["lost_followers"]["2"]
     assert set(summary["lost_followers"]) == {"2"}
     m = lost_line(log, 2)
-    assert int(m.group(1)) == lost_at and "within 2 s" in m.group(2), log
+    why = "its simulator left the Zenoh fabric" if fault == "kill" else "within 2 s"
+    assert int(m.group(1)) == lost_at and why in m.group(2), log
     # the loss is the first slot follower 2 did not make: the one after its last ODOMETRY the leader heard, or
     # that slot itself when the kill fell between the simulator's ODOMETRY (UDP) and its step report (Zenoh)
     # (seen once in a fresh-clone run: ODOMETRY of slot 88 heard, lost at 88)
@@ -73,7 +83,10 @@ def test_a_follower_killed_mid_run_is_dropped_and_the_others_run_to_the_end(tmp_
     assert last <= lost_at <= last + 1, (last, lost_at)
     # and shortly after the kill (the progress bar lags the run by a few slots)
     assert done_at_kill <= lost_at <= done_at_kill + 30, (done_at_kill, lost_at)
-    assert TIMEOUT_S - 0.5 < detected_s < 3 * TIMEOUT_S, detected_s
+    if fault == "kill":  # issue 6: within 3 heartbeat periods (3 s), whatever the lockstep timeout
+        assert detected_s < 3.0, detected_s
+    else:
+        assert TIMEOUT_S - 0.5 < detected_s < 3 * TIMEOUT_S, detected_s
     after = delta[lost_at:]
     assert not after[:, 1].any(), "follower 2 was sent setpoints after it was lost"
     for k in (0, 2, 3):
@@ -82,8 +95,9 @@ def test_a_follower_killed_mid_run_is_dropped_and_the_others_run_to_the_end(tmp_
     assert summary["processes"]["sim-2"]["exit"] == -signal.SIGKILL
     assert all(summary["processes"][n]["exit"] == 0 for n in ("sim-1", "sim-3", "sim-4", "link", "leader"))
     assert_no_orphans(pids.values(), grace=5.0)  # (a loaded machine: give the last exits a moment)
-    print(f"measured: killed after {done_at_kill} recorded slots, last ODOMETRY of slot {last}, lost at slot "
-          f"{lost_at}, in the leader's log {detected_s:.2f} s after the kill; {summary['wall_time_s']:.1f} s in all")
+    print(f"measured ({fault}): killed after {done_at_kill} recorded slots, last ODOMETRY of slot {last}, lost at "
+          f"slot {lost_at}, in the leader's log {detected_s:.2f} s after the signal; {summary['wall_time_s']:.1f} s "
+          f"in all")
 
 
 def test_with_the_option_off_a_dead_follower_stops_the_run_naming_it(tmp_path):
@@ -123,7 +137,7 @@ def test_when_every_follower_is_lost_the_run_stops_with_a_clear_error(tmp_path):
     assert code != 0
     assert "run stopped" in text, text
     last = re.search(r"leader: every follower is lost: slot (\d+): no (simulator step|ODOMETRY) of follower\(s\) "
-                     r"\[([\d, ]+)\] within 2 s", log)
+                     r"\[([\d, ]+)\] \((its|their) simulator left the Zenoh fabric\)", log)
     assert last, log
     # they went together; or, when the kill fell after the process's step report and amid its ODOMETRY sends
     # (one UDP datagram per follower), those whose ODOMETRY was missing went one slot before the others
@@ -135,3 +149,58 @@ def test_when_every_follower_is_lost_the_run_stops_with_a_clear_error(tmp_path):
     assert summary["status"] == "failed" and 0 < summary["slots_completed"] < 100000
     assert summary["stopped_because"] and "lost_followers" not in summary
     assert_no_orphans(pids.values(), grace=5.0)  # (a loaded machine: give the last exits a moment)
+
+
+@pytest.mark.parametrize("victim", ["leader", "link"])
+def test_without_a_launcher_a_dead_leader_or_emulator_stops_the_others_at_once(tmp_path, victim):
+    """Leader, emulator and simulator started one by one, as on separate hosts: no launcher watches their PIDs.
+    kill -9 of the leader or the emulator: the processes left see its liveliness token go and stop at once,
+    naming it, long before the lockstep timeout (30 s); the results folder keeps the slots so far."""
+    lead, foll = sim_ports(4), sim_ports(4)
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    path = write_scenario(tmp_path, {"run": {"slots": 2000, "lockstep_timeout_s": 30.0},
+                                     "sim": {"api_remote_base": lead["api_remote_base"],
+                                             "api_local_base": lead["api_local_base"], "gcs_link": False},
+                                     "link": {"follower_remote_base": foll["api_remote_base"],
+                                              "follower_local_base": foll["api_local_base"]},
+                                     "zenoh": {"prefix": f"test/alone-{os.getpid()}-{victim}"}})
+    peer = ["--set", f'zenoh.connect=["{ep}"]', "--set", 'zenoh.listen=["tcp/127.0.0.1:0"]']
+    out = tmp_path / "out"
+    procs = {"leader": Proc(swarm("leader", str(path), "--out", str(out), "--no-plots",
+                                  "--set", f'zenoh.listen=["{ep}"]'), tmp_path / "leader.log"),
+             "link": Proc(swarm("link", str(path), *peer), tmp_path / "link.log"),
+             "sim": Proc(swarm("sim", str(path), "--distributed", "--quiet",
+                               "--set", f"sim.api_remote_base={foll['api_remote_base']}",
+                               "--set", f"sim.api_local_base={foll['api_local_base']}", *peer), tmp_path / "sim.log")}
+    try:
+        deadline = time.monotonic() + 120
+        while "progress 200/2000" not in procs["leader"].output():
+            assert time.monotonic() < deadline and all(p.alive() for p in procs.values()), \
+                "\n".join(f"--- {n}\n{p.output()}" for n, p in procs.items())
+            time.sleep(0.05)
+        os.kill(procs[victim].pid, signal.SIGKILL)
+        killed = time.monotonic()
+        left = {n: p for n, p in procs.items() if n != victim}
+        ended = {}
+        while len(ended) < len(left) and time.monotonic() - killed < 25:
+            for n, p in left.items():
+                if n not in ended and not p.alive():
+                    ended[n] = time.monotonic() - killed
+            time.sleep(0.02)
+        logs = "\n".join(f"--- {n}\n{p.output()}" for n, p in procs.items())
+        assert set(ended) == set(left), (ended, logs)  # every one stopped by itself, none waited its 30 s
+        said = "the leader left the Zenoh fabric" if victim == "leader" else "the channel emulator left the Zenoh fabric"
+        for n, p in left.items():
+            assert p.p.returncode != 0 and said in p.output(), (n, logs)
+    finally:
+        for p in procs.values():
+            p.stop()
+    if victim == "link":  # the leader wrote the partial result and says why it stopped
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["status"] == "failed" and 200 <= summary["slots_completed"] < 2000, summary
+        assert said in summary["stopped_because"], summary
+    else:  # the leader died, and the rows it had streamed stay (docs/reliability.md D2, D4)
+        rows = (out / "slots.csv").read_text().splitlines()
+        assert len(rows) - 2 >= 100, len(rows)  # (header, row 0)
+    print(f"measured: kill -9 of the {victim}; the others exited after " +
+          ", ".join(f"{n} {s:.2f} s" for n, s in sorted(ended.items())))

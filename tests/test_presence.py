@@ -1,0 +1,111 @@
+"""link.presence: who is on the fabric, from Zenoh liveliness tokens (pure core, SlotBoard waits, real sessions)."""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from link.fabric import Missing, SlotBoard
+from link.presence import Presence, key
+
+P = "run/x"
+
+
+def test_a_participant_is_gone_only_after_it_was_seen_and_comes_back_when_seen_again():
+    pr = Presence(P, 4)
+    pr.update(key(P, "sim", 2), alive=False, now=1.0)  # never seen: no evidence
+    assert not pr.gone("sim", 2) and pr.malformed == 0
+    pr.update(key(P, "sim", 2), alive=True)
+    pr.update(key(P, "link", "follower"), alive=True)
+    pr.update(key(P, "leader"), alive=True)
+    assert not pr.gone("sim") and not pr.gone("link") and not pr.gone("leader")
+    pr.update(key(P, "sim", 2), alive=False, now=5.0)
+    assert pr.gone("sim", 2) and pr.gone("sim") and not pr.gone("sim", 3) and pr.left[("sim", 2)] == 5.0
+    pr.update(key(P, "link", "follower"), alive=False)
+    assert pr.gone("link") and pr.gone("link", "follower") and not pr.gone("link", "leader")
+    pr.update(key(P, "sim", 2), alive=True)  # a restarted process
+    assert not pr.gone("sim", 2)
+
+
+@pytest.mark.parametrize("bad", ["other/alive/sim/1", f"{P}/alive/sim/0", f"{P}/alive/sim/5", f"{P}/alive/sim/x",
+                                 f"{P}/alive/sim", f"{P}/alive/sim/1/2", f"{P}/alive/link/middle", f"{P}/alive/leader/1",
+                                 f"{P}/alive/pilot", f"{P}/alive/", f"{P}/alive/sim/-1", f"{P}/alive/sim/ 1"])
+def test_a_key_that_names_no_participant_is_counted_and_changes_nothing(bad):
+    pr = Presence(P, 4)
+    pr.update(bad, alive=True)
+    pr.update(bad, alive=False)
+    assert pr.malformed == 2 and not pr.here and not pr.left
+
+
+def test_random_and_mutated_keys_never_raise():
+    rng = np.random.default_rng(0)
+    pr = Presence(P, 12)
+    seeds = [key(P, "sim", 3), key(P, "link", "both"), key(P, "leader")]
+    alphabet = list("abz019/*$#_-. ") + ["\u00e9", "\x00"]
+    for i in range(20000):
+        k = list(seeds[i % 3])
+        for _ in range(int(rng.integers(1, 4))):
+            j = int(rng.integers(0, len(k) + 1))
+            op = int(rng.integers(0, 3))
+            if op == 0 and k:
+                del k[min(j, len(k) - 1)]
+            elif op == 1:
+                k.insert(j, alphabet[int(rng.integers(0, len(alphabet)))])
+            elif k:
+                k[min(j, len(k) - 1)] = alphabet[int(rng.integers(0, len(alphabet)))]
+        pr.update("".join(k), alive=bool(i % 2))
+    assert pr.malformed > 10000
+    assert all(r in ("leader", "link", "sim") for r, _ in pr.here | set(pr.left))
+    assert all(1 <= i <= 12 for r, i in pr.here | set(pr.left) if r == "sim")
+
+
+def test_a_wait_for_a_participant_that_left_ends_at_once_naming_why():
+    board = SlotBoard()
+    pr = Presence(P, 4, board.notify)
+    pr.update(key(P, "leader"), alive=True)
+
+    def gone():
+        return "the leader left the Zenoh fabric" if pr.gone("leader") else None
+
+    threading.Timer(0.2, lambda: pr.update(key(P, "leader"), alive=False)).start()
+    t0 = time.monotonic()
+    with pytest.raises(Missing) as exc:
+        board.wait(["leader"], 3, 30.0, lambda k: "slot report from the leader", gone=gone)
+    assert time.monotonic() - t0 < 5.0  # not the 30 s timeout
+    assert str(exc.value) == "slot 3: no slot report from the leader (the leader left the Zenoh fabric)"
+    assert exc.value.why == "the leader left the Zenoh fabric"
+    board.put("leader", 4, "report")  # what is there is taken, gone or not
+    assert board.wait(["leader"], 4, 1.0, gone=gone) == {"leader": "report"}
+    with pytest.raises(Missing, match="slot 5: no x within 0.3 s"):  # no gone(): the timeout as before
+        board.wait_until(lambda: False, 0.3, "x", 5)
+
+
+def test_a_token_seen_over_zenoh_goes_when_its_session_closes():
+    """Two real peer sessions on loopback: the watcher sees the other's token, then sees it go."""
+    from link import fabric, presence
+    from swarm_scenario.schema import ZenohConfig
+    from swarm_sim.host import free_tcp_port
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    a = fabric.open_session(ZenohConfig(prefix=P), listen=[ep], connect=[])
+    try:
+        pr = Presence(P, 4)
+        sub = presence.watch(a, pr)
+        b = fabric.open_session(ZenohConfig(prefix=P), listen=[], connect=[ep])
+        token = presence.declare(b, P, "sim", 3)  # (kept: a dropped token is undeclared)
+        deadline = time.monotonic() + 10
+        while ("sim", 3) not in pr.here:
+            assert time.monotonic() < deadline, "the token never arrived"
+            time.sleep(0.02)
+        closed = time.monotonic()
+        b.close()
+        while not pr.gone("sim", 3):
+            assert time.monotonic() < deadline + 10, "the token never went"
+            time.sleep(0.02)
+        print(f"measured: token gone {time.monotonic() - closed:.3f} s after the session closed")
+        sub.undeclare()
+        del token
+    finally:
+        a.close()
