@@ -13,7 +13,8 @@ comes later still lands in the log, and the tables are then rewritten whole at t
 
 A follower the leader declares lost (lockstep, ``lost`` on ``P/control``) is recorded from its lost slot
 on with its state frozen at the last one recorded (it is not where the leader wants it, and the error
-cost says so); ``summary.json`` names it under ``lost_followers`` ({follower: slot}).
+cost says so); ``summary.json`` names it under ``lost_followers`` ({follower: slot}).  A restarted one the
+leader takes back (``rejoin``) has its own states again from that slot (``taken_back``: {follower: slot}).
 """
 from __future__ import annotations
 
@@ -68,7 +69,9 @@ class Collector:
         self._radio: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._states: dict[int, dict[int, np.ndarray]] = {}
         self._last = np.array(x0, dtype=float)  # each follower's last recorded state
-        self.lost: dict[int, int] = {}  # follower (0-based) -> the slot the leader lost it at
+        self.lost: dict[int, int] = {}  # follower (0-based) -> the slot the leader (first) lost it at
+        self.taken_back: dict[int, int] = {}  # follower (0-based) -> the slot the leader (first) took it back at
+        self._out: dict[int, list[list]] = {}  # follower -> [[lost at, back at or None], ...]
         self.stopped = False  # diverged: nothing more is recorded
         self.malformed = 0
         self.started_at = time.perf_counter()
@@ -170,7 +173,7 @@ class Collector:
     def _on_control(self, sample) -> None:
         try:
             msg = fabric.decode_control(sample.payload.to_bytes())
-            if msg["kind"] != "lost":
+            if msg["kind"] not in ("lost", "rejoin"):
                 return
             if not 1 <= msg["follower"] <= self.m:
                 raise ValueError("follower out of range")
@@ -179,9 +182,20 @@ class Collector:
             self.malformed += 1
             return
         with self._lock:
-            k = msg["follower"] - 1
-            self.lost[k] = min(msg["slot"], self.lost.get(k, msg["slot"]))
+            k, slot = msg["follower"] - 1, msg["slot"]
+            spans = self._out.setdefault(k, [])
+            if msg["kind"] == "lost":
+                self.lost.setdefault(k, slot)
+                if not spans or spans[-1][1] is not None and slot >= spans[-1][1]:
+                    spans.append([slot, None])
+            elif spans and spans[-1][1] is None and slot > spans[-1][0]:  # taken back from ``slot`` on
+                spans[-1][1] = slot
+                self.taken_back.setdefault(k, slot)
             self._advance()
+
+    def _frozen(self, m: int, slot: int) -> bool:
+        """Follower m has no state of its own at ``slot``: lost, and not taken back yet."""
+        return any(a <= slot and (b is None or slot < b) for a, b in self._out.get(m, ()))
 
     @staticmethod
     def _check_slot(slot: int, last: int) -> None:
@@ -194,7 +208,7 @@ class Collector:
         while not self.stopped and self.log.completed < self.log.slots:
             t = self.log.completed
             states = self._states.get(t + 1, {})
-            frozen = [m for m, s in self.lost.items() if t + 1 >= s]  # lost: no state of its own from then
+            frozen = [m for m in self._out if self._frozen(m, t + 1)]  # lost: no state of its own then
             if t not in self._delta or t not in self._radio or any(
                     m not in states for m in range(self.m) if m not in frozen):
                 break  # (not return: the stream below writes what is due; a standalone leader has no tick())
@@ -245,6 +259,8 @@ class Collector:
             summary = make_summary(self.sc, self.model, self.log, status, wall, 0.0, None, self.trace_path, engine)
             if self.lost:
                 summary["lost_followers"] = {str(k + 1): s for k, s in sorted(self.lost.items())}
+            if self.taken_back:
+                summary["taken_back"] = {str(k + 1): s for k, s in sorted(self.taken_back.items())}
             rt = self.record_times
             if len(rt) > 20:  # the run's own pace, without start-up: slots 10 .. last
                 summary["slots_per_second"] = (len(rt) - 11) / (rt[-1] - rt[10])

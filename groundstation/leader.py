@@ -13,7 +13,8 @@ leader side: it cannot tell them apart).  It
    A follower whose simulator left the fabric (its liveliness token went: :mod:`link.presence`) or that it
    waited ``run.lockstep_timeout_s`` for is lost from that slot on (``run.lockstep_drop_followers``):
    delta = 0 for it, a ``lost`` message on ``P/control``, and the run goes on with the others (off: the run
-   stops naming it).  An emulator that left stops the run at once, naming it.
+   stops naming it).  An emulator that left stops the run at once, naming it.  A lost follower whose
+   simulator is started again is taken back (:meth:`LeaderProcess._take_back`).
 
 With ``[signing]`` on, the leader signs everything it sends (link id ``signing.leader_link_id``) and verifies
 what it reads: telemetry without a valid signature (only RADIO_STATUS may come unsigned, as in QGroundControl)
@@ -126,6 +127,12 @@ class LeaderProcess:
         self.stream = None  # with flying vehicles and --out: the results folder written as the run goes
         #: lockstep (``run.lockstep_drop_followers``): follower k (0-based) -> the slot from which it is lost
         self.lost: dict[int, int] = {}
+        self.ignored_aborts = 0  # aborts from simulators of followers already lost (fabric.from_lost_followers)
+        self.taken_back: dict[int, int] = {}  # follower k -> the slot a restarted follower (first) rejoined at
+        self._lost_mono: dict[int, float] = {}  # follower k -> when (time.monotonic) it was lost
+        self._taking_back: dict[int, leader_flight.Recovery] = {}  # lost followers being brought up again
+        self._back_at: dict[int, int] = {}  # follower k -> the slot it rejoins at (announced)
+        self._rejoins: dict[int, bytes] = {}  # the rejoin messages published again until they are taken
         #: who is on the fabric (lockstep: a follower or emulator whose process has gone is not waited for)
         self.presence = presence.Presence(scenario.zenoh.prefix, self.m, self.board.notify)
 
@@ -184,6 +191,9 @@ class LeaderProcess:
             self.board.malformed += 1
             return
         if msg["kind"] == "abort" and msg.get("who") != "leader":
+            if fabric.from_lost_followers(msg, {k + 1 for k in self.lost}):
+                self.ignored_aborts += 1
+                return
             self.board.abort(msg)
 
     def pump(self, timeout: float) -> None:
@@ -333,7 +343,9 @@ class LeaderProcess:
         ph = self.phases
         ph.start()
         self._last_report = None  # the last slot report, published again while the leader waits (Board.RESEND_S)
+        self._run_slots = slots
         for t in range(slots):
+            self._take_back(t)
             waited = time.monotonic()
             stamps = self._wait_sim(t, timeout)
             ph.mark("wait simulators")
@@ -373,6 +385,49 @@ class LeaderProcess:
     def _resend(self) -> None:
         if getattr(self, "_last_report", None) is not None:
             self._pubs["clock/leader"].put(self._last_report)
+        for msg in self._rejoins.values():  # (until the follower's first slot report is in)
+            self._pubs["control"].put(msg)
+
+    def _take_back(self, t: int) -> None:
+        """Lockstep: take back a lost follower whose simulator is on the fabric again (restarted).
+
+        Once the new process's own heartbeat is heard, the leader streams it hold setpoints, then OFFBOARD
+        and arm (:class:`leader_flight.Recovery`, paced by the wall clock, 20 Hz, while the other followers'
+        slots go on; the emulator passes this stream through, as before a run's start).  When it is armed in
+        OFFBOARD the leader publishes ``rejoin`` (follower, slot t + 2, the run's length): the process starts
+        its slots there from its initial state (it rebooted), every other process counts its states again
+        from that slot, and from that slot the leader waits for it and decides for it again."""
+        for k in [k for k, back in self._back_at.items() if t >= back]:
+            del self.lost[k], self._back_at[k]
+            self.taken_back.setdefault(k, t)
+            print(f"leader: follower {k + 1} taken back at slot {t}; the run goes on with {len(self._alive())} "
+                  "followers", file=self.out, flush=True)
+        now = time.monotonic()
+        for k in [k for k in self.lost if k not in self._back_at]:
+            who = ("sim", k + 1)
+            if who not in self.presence.here or self.presence.since.get(who, -math.inf) <= self._lost_mono[k]:
+                continue  # not back on the fabric since it was lost
+            if self.core.views[k].heartbeat_at <= self.presence.since[who]:
+                continue  # the view still shows the dead process: wait for the new one's own heartbeat
+            rec = self._taking_back.get(k)
+            if rec is None:
+                stream_s = self.sc.leader.connection.stream_before_offboard_s
+                rec = self._taking_back[k] = leader_flight.Recovery(k, 0.0, stream_s)
+                print(f"leader: follower {k + 1} is back on the fabric (slot {t}); taking it back", file=self.out,
+                      flush=True)
+            if now - rec.last_sent < 0.05:
+                continue
+            rec.last_sent = now
+            with self.lock:
+                frames, ready = rec.step(self.core, now)
+            for f in frames:
+                self.send(k, f)
+            if ready and t + 2 < self._run_slots:  # (too near the end: it stays out)
+                del self._taking_back[k]
+                self._back_at[k] = t + 2
+                msg = fabric.encode_control("rejoin", follower=k + 1, slot=t + 2, slots=self._run_slots)
+                self._rejoins[k] = msg
+                self._pubs["control"].put(msg)
 
     def _announce_start(self, msg: bytes, timeout: float) -> None:
         """Publish the run's start until every participant shows it started (slot 0's simulator steps and
@@ -668,6 +723,8 @@ class LeaderProcess:
             pass
         stamps = self.board.get("sim", t) or {}
         self._lose([k for k in self._alive() if k not in stamps], t, "simulator step", timeout)
+        for k in [k for k in self._rejoins if k in stamps]:  # its first slot report: it has the rejoin
+            del self._rejoins[k]
         return self.board.get("sim", t) or {}
 
     def _wait_odometry(self, t: int, stamps: dict, wait: float, timeout: float) -> None:
@@ -697,14 +754,16 @@ class LeaderProcess:
         late = [k for k in missing if k not in gone]
         why = {k: "its simulator left the Zenoh fabric" if k in gone else f"no {what} within {timeout:g} s"
                for k in missing}
-        exc = fabric.Missing([f"{what} of follower(s) {[k + 1 for k in missing]}"], t, timeout,
-                             None if late else ("their" if len(gone) > 1 else "its") + " simulator left the Zenoh fabric")
+        left = ("their" if len(gone) > 1 else "its") + " simulator left the Zenoh fabric"
+        exc = fabric.Missing([f"{what} of follower(s) {[k + 1 for k in missing]}"], t, timeout, None if late else left)
         if not self.sc.run.lockstep_drop_followers:
             raise exc
         if len(missing) == len(self._alive()):
             raise SetupError(f"every follower is lost: {exc}")
         for k in missing:
             self.lost[k] = t
+            self._lost_mono[k] = time.monotonic()
+            self._rejoins.pop(k, None)
             self._pubs["control"].put(fabric.encode_control("lost", follower=k + 1, slot=t, reason=why[k]))
             print(f"leader: follower {k + 1} lost at slot {t} ({why[k]}); the run goes on with "
                   f"{len(self._alive())} followers, without it", file=self.out, flush=True)

@@ -24,9 +24,9 @@ from .policies import Decision, Observation, make_policy
 POSITION_ONLY = 0x0C00 | 0b111111000  # x, y, z used; velocity, acceleration, yaw, yaw rate ignored
 ALL_NINE = 0x0C00  # the paper model's nine fields; yaw and yaw rate ignored
 NINE_AND_YAW = 0x0800  # flying followers: the nine fields and yaw = 0 (north, as the hover model assumes)
-#: time_boot_ms of the keep-alive setpoints streamed before the run: never a slot's stamp (t * slot_ms),
-#: so neither the emulator nor a follower takes a keep-alive for slot 0's setpoint.
-KEEPALIVE_STAMP = 0xFFFFFFFF
+#: time_boot_ms of the keep-alive setpoints streamed before the run (and of a takeback's): never a slot's
+#: stamp (t * slot_ms), so neither the emulator nor a follower takes a keep-alive for a slot's setpoint.
+KEEPALIVE_STAMP = px4.KEEPALIVE_STAMP
 
 
 @dataclass

@@ -188,6 +188,7 @@ class Recovery:
         self.since: float | None = None
         self.last_command = -math.inf
         self.goal: np.ndarray | None = None
+        self.last_sent = -math.inf  # (a lockstep takeback paces its frames by this)
 
     def step(self, core, now: float) -> tuple[list[bytes], bool]:
         v, k = core.views[self.k], self.k

@@ -40,6 +40,7 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
+from mavwire import px4
 from mavwire.codec import Codec, Msg, mav
 from mavwire.signing import Signing, SigningStats, for_role
 from swarm_scenario.schema import Scenario
@@ -106,6 +107,7 @@ class Emulator:
         self.phases = Phases()  # lockstep: where each slot's time goes
         self.run_slots = scenario.run.slots
         self._pending: dict[tuple[int, int], object] = {}  # (slot, m) -> the leader's setpoint message
+        self._lost: dict[int, int | None] = {}  # lockstep: follower m the leader lost -> the slot it rejoins at
         self._lock = threading.Lock()
 
     def _verifier(self) -> Signing | None:
@@ -150,7 +152,8 @@ class Emulator:
         self._pubs["control"] = fabric.reliable_publisher(self.session, f"{p}/control")
         self._subs.append(fabric.subscribe(self.session, f"{p}/control", self._on_control))
         self.presence = presence.Presence(p, self.m, self.board.notify)  # (a dead leader is not waited for)
-        self._subs += [presence.watch(self.session, self.presence), presence.declare(self.session, p, "link", self.side)]
+        self._subs += [presence.watch(self.session, self.presence),
+                       presence.declare(self.session, p, "link", self.side)]
 
     def _leader_gone(self) -> str | None:
         return "the leader left the Zenoh fabric" if self.presence.gone("leader") else None
@@ -242,6 +245,10 @@ class Emulator:
                     self.realtime.frame(m, msg)
                     continue
                 slot = int(round(msg.time_boot_ms / self.sc.run.slot_ms))
+                if self._taking_back(m, slot, msg.time_boot_ms):  # (lockstep: a lost follower being taken back)
+                    self.counters[m]["takeback setpoints passed"] += 1
+                    passthrough += bytes(msg.get_msgbuf())
+                    continue
                 with self._lock:
                     if self._slot <= slot <= self._slot + 1:
                         self._pending[(slot, m)] = msg
@@ -268,9 +275,28 @@ class Emulator:
             self.run_slots = int(msg.get("slots", self.run_slots))
             self.board.put("start", 0, msg)
         elif msg["kind"] == "abort":
-            self.board.abort(msg)
+            with self._lock:
+                lost = {m for m, back in self._lost.items() if back is None}
+            if not fabric.from_lost_followers(msg, lost):
+                self.board.abort(msg)
         elif msg["kind"] == "done":
             self.board.put("done", 0, msg)
+        elif msg["kind"] == "lost" and 1 <= msg["follower"] <= self.m:
+            with self._lock:
+                self._lost[msg["follower"]] = None  # (None: not taken back yet)
+        elif msg["kind"] == "rejoin" and msg["follower"] in self._lost:
+            with self._lock:
+                self._lost[msg["follower"]] = msg["slot"]
+
+    def _taking_back(self, m: int, slot: int, stamp: int) -> bool:
+        """Lockstep: the leader's setpoints to a follower it lost are its takeback (the offboard stream, with
+        no slot): they go to the follower as they are, not through the radio, until the slot it rejoins at;
+        from that slot on its setpoints are the radio's again."""
+        with self._lock:
+            if m not in self._lost:
+                return False
+            back = self._lost[m]
+            return back is None or stamp == px4.KEEPALIVE_STAMP or slot < back
 
     def _on_leader_clock(self, sample) -> None:
         try:
@@ -320,6 +346,8 @@ class Emulator:
                 self._slot = t
                 for key in [k for k in self._pending if k[0] < t]:
                     del self._pending[key]
+                for mm in [mm for mm, back in self._lost.items() if back is not None and t >= back]:
+                    del self._lost[mm]  # taken back: its setpoints are the radio's again
             d = {n: setup.draws.take(n, t) for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform")}
             hhat = radio.begin(d["fading"], d["pilot_noise"], d["channel_noise"], d["loss_uniform"])
             sent = [("csi", fabric.encode_csi(t, hhat))] + sent  # what a late peer may still need

@@ -17,7 +17,7 @@ Keys (``P`` = ``zenoh.prefix``; M followers, N_t antennas; all integers little-e
     P/radio          u64 slot, M x f64 radiated power, M x u8 lost: the radio's report of the slot
     P/timing         u64 slot, f64 lateness s, u8 missed: real time, when the leader's decision went out
     P/timing/sim     the same layout: real time, how late a simulator stepped the slot (its clock's jitter)
-    P/control        JSON: {"kind": "start" | "done" | "abort" | "lost", ...}
+    P/control        JSON: {"kind": "start" | "done" | "abort" | "lost" | "rejoin", ...}
     P/alive/...      liveliness tokens: who is on the fabric (link.presence)
 """
 from __future__ import annotations
@@ -209,16 +209,17 @@ MAX_FOLLOWERS = 10_000
 
 def decode_control(payload: bytes) -> dict:
     """A control message, its fields checked: ``start`` has ``slots`` (int) and maybe ``t0`` (finite seconds),
-    ``abort`` may have ``who`` and ``reason`` (strings), ``lost`` (lockstep: the leader goes on without a
+    ``abort`` may have ``who`` and ``reason`` (strings) and ``followers`` (a simulator's: the ones it hosts), ``lost`` (lockstep: the leader goes on without a
     follower) has ``follower`` (1-based int), ``slot`` (int, the first slot without it) and maybe ``reason``
-    (string).  Anything else raises ValueError."""
+    (string); ``rejoin`` (lockstep: the leader takes a restarted follower back) has ``follower``, ``slot`` (the
+    first slot with it again) and ``slots`` (the run's length).  Anything else raises ValueError."""
     if len(payload) > CONTROL_MAX_BYTES:
         raise ValueError(f"control payload of {len(payload)} bytes is over {CONTROL_MAX_BYTES}")
     try:
         msg = json.loads(payload.decode())
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
         raise ValueError(f"control payload is not JSON ({type(exc).__name__})") from None
-    if not isinstance(msg, dict) or msg.get("kind") not in ("start", "done", "abort", "lost"):
+    if not isinstance(msg, dict) or msg.get("kind") not in ("start", "done", "abort", "lost", "rejoin"):
         raise ValueError("control payload has no known kind")
     if msg["kind"] == "start":
         slots, t0 = msg.get("slots"), msg.get("t0", 0.0)
@@ -226,17 +227,32 @@ def decode_control(payload: bytes) -> dict:
             raise ValueError(f"start: slots must be an integer in 1..{MAX_SLOTS}")
         if not _finite_number(t0):
             raise ValueError("start: t0 must be a finite number of seconds")
-    elif msg["kind"] == "abort" and not all(isinstance(msg.get(k, ""), str) for k in ("who", "reason")):
-        raise ValueError("abort: who and reason must be strings")
-    elif msg["kind"] == "lost":
-        follower, slot = msg.get("follower"), msg.get("slot")
+    elif msg["kind"] == "abort":
+        if not all(isinstance(msg.get(k, ""), str) for k in ("who", "reason")):
+            raise ValueError("abort: who and reason must be strings")
+        fol = msg.get("followers", [])
+        if not isinstance(fol, list) or len(fol) > MAX_FOLLOWERS or not all(
+                type(f) is int and 1 <= f <= MAX_FOLLOWERS for f in fol):
+            raise ValueError(f"abort: followers must be a list of integers in 1..{MAX_FOLLOWERS}")
+    elif msg["kind"] in ("lost", "rejoin"):
+        kind, follower, slot = msg["kind"], msg.get("follower"), msg.get("slot")
         if type(follower) is not int or not 1 <= follower <= MAX_FOLLOWERS:
-            raise ValueError(f"lost: follower must be an integer in 1..{MAX_FOLLOWERS}")
+            raise ValueError(f"{kind}: follower must be an integer in 1..{MAX_FOLLOWERS}")
         if type(slot) is not int or not 0 <= slot <= MAX_SLOTS:
-            raise ValueError(f"lost: slot must be an integer in 0..{MAX_SLOTS}")
+            raise ValueError(f"{kind}: slot must be an integer in 0..{MAX_SLOTS}")
         if not isinstance(msg.get("reason", ""), str):
-            raise ValueError("lost: reason must be a string")
+            raise ValueError(f"{kind}: reason must be a string")
+        if kind == "rejoin" and (type(msg.get("slots")) is not int or not slot < msg["slots"] <= MAX_SLOTS):
+            raise ValueError(f"rejoin: slots must be an integer in slot+1..{MAX_SLOTS}")
     return msg
+
+
+def from_lost_followers(msg: dict, lost) -> bool:
+    """An abort from a simulator whose followers the leader has all lost (``lost``: 1-based followers): that
+    process is out of the run already (e.g. resumed after a stall, its old waits running out), so it stops
+    nobody."""
+    fol = msg.get("followers") or []
+    return msg.get("kind") == "abort" and bool(fol) and all(f in lost for f in fol)
 
 
 def _finite_number(v) -> bool:
@@ -281,7 +297,8 @@ class ZenohNeighbours:
     up to that long for exactly ``slot``.  The last few slots of every follower are kept, so a
     neighbour one slot ahead does not hide the state asked for.  ``lose(m, slot)`` (the leader went on
     without follower m from ``slot``): from ``slot`` on ``get`` returns m's newest state before ``slot``,
-    frozen, without waiting, and states of m for ``slot`` or later are ignored.
+    frozen, without waiting, and states of m for ``slot`` or later are ignored; ``rejoin(m, back)`` (a
+    restarted follower taken back): from ``back`` on its states count again.
     """
 
     def __init__(self, session, prefix: str, x0: np.ndarray, hosted: list[int], wait_s: float | None = None):
@@ -294,6 +311,7 @@ class ZenohNeighbours:
         self._x0 = np.array(x0, dtype=float)
         self._history = {m: {0: self._x0[m].copy()} for m in range(len(x0))}
         self._lost: dict[int, int] = {}  # follower (0-based) -> first slot without it
+        self._back: dict[int, int] = {}  # follower (0-based) -> first slot with it again (a rejoin)
         self.hosted = list(hosted)
         self._publisher = reliable_publisher(session, f"{prefix}/states")
         self._sub = subscribe(session, f"{prefix}/states", self._on_sample)
@@ -309,8 +327,8 @@ class ZenohNeighbours:
         with self._cond:
             self.received += len(followers)
             for m, xm in zip(followers, x):
-                if slot >= self._lost.get(m - 1, slot + 1):
-                    continue  # lost from an earlier slot: frozen
+                if self._frozen(m - 1, slot):
+                    continue  # lost from an earlier slot (and not back yet): frozen
                 hist = self._history[m - 1]
                 hist[slot] = xm
                 for old in sorted(hist)[:-HISTORY]:
@@ -324,7 +342,10 @@ class ZenohNeighbours:
     def lose(self, m: int, slot: int) -> None:
         """Follower m (0-based) is lost from ``slot`` on (the leader's ``lost``): its state freezes."""
         with self._cond:
-            self._lost[m] = min(slot, self._lost.get(m, slot))
+            if m in self._back and slot >= self._back.pop(m):  # lost again after it was taken back
+                self._lost[m] = slot
+            else:
+                self._lost[m] = min(slot, self._lost.get(m, slot))
             hist = self._history[m]
             for old in [s for s in hist if s >= self._lost[m]]:
                 del hist[old]
@@ -332,15 +353,26 @@ class ZenohNeighbours:
                 hist[0] = self._x0[m].copy()
             self._cond.notify_all()
 
+    def rejoin(self, m: int, slot: int) -> None:
+        """Follower m (0-based) is back from ``slot`` on (the leader's ``rejoin``): its states count again."""
+        with self._cond:
+            if m in self._lost:
+                self._back[m] = slot
+            self._cond.notify_all()
+
+    def _frozen(self, m: int, slot: int) -> bool:
+        return self._lost.get(m, slot + 1) <= slot < self._back.get(m, MAX_SLOTS + 1)
+
     def get(self, m: int, slot: int) -> np.ndarray:
         with self._cond:
             hist = self._history[m]
             if self.wait_s is not None:
-                if not self._cond.wait_for(lambda: slot in hist or m in self._lost, timeout=self.wait_s):
+                if not self._cond.wait_for(lambda: slot in hist or self._frozen(m, slot), timeout=self.wait_s):
                     raise TimeoutError(f"no state of follower {m + 1} for slot {slot} within {self.wait_s} s")
                 if slot in hist:
                     return hist[slot].copy()
-                return hist[max(hist)].copy()  # lost: frozen at its newest state before it was lost
+                before = [s for s in hist if s < self._lost[m]] or [min(hist)]
+                return hist[max(before)].copy()  # frozen: its newest state before the loss
             usable = [s for s in hist if s <= slot]
             return hist[max(usable) if usable else min(hist)].copy()
 

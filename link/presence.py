@@ -35,6 +35,7 @@ class Presence:
         self.notify = notify
         self.here: set[tuple[str, object]] = set()
         self.left: dict[tuple[str, object], float] = {}
+        self.since: dict[tuple[str, object], float] = {}  # when each one here was (last) seen arriving
         self.malformed = 0
 
     def parse(self, k: str) -> tuple[str, object] | None:
@@ -54,12 +55,15 @@ class Presence:
         if who is None:
             self.malformed += 1
             return
+        now = time.monotonic() if now is None else now
         if alive:
+            if who not in self.here:
+                self.since[who] = now
             self.here.add(who)
             self.left.pop(who, None)
         elif who in self.here:
             self.here.discard(who)
-            self.left[who] = time.monotonic() if now is None else now
+            self.left[who] = now
         self.notify()
 
     def gone(self, role: str, ident=None) -> bool:

@@ -60,3 +60,8 @@ def base_mode(mode: FlightMode, armed: bool) -> int:
     if armed:
         flags |= mav.MAV_MODE_FLAG_SAFETY_ARMED
     return flags
+
+
+#: time_boot_ms we give keep-alive setpoints that belong to no slot (before a lockstep run's start, a
+#: takeback's stream): never a slot's stamp t * slot_ms of a run, so no slot's setpoint is mistaken for one.
+KEEPALIVE_STAMP = 0xFFFFFFFF

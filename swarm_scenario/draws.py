@@ -103,6 +103,11 @@ class SlotStream:
         self._start = 0  # slot index of _buf[0]
         self._next = 0  # next slot expected
 
+    def seek(self, t: int) -> None:
+        """Skip to slot ``t`` (a process that joins a run there takes the draws the others took for it)."""
+        while self._next < t:
+            self.take(self._next)
+
     def take(self, t: int) -> np.ndarray:
         """The draw of slot ``t``; slots must be taken in order 0, 1, 2, ..."""
         if t != self._next:
@@ -137,6 +142,9 @@ class SeededDraws:
     def take(self, name: str, t: int) -> np.ndarray:
         """Slot ``t`` of one stream (slots in order, as :meth:`SlotStream.take`)."""
         return self._streams[name].take(t)
+
+    def seek(self, name: str, t: int) -> None:
+        self._streams[name].seek(t)
 
 
 class RecordingDraws:

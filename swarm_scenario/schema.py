@@ -63,7 +63,8 @@ class RunConfig:
         "Lockstep: when a follower's simulator has left the Zenoh fabric (its process died), or the leader has"
         " waited lockstep_timeout_s for its simulator step or ODOMETRY, the leader marks that follower lost from that slot on (delta = 0, its state frozen at the last one recorded, named"
         " in the leader's log and in summary.json lost_followers) and the run goes on with the others; a lost"
-        " follower is not taken back. Off: the run stops with an error naming it, as for any other participant."
+        " follower whose simulator is started again is taken back (summary.json taken_back). Off: the run stops"
+        " with an error naming it, as for any other participant."
         " Every follower lost stops the run either way."))
     @property
     def lockstep_report_timeout_s(self) -> float:

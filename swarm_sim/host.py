@@ -51,11 +51,14 @@ class SwarmHost:
         for core, snap in zip(self.cores, snaps):
             core.observe(snap, now_after, dt)
 
-    def start_lockstep(self, now: float) -> None:
-        """Make ``now`` the start of slot 0 and queue the state of slot 0 (x(0))."""
-        self.base = now
+    def start_lockstep(self, now: float, slot: int = 0) -> None:
+        """Make ``now`` the start of ``slot`` (0, or where a restarted process rejoins a run) and queue the
+        state there (the initial state: physics has not run)."""
+        self.base = now - slot * self.slot_s
         self.now = now
-        self.slot = 0
+        self.slot = slot
+        if slot and hasattr(self.physics, "start_at"):  # (the paper model's per-slot draws and neighbours)
+            self.physics.start_at(slot)
         for core in self.cores:
             core.emit_state(now)
 

@@ -50,6 +50,10 @@ class LockstepSim:
         self._t0 = time.monotonic()
         self._pubs = {}
         self._subs = []
+        self.lost: set[int] = set()  # followers (1-based) the leader has gone on without (and not taken back)
+        #: the slots have begun: what arrives is stamped with the slot clock (host.now), not the wall clock
+        #: (the board's start entry is pruned with slot 0's, so it cannot tell)
+        self.begun = False
         self.hosted = np.zeros(self.m, dtype=np.uint8)
         self.hosted[[m - 1 for m in followers]] = 1
 
@@ -112,10 +116,22 @@ class LockstepSim:
             self.board.malformed += 1
             return
         if msg["kind"] == "abort":
-            self.board.abort(msg)
+            if not fabric.from_lost_followers(msg, self.lost):
+                self.board.abort(msg)
         elif msg["kind"] == "lost":  # the leader goes on without a follower: a neighbour's state freezes
+            self.lost.add(msg["follower"])
             if self.neighbours is not None and msg["follower"] <= self.m:
                 self.neighbours.lose(msg["follower"] - 1, msg["slot"])
+            if self.begun and set(self.followers) <= self.lost:  # this process's: it is out of the run
+                self.board.abort({"kind": "lost", "who": "leader", "reason": f"the leader went on without follower(s)"
+                                  f" {self.followers} from slot {msg['slot']} ({msg.get('reason', '')}); start this"
+                                  " process again to be taken back"})
+        elif msg["kind"] == "rejoin":  # a restarted follower taken back: this process, or a neighbour
+            self.lost.discard(msg["follower"])
+            if msg["follower"] in self.followers and self.board.get("rejoin", 0) is None:
+                self.board.put("rejoin", 0, msg)
+            elif self.neighbours is not None and msg["follower"] <= self.m:
+                self.neighbours.rejoin(msg["follower"] - 1, msg["slot"])
         else:
             self.board.put(msg["kind"], 0, msg)
 
@@ -130,7 +146,7 @@ class LockstepSim:
                 except (BlockingIOError, InterruptedError, OSError):
                     break
                 with self.lock:
-                    now = self.host.now if self.board.get("start", 0) is not None else self.now()
+                    now = self.host.now if self.begun or self._begun() else self.now()  # (the slot clock)
                     good = self.host.receive(k, link, data, now)
                 if good:
                     self.peers[(k, link)].heard(addr, self.now())
@@ -150,11 +166,17 @@ class LockstepSim:
             self.pump(0.05)
 
     # -- the run ----------------------------------------------------------------------------
+    def _begun(self) -> bool:
+        return self.board.get("start", 0) is not None or self.board.get("rejoin", 0) is not None
+
     def prerun(self, tick: float = 0.01) -> None:
-        """Real time without physics until the leader says start."""
-        while self.board.get("start", 0) is None:
+        """Real time without physics until the leader says start, or (a restarted process, the run going on
+        without its followers) takes them back with ``rejoin``."""
+        while not self._begun():
             if self.board.aborted is not None:
                 raise fabric.Aborted(self.board.aborted)
+            if self.board.get("done", 0) is not None:  # (restarted too late: the run ended without it)
+                raise fabric.Aborted({"who": "leader", "reason": "the run ended before it took this process back"})
             with self.lock:
                 self.host.idle(self.now())
             self.flush()
@@ -172,16 +194,21 @@ class LockstepSim:
         self._pubs["clock/sim"].put(fabric.encode_sim_done(slot, usec, self.hosted))
 
     def run(self) -> None:
+        """The lockstep slots: from 0 at the start, or from the slot a ``rejoin`` names (a restarted process:
+        its followers start again from their initial state, as a rebooted vehicle would)."""
         timeout = self.sc.run.lockstep_timeout_s
-        slots = int(self.board.get("start", 0).get("slots", self.sc.run.slots))
+        begin = self.board.get("start", 0) or self.board.get("rejoin", 0)
+        first = int(begin["slot"]) if begin["kind"] == "rejoin" else 0
+        slots = int(begin.get("slots", self.sc.run.slots))
         with self.lock:
-            self.host.start_lockstep(self.now())
-        self.publish_slot(0)
+            self.host.start_lockstep(self.now(), first)
+            self.begun = True
+        self.publish_slot(first)
         self.flush()
         slot_ms = self.sc.run.slot_ms
         ph = self.phases
         ph.start()
-        for t in range(slots):
+        for t in range(first, slots):
             frames = self.board.wait(["link"], t, self.sc.run.lockstep_report_timeout_s,
                                      lambda k: "slot report from the emulator",
                                      resend=lambda: self.publish_slot(t), gone=self._gone)["link"]  # (RESEND_S)
@@ -249,4 +276,6 @@ class LockstepSim:
         return lateness
 
     def abort(self, reason: str) -> None:
-        self._pubs["control"].put(fabric.encode_control("abort", who="sim", reason=reason))
+        if set(self.followers) <= self.lost:  # out of the run already: stop nobody (fabric.from_lost_followers)
+            return
+        self._pubs["control"].put(fabric.encode_control("abort", who="sim", reason=reason, followers=self.followers))

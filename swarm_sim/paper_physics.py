@@ -39,6 +39,12 @@ class PaperPhysics:
         self._position_of = {g: k for k, g in enumerate(self.hosted)}
         self.slot = 0
 
+    def start_at(self, slot: int) -> None:
+        """A restarted process joins the run at ``slot`` (from x(0): it rebooted), with that slot's draws."""
+        if hasattr(self._draws, "seek"):  # (a trace's draws are indexed by slot already)
+            self._draws.seek("plant_noise", slot)
+        self.slot = slot
+
     def neighbour_state(self, k: int, slot: int) -> np.ndarray:
         """x_{m+1}(slot) for hosted follower k (global m = hosted[k])."""
         m = self.model.followers

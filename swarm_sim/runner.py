@@ -249,7 +249,7 @@ def run_distributed(scenario: Scenario, followers: list[int], quiet: bool = Fals
         sim.board.wait_until(lambda: sim.board.get("done", 0) is not None, 30.0, "done from the leader", 0)
     except fabric.Aborted as exc:
         if not stop["flag"]:
-            print(f"sim: {exc}", file=sys.stderr)
+            print(f"sim: {exc.msg['reason'] if exc.msg.get('kind') == 'lost' else exc}", file=sys.stderr)
         code = 130 if stop["flag"] else 3
     except (fabric.Missing, TimeoutError) as exc:
         print(f"sim: {exc}", file=sys.stderr)

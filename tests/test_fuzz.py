@@ -119,6 +119,10 @@ def test_request_protocol_version_is_unsupported_not_a_crash():
     b'{"kind": "lost", "follower": true, "slot": 3}', b'{"kind": "lost", "follower": 2, "slot": -1}',
     b'{"kind": "lost", "follower": 2, "slot": 3.0}', b'{"kind": "lost", "follower": 2, "slot": 1e999}',
     b'{"kind": "lost", "follower": 99999999, "slot": 3}', b'{"kind": "lost", "follower": 2, "slot": 3, "reason": 7}',
+    b'{"kind": "rejoin", "follower": 2, "slot": 3}', b'{"kind": "rejoin", "follower": 2, "slot": 3, "slots": 3}',
+    b'{"kind": "rejoin", "follower": 2, "slot": 3, "slots": "9"}', b'{"kind": "rejoin", "slot": 3, "slots": 9}',
+    b'{"kind": "rejoin", "follower": 2, "slot": -1, "slots": 9}', b'{"kind": "rejoin", "follower": 2, "slot": 3, '
+                                                                b'"slots": 1000000000}',
 ])
 def test_bad_control_payloads_raise_value_error(payload):
     with pytest.raises(ValueError):
@@ -128,7 +132,8 @@ def test_bad_control_payloads_raise_value_error(payload):
 def test_control_messages_the_processes_send_still_decode():
     for kind, fields in (("start", {"slots": 10}), ("start", {"slots": 10, "t0": 1.7e9}), ("done", {}),
                          ("abort", {"who": "leader", "reason": "slot 3: no CSI"}),
-                         ("lost", {"follower": 2, "slot": 137, "reason": "no simulator step within 2 s"})):
+                         ("lost", {"follower": 2, "slot": 137, "reason": "no simulator step within 2 s"}),
+                         ("rejoin", {"follower": 2, "slot": 960, "slots": 1500})):
         assert fabric.decode_control(fabric.encode_control(kind, **fields)) == {"kind": kind, **fields}
 
 

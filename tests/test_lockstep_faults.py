@@ -6,6 +6,7 @@ import os
 import re
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -44,7 +45,8 @@ def last_lockstep_odometry_slot(tlog, slot_ms: float) -> int:
 def test_a_follower_killed_or_stalled_mid_run_is_dropped_and_the_others_run_to_the_end(tmp_path, fault):
     """kill -9: its liveliness token goes with its TCP links, and the leader drops it at once, long before the
     lockstep timeout (30 s here).  SIGSTOP: the token stays for a Zenoh lease (10 s), so the 2 s timeout drops
-    it; the test then kills the stopped process."""
+    it; the test then lets the process go on (SIGCONT): it learns it is out of the run and exits by itself,
+    and its old waits running out stop nobody."""
     timeout = 30.0 if fault == "kill" else TIMEOUT_S
     path = write_scenario(tmp_path, {"run": {"slots": SLOTS, "slot_ms": SLOT_MS, "lockstep_timeout_s": timeout,
                                              "lockstep_drop_followers": True}})
@@ -62,7 +64,7 @@ def test_a_follower_killed_or_stalled_mid_run_is_dropped_and_the_others_run_to_t
             time.sleep(0.02)
         detected_s = time.monotonic() - killed
         if fault == "stall":
-            os.kill(pids["sim-2"], signal.SIGKILL)
+            os.kill(pids["sim-2"], signal.SIGCONT)
         code = p.p.wait(timeout=180)
     finally:
         p.stop()
@@ -92,10 +94,15 @@ def test_a_follower_killed_or_stalled_mid_run_is_dropped_and_the_others_run_to_t
     for k in (0, 2, 3):
         assert after[:, k].any(), f"follower {k + 1} got nothing after follower 2 was lost"
     assert np.all(np.isfinite(cost))
-    assert summary["processes"]["sim-2"]["exit"] == -signal.SIGKILL
+    if fault == "kill":
+        assert summary["processes"]["sim-2"]["exit"] == -signal.SIGKILL
+    else:  # resumed, it said why it stopped, and published no abort (nobody stopped: the run completed)
+        assert summary["processes"]["sim-2"]["exit"] == 3
+        sim2 = (tmp_path / "out" / "logs" / "sim-2.log").read_text(errors="replace")
+        assert "the leader went on without follower(s) [2]" in sim2, sim2
     assert all(summary["processes"][n]["exit"] == 0 for n in ("sim-1", "sim-3", "sim-4", "link", "leader"))
     assert_no_orphans(pids.values(), grace=5.0)  # (a loaded machine: give the last exits a moment)
-    print(f"measured ({fault}): killed after {done_at_kill} recorded slots, last ODOMETRY of slot {last}, lost at "
+    print(f"measured ({fault}): signalled after {done_at_kill} recorded slots, last ODOMETRY of slot {last}, lost at "
           f"slot {lost_at}, in the leader's log {detected_s:.2f} s after the signal; {summary['wall_time_s']:.1f} s "
           f"in all")
 
@@ -204,3 +211,57 @@ def test_without_a_launcher_a_dead_leader_or_emulator_stops_the_others_at_once(t
         assert len(rows) - 2 >= 100, len(rows)  # (header, row 0)
     print(f"measured: kill -9 of the {victim}; the others exited after " +
           ", ".join(f"{n} {s:.2f} s" for n, s in sorted(ended.items())))
+
+
+def test_a_killed_follower_restarted_mid_run_is_taken_back(tmp_path):
+    """kill -9 of follower 2's simulator, then the same command started again: the leader sees its token come
+    back and its new heartbeat, streams it, puts it in OFFBOARD and arms it, and publishes ``rejoin``; from
+    that slot follower 2 is decided for and served again, from its initial state (it rebooted), and the run
+    ends completed with both the loss and the takeback in the summary."""
+    from net_helpers import Proc
+
+    slots = 1500
+    path = write_scenario(tmp_path, {"run": {"slots": slots, "slot_ms": SLOT_MS, "lockstep_timeout_s": 30.0}})
+    p = launch(tmp_path, path, "--one-process-each")
+    leader_log = tmp_path / "out" / "logs" / "leader.log"
+    again = None
+    try:
+        wait_slots(p, 60)
+        pids = launched_pids(p)
+        cmdline = Path(f"/proc/{pids['sim-2']}/cmdline").read_bytes().split(b"\0")[:-1]
+        os.kill(pids["sim-2"], signal.SIGKILL)
+        deadline = time.monotonic() + 30
+        while lost_line(leader_log.read_text(errors="replace"), 2) is None:
+            assert time.monotonic() < deadline, leader_log.read_text(errors="replace")
+            time.sleep(0.02)
+        again = Proc([a.decode() for a in cmdline], tmp_path / "sim-2-again.log")
+        restarted, seen_s = time.monotonic(), None
+        while "follower 2 taken back at slot" not in (text := leader_log.read_text(errors="replace")):
+            assert time.monotonic() - restarted < 60 and p.alive(), text
+            if seen_s is None and "follower 2 is back on the fabric" in text:
+                seen_s = time.monotonic() - restarted
+            time.sleep(0.02)
+        back_s = time.monotonic() - restarted
+        code = p.p.wait(timeout=180)
+        again_code = again.p.wait(timeout=30)
+    finally:
+        p.stop()
+        if again is not None:
+            again.stop()
+    log = leader_log.read_text(errors="replace")
+    assert code == 0, p.log.read_text(errors="replace") + log
+    assert again_code == 0, again.output()
+    summary, cost, delta = read_out(tmp_path)
+    assert summary["status"] == "completed" and summary["slots_completed"] == slots
+    lost_at, back_at = summary["lost_followers"]["2"], summary["taken_back"]["2"]
+    assert int(re.search(r"follower 2 taken back at slot (\d+)", log).group(1)) == back_at
+    assert lost_at < back_at < slots
+    assert not delta[lost_at:back_at, 1].any(), "follower 2 was sent setpoints while it was lost"
+    assert delta[back_at:, 1].any(), "follower 2 got nothing after it was taken back"
+    assert np.all(np.isfinite(cost))
+    # from the slot it rejoined, its telemetry is lockstep again: ODOMETRY one slot apart up to the run's end
+    tail = last_lockstep_odometry_slot(tmp_path / "out" / "tlogs" / "follower-2.tlog", SLOT_MS)
+    assert tail >= slots - back_at - 1, (tail, slots, back_at)
+    assert "takeback setpoints passed" in (tmp_path / "out" / "logs" / "link.log").read_text(errors="replace")
+    print(f"measured: lost at slot {lost_at}, restarted; back on the fabric {seen_s or back_s:.1f} s after the "
+          f"restart, taken back at slot {back_at} {back_s:.1f} s after it; {summary['wall_time_s']:.1f} s in all")

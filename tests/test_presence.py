@@ -109,3 +109,77 @@ def test_a_token_seen_over_zenoh_goes_when_its_session_closes():
         del token
     finally:
         a.close()
+
+
+def test_a_stream_that_seeks_to_a_slot_gives_the_draws_of_the_sequential_one():
+    """A restarted process joins at slot T: it takes the plant noise the others' sequence has for T."""
+    from swarm_scenario.draws import SeededDraws, SlotStream
+
+    a = SlotStream(7, "plant_noise", (4, 9), chunk_values=100)  # 2 slots a chunk: the seek crosses many
+    b = SlotStream(7, "plant_noise", (4, 9), chunk_values=100)
+    seq = [a.take(t) for t in range(700)]
+    b.seek(651)
+    for t in range(651, 700):
+        np.testing.assert_array_equal(b.take(t), seq[t])
+    c, d = SeededDraws(7, 4, 12), SeededDraws(7, 4, 12)
+    first = [c.take("plant_noise", t) for t in range(30)]
+    d.seek("plant_noise", 29)
+    np.testing.assert_array_equal(d.take("plant_noise", 29), first[29])
+
+
+def test_neighbour_states_freeze_while_a_follower_is_lost_and_count_again_from_its_rejoin():
+    from link import fabric
+    from link.fabric import ZenohNeighbours
+    from swarm_scenario.schema import ZenohConfig
+    from swarm_sim.host import free_tcp_port
+
+    session = fabric.open_session(ZenohConfig(prefix=P), listen=[f"tcp/127.0.0.1:{free_tcp_port()}"], connect=[])
+    try:
+        x0 = np.zeros((3, 9))
+        nb = ZenohNeighbours(session, P, x0, hosted=[0], wait_s=2.0)
+        state = lambda v: np.full((1, 9), v)  # noqa: E731
+        for slot in range(1, 4):  # follower 2 (index 1) publishes slots 1..3
+            nb._publisher.put(fabric.encode_states(slot, [2], state(slot)))
+        deadline = time.monotonic() + 5
+        while nb.received < 3:
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        nb.lose(1, 4)  # lost from slot 4
+        assert nb.get(1, 5)[0] == 3.0  # frozen at its newest state before the loss, without waiting
+        nb._publisher.put(fabric.encode_states(6, [2], state(66)))  # a state while lost: ignored
+        nb.rejoin(1, 8)
+        nb._publisher.put(fabric.encode_states(8, [2], state(88)))  # back from slot 8: counts
+        assert nb.get(1, 8)[0] == 88.0
+        assert nb.get(1, 6)[0] == 3.0  # still frozen in between
+        with pytest.raises(TimeoutError):  # back: a missing state is waited for again
+            nb.get(1, 9)
+        nb.lose(1, 10)  # lost again after the takeback: frozen at its newest state before 10
+        assert nb.get(1, 11)[0] == 88.0
+        nb.close()
+    finally:
+        session.close()
+
+
+def test_the_collector_freezes_a_lost_follower_only_until_it_is_taken_back():
+    from groundstation.collector import Collector
+
+    c = Collector.__new__(Collector)  # (only the loss bookkeeping: no session)
+    c.lost, c.taken_back, c._out = {}, {}, {}
+    c._lock, c.malformed, c.m = threading.RLock(), 0, 4
+    c._advance = lambda: None
+    c.log = type("L", (), {"slots": 100})()
+
+    class S:
+        def __init__(self, **msg):
+            from link import fabric
+
+            self.payload = type("B", (), {"to_bytes": lambda _s, b=fabric.encode_control(**msg): b})()
+
+    c._on_control(S(kind="lost", follower=2, slot=10))
+    c._on_control(S(kind="rejoin", follower=2, slot=30, slots=100))
+    c._on_control(S(kind="lost", follower=2, slot=50))
+    frozen = [t for t in range(100) if c._frozen(1, t)]
+    assert frozen == list(range(10, 30)) + list(range(50, 100))
+    assert c.lost == {1: 10} and c.taken_back == {1: 30} and not c._frozen(0, 20)
+    c._on_control(S(kind="rejoin", follower=3, slot=30, slots=100))  # never lost: nothing changes
+    assert not any(c._frozen(2, t) for t in range(100)) and 2 not in c.taken_back
