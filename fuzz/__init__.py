@@ -12,7 +12,7 @@ from contextlib import contextmanager
 
 from .runner import HEADER, Report, run_target
 
-UDP_TARGETS = ("vehicle (paper)", "vehicle (quadrotor)", "leader", "emulator")
+UDP_TARGETS = ("vehicle (paper)", "vehicle (quadrotor)", "vehicle (signed paper)", "leader", "emulator")
 ZENOH_DECODERS = ("csi", "sim clock", "flags", "radio", "timing", "control", "states")
 TARGETS = UDP_TARGETS + tuple(f"zenoh {d}" for d in ZENOH_DECODERS)
 
@@ -38,7 +38,8 @@ def make_target(name: str, session):
     from .zenoh_targets import ZenohTarget
 
     if name.startswith("vehicle"):
-        return VehicleTarget(name[name.index("(") + 1:-1])
+        model = name[name.index("(") + 1:-1]
+        return VehicleTarget(model.removeprefix("signed "), model.startswith("signed "))
     if name == "leader":
         return LeaderTarget()
     if name == "emulator":

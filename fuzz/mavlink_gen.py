@@ -174,10 +174,10 @@ class MavlinkInputs:
 
 
 def split_frames(datagram: bytes) -> list[bytes]:
-    """The MAVLink 2 frames of a datagram the codec produced (no signatures)."""
+    """The MAVLink 2 frames of a datagram the codec produced (a signed frame with its 13-byte signature)."""
     out, i = [], 0
     while i + _HEADER_V2 + 2 <= len(datagram) and datagram[i] == _MAGIC_V2:
-        n = datagram[i + 1]
-        out.append(datagram[i:i + _HEADER_V2 + n + 2])
-        i += _HEADER_V2 + n + 2
+        n = _HEADER_V2 + datagram[i + 1] + 2 + (13 if datagram[i + 2] & 1 else 0)
+        out.append(datagram[i:i + n])
+        i += n
     return out

@@ -113,19 +113,50 @@ def _clean(datagrams) -> None:
         assert bad == 0 and msgs, f"the code sent a datagram that does not decode cleanly: {data[:40].hex()}"
 
 
-class VehicleTarget:
-    """``VehicleCore.receive`` of one follower (``swarm sim``'s UDP input path), with its physics stepped."""
+#: The key of the signed targets (a fixed test key: the fuzzer plays the ground station that holds it).
+FUZZ_KEY = bytes(range(32))
 
-    def __init__(self, model: str):
+
+def signature_ok(frame: bytes, key: bytes) -> bool:
+    """MAVLink 2 signing, checked independently of mavwire.signing: a signed frame's last 6 bytes are the first 6
+    of sha256(key + the frame up to them) (header, payload, CRC, link id, timestamp)."""
+    import hashlib
+
+    return len(frame) >= 12 + 2 + 13 and frame[0] == 0xFD and bool(frame[2] & 1) and \
+        hashlib.sha256(key + frame[:-6]).digest()[:6] == frame[-6:]
+
+
+class VehicleTarget:
+    """``VehicleCore.receive`` of one follower (``swarm sim``'s UDP input path), with its physics stepped.
+
+    ``signed``: the follower has the run's key (``[signing]``, unsigned input refused): the seeds are signed by a
+    ground station with the key, the mutations break their signatures, and no setpoint may be applied unless its
+    frame's signature checks out independently (:func:`signature_ok`)."""
+
+    def __init__(self, model: str, signed: bool = False):
+        from mavwire.signing import Signing
         from swarm_sim.host import build_host
 
-        self.model = model
-        self.name = f"vehicle ({model})"
-        self._build = lambda: build_host(fuzz_scenario(model), [1])
+        self.model, self.signed = model, signed
+        self.name = f"vehicle ({'signed ' if signed else ''}{model})"
+        extra = {"signing": {"enabled": True, "key_env": "SWARM_FUZZ_UNUSED"}} if signed else None
+        key = FUZZ_KEY if signed else None
+        self._build = lambda: build_host(fuzz_scenario(model, extra=extra), [1], key=key)
         self.host = self._build()
-        self.inputs = MavlinkInputs(gcs_seeds(1), VEHICLE_TYPES, (1, 2), (GCS, (1, 1), (2, 1), (255, 0)))
-        self._bringup = [gcs_seeds(1)[i] for i in (0, 3, 4)]  # setpoint, OFFBOARD, arm
+        # a ground station that signs with the key on the wall clock (the seeds, fed again, are replays)
+        self._gcs = Codec(*GCS, Signing(FUZZ_KEY, 7)) if signed else Codec(*GCS)
+        seeds = [self._gcs.encode(m) for m in _gcs_messages(1)] if signed else gcs_seeds(1)
+        if signed:  # beside them the same unsigned and signed with another key: both to be refused
+            seeds += gcs_seeds(1)[:6] + [Codec(*GCS, Signing(bytes(32), 7)).encode(m) for m in _gcs_messages(1)[:6]]
+        self.inputs = MavlinkInputs(seeds, VEHICLE_TYPES, (1, 2), (GCS, (1, 1), (2, 1), (255, 0)))
         self.fed = 0
+
+    def _bringup(self) -> list[bytes]:
+        """Setpoint, OFFBOARD, arm: fresh (and, signed, with a current timestamp: not a replay)."""
+        if not self.signed:
+            return [gcs_seeds(1)[i] for i in (0, 3, 4)]
+        msgs = _gcs_messages(1)
+        return [self._gcs.encode(msgs[i]) for i in (0, 3, 4)]
 
     def next_input(self, rng) -> bytes:
         return self.inputs.next(rng)
@@ -133,7 +164,7 @@ class VehicleTarget:
     def feed(self, data: bytes) -> str:
         host, core = self.host, self.host.cores[0]
         if self.fed % 200 == 0:  # keep it armed in Offboard, so that accepted setpoints are applied
-            for d in self._bringup:
+            for d in self._bringup():
                 host.receive(0, "api", d, host.now)
         self.fed += 1
         ref, ref_bad = reference_decode(data)
@@ -141,7 +172,8 @@ class VehicleTarget:
         bad0, msgs0 = cs.malformed, cs.messages_in
         stats0, sp0 = core.stats.copy(), core.setpoint
         host.receive(0, "api", data, host.now)
-        assert cs.messages_in - msgs0 == len(ref), "messages delivered differ from an independent decode"
+        if not self.signed:  # (signed: what signing refuses never counts as delivered)
+            assert cs.messages_in - msgs0 == len(ref), "messages delivered differ from an independent decode"
         assert cs.malformed - bad0 == ref_bad, "malformed count differs from an independent decode"
         assert ref or ref_bad > 0, "a datagram without a message was not counted malformed"
         self._check_setpoints(ref, stats0, sp0)
@@ -161,7 +193,11 @@ class VehicleTarget:
         sps = [m for m in ref if m.get_type() == SETPOINT and (m.get_srcSystem(), m.get_srcComponent()) != (1, 1)]
         applied = core.stats["setpoints"] - stats0["setpoints"]
         rejected = sum(v - stats0[k] for k, v in core.stats.items() if "setpoint" in k and k != "setpoints")
-        assert applied + rejected == len(sps), f"{len(sps)} setpoints, {applied} applied, {rejected} rejected"
+        if self.signed:  # a setpoint applied must be signed with the key; signing refuses the rest before the core
+            sps = [m for m in sps if signature_ok(bytes(m.get_msgbuf()), FUZZ_KEY)]
+            assert applied + rejected <= len(sps), f"{len(sps)} setpoints signed with the key, {applied} applied"
+        else:
+            assert applied + rejected == len(sps), f"{len(sps)} setpoints, {applied} applied, {rejected} rejected"
         assert applied <= len(sps) - sum(_violates(m, self.model) for m in sps), \
             "a setpoint with a non-finite or out-of-range field was applied"
         sp = core.setpoint
