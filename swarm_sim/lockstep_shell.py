@@ -275,6 +275,17 @@ class LockstepSim:
             time.sleep(max(0.0, min(tick, nxt - time.time())))
         return lateness
 
+    def dropped(self, grace: float) -> str | None:
+        """Why this process is out of the run (the leader lost all its followers), waiting up to ``grace`` for
+        a ``lost`` still on its way (a process resumed after a stall finds its waits run out before it has
+        read what came meanwhile); None if it is not."""
+        try:
+            self.board.wait_until(lambda: False, grace, "lost", 0)  # (ends early, Aborted, once one comes)
+        except (fabric.Missing, fabric.Aborted):
+            pass
+        msg = self.board.aborted
+        return msg["reason"] if msg is not None and msg.get("kind") == "lost" else None
+
     def abort(self, reason: str) -> None:
         if set(self.followers) <= self.lost:  # out of the run already: stop nobody (fabric.from_lost_followers)
             return

@@ -252,8 +252,10 @@ def run_distributed(scenario: Scenario, followers: list[int], quiet: bool = Fals
             print(f"sim: {exc.msg['reason'] if exc.msg.get('kind') == 'lost' else exc}", file=sys.stderr)
         code = 130 if stop["flag"] else 3
     except (fabric.Missing, TimeoutError) as exc:
-        print(f"sim: {exc}", file=sys.stderr)
-        sim.abort(str(exc))
+        dropped = sim.dropped(0.5) if sim.begun else None
+        print(f"sim: {dropped or exc}", file=sys.stderr)
+        if dropped is None:
+            sim.abort(str(exc))
         code = 3
     finally:
         sim.close()
