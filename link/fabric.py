@@ -209,10 +209,11 @@ MAX_FOLLOWERS = 10_000
 
 def decode_control(payload: bytes) -> dict:
     """A control message, its fields checked: ``start`` has ``slots`` (int) and maybe ``t0`` (finite seconds),
-    ``abort`` may have ``who`` and ``reason`` (strings) and ``followers`` (a simulator's: the ones it hosts), ``lost`` (lockstep: the leader goes on without a
-    follower) has ``follower`` (1-based int), ``slot`` (int, the first slot without it) and maybe ``reason``
-    (string); ``rejoin`` (lockstep: the leader takes a restarted follower back) has ``follower``, ``slot`` (the
-    first slot with it again) and ``slots`` (the run's length).  Anything else raises ValueError."""
+    ``abort`` may have ``who`` and ``reason`` (strings) and ``followers`` (a simulator's: the ones it hosts),
+    ``lost`` (lockstep: the leader goes on without a follower) has ``follower`` (1-based int), ``slot`` (int,
+    the first slot without it) and maybe ``reason`` (string); ``rejoin`` (lockstep: the leader takes a
+    restarted follower back) has ``follower``, ``slot`` (the first slot with it again) and ``slots`` (the
+    run's length).  Anything else raises ValueError."""
     if len(payload) > CONTROL_MAX_BYTES:
         raise ValueError(f"control payload of {len(payload)} bytes is over {CONTROL_MAX_BYTES}")
     try:

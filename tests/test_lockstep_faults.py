@@ -196,7 +196,7 @@ def test_without_a_launcher_a_dead_leader_or_emulator_stops_the_others_at_once(t
             time.sleep(0.02)
         logs = "\n".join(f"--- {n}\n{p.output()}" for n, p in procs.items())
         assert set(ended) == set(left), (ended, logs)  # every one stopped by itself, none waited its 30 s
-        said = "the leader left the Zenoh fabric" if victim == "leader" else "the channel emulator left the Zenoh fabric"
+        said = f"{'the leader' if victim == 'leader' else 'the channel emulator'} left the Zenoh fabric"
         for n, p in left.items():
             assert p.p.returncode != 0 and said in p.output(), (n, logs)
     finally:

@@ -30,8 +30,9 @@ def test_a_participant_is_gone_only_after_it_was_seen_and_comes_back_when_seen_a
 
 
 @pytest.mark.parametrize("bad", ["other/alive/sim/1", f"{P}/alive/sim/0", f"{P}/alive/sim/5", f"{P}/alive/sim/x",
-                                 f"{P}/alive/sim", f"{P}/alive/sim/1/2", f"{P}/alive/link/middle", f"{P}/alive/leader/1",
-                                 f"{P}/alive/pilot", f"{P}/alive/", f"{P}/alive/sim/-1", f"{P}/alive/sim/ 1"])
+                                 f"{P}/alive/sim", f"{P}/alive/sim/1/2", f"{P}/alive/link/middle",
+                                 f"{P}/alive/leader/1", f"{P}/alive/pilot", f"{P}/alive/", f"{P}/alive/sim/-1",
+                                 f"{P}/alive/sim/ 1"])
 def test_a_key_that_names_no_participant_is_counted_and_changes_nothing(bad):
     pr = Presence(P, 4)
     pr.update(bad, alive=True)
