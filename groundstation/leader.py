@@ -750,6 +750,14 @@ class LeaderProcess:
         neighbours freeze its state).  Losing the last followers stops the run (SetupError)."""
         if not missing:
             return
+        if len(missing) == len(self._alive()) and all(self._sim_gone(k) for k in missing):
+            try:  # every simulator went at once: did they stop because the emulator went first?
+                self.board.wait_until(lambda: self._emulator_gone() is not None, 0.5, "the emulator's token", t)
+            except fabric.Missing:
+                pass
+        if self._emulator_gone() is not None:  # (the followers stop when the emulator goes: not theirs to blame)
+            raise fabric.Missing([f"{what} of follower(s) {[k + 1 for k in missing]}"], t, timeout,
+                                 self._emulator_gone())
         gone = [k for k in missing if self._sim_gone(k)]
         late = [k for k in missing if k not in gone]
         why = {k: "its simulator left the Zenoh fabric" if k in gone else f"no {what} within {timeout:g} s"

@@ -531,10 +531,12 @@ def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_
         assert "no CSI from the channel emulator since slot" in leader.output()
         assert leader.alive()
         link = start_link("-restarted")
+        before = len(leader.output())  # (a CSI that came a slot late before the kill says "again" too)
         _wait_for(lambda: leader.output().count("taken back") == 3, 60, "three takebacks", leader, link, sim)
         # the Zenoh session comes back after the UDP path (the leader's peer retries its connect endpoint
         # with back-off); until then the new emulator passes setpoints through as before a run's start
-        _wait_for(lambda: "CSI from the channel emulator again" in leader.output(), 30, "CSI", leader, link)
+        _wait_for(lambda: "CSI from the channel emulator again" in leader.output()[before:], 30, "CSI",
+                  leader, link)
         assert "joining a running run at slot" in link.output()
         assert all(watch.mode(m) == offboard for m in (1, 2, 3))
         leader.p.wait(timeout=120)
