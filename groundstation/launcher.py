@@ -41,7 +41,7 @@ from pathlib import Path
 from link import fabric
 from swarm_scenario.schema import Scenario
 from swarm_scenario.validate import ScenarioError
-from swarm_sim.host import free_tcp_port, free_udp_block
+from swarm_sim.host import free_tcp_port, free_tcp_ports, free_udp_block
 from swarm_sim.paper_model import paper_setup
 from swarm_sim.runner import terminate
 
@@ -153,9 +153,17 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
                          stream=ResultsStream(folder, sc, engine="distributed"))
     control = fabric.reliable_publisher(session, f"{prefix}/control")
 
+    # Every child listens on a port of its own and connects to the collector and to every child started before
+    # it: all links between the processes are asked for, and retried until they come up (a link left to Zenoh's
+    # gossip is tried once: seen failing, across hosts in CI and once here with passwords; docs/deploy.md)
+    n_children = (scenario.swarm.followers if one_process_each else 1) + 2
+    mesh = [f"tcp/127.0.0.1:{p}" for p in free_tcp_ports(n_children, random.Random(os.getpid() ^ time.time_ns()))]
+
     def sets(name: str) -> list[str]:
+        i = len(children)  # (this child's place in the start order)
+        own = [f"zenoh.listen={json.dumps([mesh[i]])}", f"zenoh.connect={json.dumps([endpoint, *mesh[:i]])}"]
         out = []
-        for o in overrides + common + per[name]:
+        for o in overrides + common + per[name] + own:
             out += ["--set", o]
         return out
 

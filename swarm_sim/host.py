@@ -204,6 +204,29 @@ def free_udp_block(offsets, rng, tries: int = 500, low: int = 20000, high: int =
     raise RuntimeError("no free block of UDP ports on loopback")
 
 
+def free_tcp_ports(n: int, rng, low: int = 20000, high: int = 32000, tries: int = 500) -> list[int]:
+    """``n`` distinct loopback TCP ports that can be bound right now, below Linux's ephemeral range (32768 up), so
+    that no outgoing connection takes one before its process listens on it (``rng``: a ``random.Random``)."""
+    import socket
+
+    ports: list[int] = []
+    for _ in range(tries):
+        if len(ports) == n:
+            break
+        p = rng.randrange(low, high)
+        if p in ports:
+            continue
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind(("127.0.0.1", p))
+            except OSError:
+                continue
+        ports.append(p)
+    if len(ports) < n:
+        raise OSError(f"no {n} free loopback TCP ports in {low}..{high - 1} after {tries} tries")
+    return ports
+
+
 def free_tcp_port() -> int:
     """A TCP port on loopback that is free right now (for a Zenoh rendezvous)."""
     import socket
