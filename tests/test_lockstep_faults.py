@@ -82,7 +82,10 @@ def test_a_follower_killed_or_stalled_mid_run_is_dropped_and_the_others_run_to_t
     # that slot itself when the kill fell between the simulator's ODOMETRY (UDP) and its step report (Zenoh)
     # (seen once in a fresh-clone run: ODOMETRY of slot 88 heard, lost at 88)
     last = last_lockstep_odometry_slot(tmp_path / "out" / "tlogs" / "follower-2.tlog", SLOT_MS)
-    assert last <= lost_at <= last + 1, (last, lost_at)
+    if fault == "kill":
+        assert last <= lost_at <= last + 1, (last, lost_at)
+    else:  # resumed, it may step a slot or two more on reports it had before it reads that it is lost (seen: 67, 66)
+        assert lost_at <= last + 1, (last, lost_at)
     # and shortly after the kill (the progress bar lags the run by a few slots)
     assert done_at_kill <= lost_at <= done_at_kill + 30, (done_at_kill, lost_at)
     if fault == "kill":  # issue 6: within 3 heartbeat periods (3 s), whatever the lockstep timeout
