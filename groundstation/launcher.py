@@ -70,7 +70,7 @@ def plan(scenario: Scenario, ports: str, folder: Path) -> tuple[list[str], dict[
     zport = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{zport}"
     prefix = f"{scenario.zenoh.prefix}/{scenario.run.name}-{os.getpid()}-{rng.randrange(1 << 30):x}"
-    common = [f'zenoh.prefix="{prefix}"', f'zenoh.connect=["{endpoint}"]', 'zenoh.listen=["tcp/127.0.0.1:0"]']
+    common = [f'zenoh.prefix="{prefix}"']  # (each child's zenoh.listen and zenoh.connect: run_distributed)
     if ports == "scenario":
         lr, ll = scenario.sim.api_remote_base, scenario.sim.api_local_base
         fr, fl = scenario.link.follower_remote_base, scenario.link.follower_local_base

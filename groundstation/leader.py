@@ -127,12 +127,13 @@ class LeaderProcess:
         self.stream = None  # with flying vehicles and --out: the results folder written as the run goes
         #: lockstep (``run.lockstep_drop_followers``): follower k (0-based) -> the slot from which it is lost
         self.lost: dict[int, int] = {}
-        self.ignored_aborts = 0  # aborts from simulators of followers already lost (fabric.from_lost_followers)
         self.taken_back: dict[int, int] = {}  # follower k -> the slot a restarted follower (first) rejoined at
         self._lost_mono: dict[int, float] = {}  # follower k -> when (time.monotonic) it was lost
         self._taking_back: dict[int, leader_flight.Recovery] = {}  # lost followers being brought up again
         self._back_at: dict[int, int] = {}  # follower k -> the slot it rejoins at (announced)
         self._rejoins: dict[int, bytes] = {}  # the rejoin messages published again until they are taken
+        self._last_report: bytes | None = None  # lockstep: the last slot report, published again while waiting
+        self._run_slots = scenario.run.slots
         #: who is on the fabric (lockstep: a follower or emulator whose process has gone is not waited for)
         self.presence = presence.Presence(scenario.zenoh.prefix, self.m, self.board.notify)
 
@@ -192,7 +193,6 @@ class LeaderProcess:
             return
         if msg["kind"] == "abort" and msg.get("who") != "leader":
             if fabric.from_lost_followers(msg, {k + 1 for k in self.lost}):
-                self.ignored_aborts += 1
                 return
             self.board.abort(msg)
 
@@ -342,8 +342,7 @@ class LeaderProcess:
         every = max(1, slots // 20)
         ph = self.phases
         ph.start()
-        self._last_report = None  # the last slot report, published again while the leader waits (Board.RESEND_S)
-        self._run_slots = slots
+        self._last_report, self._run_slots = None, slots
         for t in range(slots):
             self._take_back(t)
             waited = time.monotonic()
@@ -355,7 +354,7 @@ class LeaderProcess:
             self._wait_odometry(t, stamps, max(waited + timeout - time.monotonic(), timeout / 4), timeout)
             ph.mark("wait ODOMETRY")
             hhat = self.board.wait(["csi"], t, timeout, lambda k: "CSI from the emulator", resend=self._resend,
-                                   gone=self._emulator_gone)["csi"]
+                                   gone=lambda: self.presence.why_gone("link"))["csi"]
             ph.mark("wait CSI")
             with self.lock:
                 if t > 0:
@@ -383,7 +382,7 @@ class LeaderProcess:
         return "completed"
 
     def _resend(self) -> None:
-        if getattr(self, "_last_report", None) is not None:
+        if self._last_report is not None:
             self._pubs["clock/leader"].put(self._last_report)
         for msg in self._rejoins.values():  # (until the follower's first slot report is in)
             self._pubs["control"].put(msg)
@@ -706,9 +705,6 @@ class LeaderProcess:
         """The followers (0-based) the lockstep run still waits for."""
         return [k for k in range(self.m) if k not in self.lost]
 
-    def _emulator_gone(self) -> str | None:
-        return "the channel emulator left the Zenoh fabric" if self.presence.gone("link") else None
-
     def _sim_gone(self, k: int) -> bool:
         return self.presence.gone("sim", k + 1)
 
@@ -752,12 +748,12 @@ class LeaderProcess:
             return
         if len(missing) == len(self._alive()) and all(self._sim_gone(k) for k in missing):
             try:  # every simulator went at once: did they stop because the emulator went first?
-                self.board.wait_until(lambda: self._emulator_gone() is not None, 0.5, "the emulator's token", t)
+                self.board.wait_until(lambda: self.presence.gone("link"), 0.5, "the emulator's token", t)
             except fabric.Missing:
                 pass
-        if self._emulator_gone() is not None:  # (the followers stop when the emulator goes: not theirs to blame)
-            raise fabric.Missing([f"{what} of follower(s) {[k + 1 for k in missing]}"], t, timeout,
-                                 self._emulator_gone())
+        emulator = self.presence.why_gone("link")
+        if emulator is not None:  # (the followers stop when the emulator goes: not theirs to blame)
+            raise fabric.Missing([f"{what} of follower(s) {[k + 1 for k in missing]}"], t, timeout, emulator)
         gone = [k for k in missing if self._sim_gone(k)]
         late = [k for k in missing if k not in gone]
         why = {k: "its simulator left the Zenoh fabric" if k in gone else f"no {what} within {timeout:g} s"

@@ -155,9 +155,6 @@ class Emulator:
         self._subs += [presence.watch(self.session, self.presence),
                        presence.declare(self.session, p, "link", self.side)]
 
-    def _leader_gone(self) -> str | None:
-        return "the leader left the Zenoh fabric" if self.presence.gone("leader") else None
-
     def _register(self, key, port: UdpPort) -> None:
         self._ports[key] = port
         self._sel.register(port.sock, selectors.EVENT_READ, key)
@@ -355,13 +352,13 @@ class Emulator:
             ph.mark("draw + CSI")
             delta = self.board.wait(["leader"], t, sc.run.lockstep_report_timeout_s, lambda k: who[k],
                                     resend=lambda: [self._pubs[k].put(v) for k, v in sent],
-                                    gone=self._leader_gone)["leader"]
+                                    gone=lambda: self.presence.why_gone("leader"))["leader"]
             ph.mark("wait leader report")
             need = [m for m in range(m_count) if delta[m]]
             self.board.wait_until(lambda: all((t, m + 1) in self._pending for m in need), timeout,
                                   "setpoint from the leader for follower(s) " + ", ".join(
                                       str(m + 1) for m in need if (t, m + 1) not in self._pending), t,
-                                  gone=self._leader_gone)
+                                  gone=lambda: self.presence.why_gone("leader"))
             ph.mark("wait setpoints")
             s = np.zeros((m_count, 9))
             with self._lock:

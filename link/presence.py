@@ -19,6 +19,8 @@ from __future__ import annotations
 import time
 
 ROLES = ("leader", "link", "sim")
+#: How a wait names a participant that left (``Presence.why_gone``).
+NAMES = {"leader": "the leader", "link": "the channel emulator", "sim": "a simulator"}
 LINK_SIDES = ("both", "leader", "follower")
 
 
@@ -69,6 +71,11 @@ class Presence:
     def gone(self, role: str, ident=None) -> bool:
         """True when ``role`` (``ident``: a follower, a link side; None for any) was here and has left."""
         return any(r == role and (ident is None or i == ident) for r, i in self.left)
+
+    def why_gone(self, *roles: str) -> str | None:
+        """"<who> left the Zenoh fabric" for the first of ``roles`` that has gone, else None (a ``gone=`` of
+        :meth:`link.fabric.SlotBoard.wait`)."""
+        return next((f"{NAMES[r]} left the Zenoh fabric" for r in roles if self.gone(r)), None)
 
     def on_sample(self, sample) -> None:
         """A liveliness subscriber's callback (Zenoh's thread): PUT = here, DELETE = gone."""

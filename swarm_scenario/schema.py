@@ -61,7 +61,8 @@ class RunConfig:
         unit="s", gt=0.0, le=3600.0))
     lockstep_drop_followers: bool = field(default=True, metadata=spec(
         "Lockstep: when a follower's simulator has left the Zenoh fabric (its process died), or the leader has"
-        " waited lockstep_timeout_s for its simulator step or ODOMETRY, the leader marks that follower lost from that slot on (delta = 0, its state frozen at the last one recorded, named"
+        " waited lockstep_timeout_s for its simulator step or ODOMETRY, the leader marks that follower lost"
+        " from that slot on (delta = 0, its state frozen at the last one recorded, named"
         " in the leader's log and in summary.json lost_followers) and the run goes on with the others; a lost"
         " follower whose simulator is started again is taken back (summary.json taken_back). Off: the run stops"
         " with an error naming it, as for any other participant."

@@ -86,12 +86,6 @@ class LockstepSim:
         self._subs.append(presence.watch(self.session, self.presence))
         self._subs += [presence.declare(self.session, p, "sim", m) for m in self.followers]
 
-    def _emulator_gone(self) -> str | None:
-        return "the channel emulator left the Zenoh fabric" if self.presence.gone("link") else None
-
-    def _gone(self) -> str | None:
-        return "the leader left the Zenoh fabric" if self.presence.gone("leader") else self._emulator_gone()
-
     def close(self) -> None:
         self._stop.set()
         fabric.undeclare(self._subs, self._pubs.values())
@@ -211,7 +205,8 @@ class LockstepSim:
         for t in range(first, slots):
             frames = self.board.wait(["link"], t, self.sc.run.lockstep_report_timeout_s,
                                      lambda k: "slot report from the emulator",
-                                     resend=lambda: self.publish_slot(t), gone=self._gone)["link"]  # (RESEND_S)
+                                     resend=lambda: self.publish_slot(t),  # (Board.RESEND_S)
+                                     gone=lambda: self.presence.why_gone("leader", "link"))["link"]
             ph.mark("wait emulator report")
             need = [k for k, m in enumerate(self.followers) if frames[m - 1]]
             stamp = int(round(t * slot_ms))
@@ -221,7 +216,7 @@ class LockstepSim:
 
             self.board.wait_until(arrived, timeout, "setpoint from the emulator for follower(s) " + ", ".join(
                 str(self.followers[k]) for k in need if self.host.cores[k].last_setpoint_stamp_ms != stamp), t,
-                gone=self._emulator_gone)
+                gone=lambda: self.presence.why_gone("link"))
             ph.mark("wait setpoints")
             with self.lock:
                 self.host.step_slot()
