@@ -775,8 +775,26 @@ class LeaderProcess:
     def abort(self, reason: str) -> None:
         self._pubs["control"].put(fabric.encode_control("abort", who="leader", reason=reason))
 
-    def done(self) -> None:
-        self._pubs["control"].put(fabric.encode_control("done"))
+    def done(self, linger: float = 3.0) -> None:
+        """Publish the run's end until the simulators and the emulator have left the fabric (each exits on it,
+        its token going), every 0.5 s for at most ``linger``: one sample can miss a process, as the start can
+        (seen: a simulator that never heard the done, stopped by the launcher after its grace)."""
+        msg = fabric.encode_control("done")
+        deadline = time.monotonic() + linger
+
+        def all_left():
+            return not any(role in ("sim", "link") for role, _ in self.presence.here)
+
+        while True:
+            self._pubs["control"].put(msg)
+            try:
+                self.board.wait_until(all_left, min(0.5, max(0.0, deadline - time.monotonic())), "done", 0)
+                return
+            except fabric.Aborted:
+                return
+            except fabric.Missing:
+                if time.monotonic() >= deadline:
+                    return
 
 
 def main(args, scenario: Scenario) -> int:
