@@ -530,11 +530,33 @@ def identify_tlogs(paths, slot_s: float, **kw) -> list[FollowerFit]:
     return fits
 
 
-def write_outputs(fits: list[FollowerFit], out: Path, settings: dict) -> dict[str, Path]:
-    """Write ``identified.npz``, ``identify.json`` and ``scenario.toml`` into ``out``; returns their paths."""
+#: The scenario `swarm identify` writes when it does not know the one flown: a formation flight of the identified
+#: vehicles on direct links (what flies), hovering where they took off (docs/px4.md).
+FLIGHT_TEMPLATE = {
+    "swarm": {"model": "quadrotor", "formation_origin_m": [0.0, 0.0, -2.5]},
+    "channel": {"medium": "direct", "n_t": 9},
+    "run": {"clock": "realtime", "slots": 400, "divergence_factor": 1e6},
+    "leader": {"policy": "semantic", "p_on": 5.0},
+}
+
+
+def flown_scenario(tlogs: list[str], given: str | None) -> Path | None:
+    """The scenario the tlogs were flown with: ``--scenario``, else the ``scenario.toml`` of the results folder
+    the tlogs lie in (``<results>/tlogs/follower-<m>.tlog``, as ``swarm leader --out`` writes them)."""
+    if given:
+        return Path(given)
+    found = {Path(t).resolve().parent.parent / "scenario.toml" for t in tlogs}
+    found = {p for p in found if p.is_file()}
+    return found.pop() if len(found) == 1 else None
+
+
+def write_outputs(fits: list[FollowerFit], out: Path, settings: dict, base: Path | None = None) -> dict[str, Path]:
+    """Write ``identified.npz``, ``identify.json`` and ``scenario.toml`` into ``out``; returns their paths.
+
+    The scenario is ``base`` (the scenario flown) with ``swarm.matrices`` set to the fit and ``run.slot_ms`` to
+    the model's slot, or, without one, :data:`FLIGHT_TEMPLATE`; it is validated before it is written."""
     from swarm_scenario.files import atomic_open, atomic_write
-    from swarm_scenario.load import dump_toml, to_table
-    from swarm_scenario.schema import ChannelConfig
+    from swarm_scenario.load import dump_toml, merge, read_toml, scenario_from_table, to_table
 
     out.mkdir(parents=True, exist_ok=True)
     a = np.stack([f.fit.a for f in fits])
@@ -543,15 +565,16 @@ def write_outputs(fits: list[FollowerFit], out: Path, settings: dict) -> dict[st
         np.savez(fh, a_self=a, a_next=np.zeros_like(a), b=np.stack([f.fit.b for f in fits]))
     report = {**settings, "groups": list(GROUPS), "followers": [f.report() for f in fits]}
     atomic_write(paths["report"], json.dumps(report, indent=2) + "\n")
-    table = {
-        "run": {"name": "identified", "slot_ms": float(settings["slot_ms"])},
-        "swarm": {"followers": len(fits), "model": "quadrotor", "matrices": paths["npz"].name},
-        "channel": to_table(ChannelConfig()),
-    }
+    table = read_toml(base) if base is not None else json.loads(json.dumps(FLIGHT_TEMPLATE))
+    table = merge(table, {"run": {"name": "identified", "slot_ms": float(settings["slot_ms"])},
+                          "swarm": {"followers": len(fits), "matrices": paths["npz"].name}})
+    table.get("replay", {}).pop("trace", None)
+    full = to_table(scenario_from_table(table, str(base or "<identify template>")))
+    full["swarm"]["matrices"] = paths["npz"].name  # (relative to the scenario, beside it)
+    origin = f"the scenario flown ({base})" if base is not None else "a template (no scenario flown was given)"
     header = ("# Written by `swarm identify` from " + ", ".join(settings["tlogs"]) + ".\n"
-              "# swarm.matrices: the identified (A_mm, B_m) of follower m = system m (fit report: identify.json).\n"
-              "# [channel] holds the defaults: edit it, and add the targets and a [leader] section as needed.\n")
-    atomic_write(paths["scenario"], header + dump_toml(table))
+              f"# {origin}, with swarm.matrices: the identified (A_mm, B_m) of follower m (fit report: identify.json).\n")
+    atomic_write(paths["scenario"], header + dump_toml(full))
     return paths
 
 
@@ -579,6 +602,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("tlogs", nargs="+", help="tlog files, e.g. a leader's follower-<m>.tlog (one or more per vehicle)")
     p.add_argument("--slot-ms", type=float, default=20.0, help="slot length of the model (default 20 ms)")
     p.add_argument("--out", default="identified", help="output folder (default: ./identified)")
+    p.add_argument("--scenario", default=None,
+                   help="the scenario the tlogs were flown with (default: the scenario.toml of the results folder the "
+                        "tlogs are in); the written scenario is it with the identified matrices")
     p.add_argument("--horizon", type=int, default=50, help="slots of the open-loop prediction error (default 50)")
     p.add_argument("--holdout", type=float, default=0.25,
                    help="fraction of each follower's usable slots (the last ones) held out for scoring (default 0.25)")
@@ -602,7 +628,8 @@ def main(args) -> int:
                           ridge=args.ridge, translation_invariant=invariant)
     settings = {"tlogs": [str(t) for t in args.tlogs], "slot_ms": args.slot_ms, "horizon_slots": args.horizon,
                 "holdout": args.holdout, "ridge": args.ridge, "translation_invariant": invariant}
-    paths = write_outputs(fits, Path(args.out), settings)
+    base = flown_scenario(args.tlogs, getattr(args, "scenario", None))
+    paths = write_outputs(fits, Path(args.out), settings, base)
     print(_summary(fits))
     print(f"matrices: {paths['npz']}\nreport:   {paths['report']}\nscenario: {paths['scenario']}")
     return 0

@@ -112,7 +112,11 @@ class LeaderProcess:
                                self.signing)
         self.board = fabric.SlotBoard()
         self.lock = threading.RLock()
+        #: held from building a frame to sending it where the two are not in one hold of ``lock`` (the heartbeat
+        #: thread takes both): with signing, frames must leave in the order their timestamps were taken
+        self.tx = threading.Lock()
         self._stop = threading.Event()
+        self._beat_now = threading.Event()
         self._sel = selectors.DefaultSelector()
         self.urls = urls or default_urls(scenario)
         self.conns: list[Connection] = []
@@ -136,6 +140,8 @@ class LeaderProcess:
         self._run_slots = scenario.run.slots
         #: who is on the fabric (lockstep: a follower or emulator whose process has gone is not waited for)
         self.presence = presence.Presence(scenario.zenoh.prefix, self.m, self.board.notify)
+        self.heartbeats = 0  # GCS heartbeats sent
+        self._told = [0] * self.m  # STATUSTEXTs of each vehicle already relayed
 
     # -- setup ------------------------------------------------------------------------------
     def open(self) -> None:
@@ -155,6 +161,7 @@ class LeaderProcess:
 
     def close(self) -> None:
         self._stop.set()
+        self._beat_now.set()
         fabric.undeclare(self._subs, self._pubs.values())
         for conn in self.conns:
             self._sel.unregister(conn)
@@ -215,13 +222,51 @@ class LeaderProcess:
                     conn.heard(self.core.views[k].sysid, addr)
                     if self._conn_of[k] is None:
                         self._conn_of[k] = conn
+                        self._beat_now.set()
                     if self._tlogs:
                         self._tlogs[k].write(got)
+                    if any(m.get_type() == "STATUSTEXT" for m in got):
+                        self._relay_texts(k)
         self.board.notify()
+
+    def _relay_texts(self, k: int) -> None:
+        """Print what vehicle k said (STATUSTEXT, warning or worse), once each: PX4's reasons for a refusal."""
+        v = self.core.views[k]
+        with self.lock:
+            fresh = list(v.texts)[max(0, len(v.texts) - (v.text_count - self._told[k])):]
+            self._told[k] = v.text_count
+        for _, severity, text in fresh:
+            if severity <= mav.MAV_SEVERITY_WARNING:
+                print(f"leader: vehicle {v.sysid} says: {text}", file=self.out, flush=True)
 
     def serve_udp(self) -> None:
         while not self._stop.is_set():
             self.pump(0.05)
+
+    def serve_heartbeats(self, period: float = 1.0) -> None:
+        """A GCS HEARTBEAT (MAV_TYPE_GCS) on every link, once a second, from open to close, as QGroundControl
+        and MAVSDK send: PX4 flags its GCS link lost without one (and with NAV_DLL_ACT > 0 refuses to arm:
+        "No connection to the GCS"), and runs its data-link-loss action in flight."""
+        while not self._stop.is_set():
+            self.heartbeat_once()
+            self._beat_now.wait(period)  # (woken early when a vehicle is first heard: it gets one at once)
+            self._beat_now.clear()
+
+    def heartbeat_once(self) -> None:
+        """One heartbeat to every vehicle whose address is known (each at its own address), and one on each
+        connection that has a fixed remote (udpout, tcp, serial) where no vehicle has been heard yet.
+
+        Built and sent under the leader's lock, as every frame the leader sends: with signing, a frame must leave
+        in the order its timestamp was taken, or the receiver drops the older one as replayed."""
+        with self.lock:
+            for k in range(self.m):
+                if self._conn_of[k] is not None:
+                    self.send(k, self.core.heartbeat(k))
+                    self.heartbeats += 1
+            for conn in self.conns:
+                if conn not in self._conn_of and (conn.default_peer is not None or conn.ep.stream):
+                    if conn.send(self.core.heartbeat(0)):
+                        self.heartbeats += 1
 
     def send(self, k: int, data: bytes) -> None:
         conn = self._conn_of[k]
@@ -278,9 +323,8 @@ class LeaderProcess:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             with self.lock:
-                frames = [self.core.keepalive(k) for k in range(self.m)]
-            for k, f in enumerate(frames):
-                self.send(k, f)
+                for k in range(self.m):
+                    self.send(k, self.core.keepalive(k))
             time.sleep(0.05)
 
     def _command_all(self, build, command: int, what: str, done) -> None:
@@ -295,8 +339,7 @@ class LeaderProcess:
             for k in range(self.m):
                 if k not in acked:
                     with self.lock:
-                        frame = build(k)
-                    self.send(k, frame)
+                        self.send(k, build(k))
             deadline = time.monotonic() + c.command_timeout_s
             while time.monotonic() < deadline and len(acked) < self.m:
                 with self.lock:
@@ -318,8 +361,7 @@ class LeaderProcess:
         """One round of keep-alive setpoints (the offboard stream must not stop), then a short sleep."""
         for k in range(self.m):
             with self.lock:
-                frame = self.core.keepalive(k)
-            self.send(k, frame)
+                self.send(k, self.core.keepalive(k))
         time.sleep(0.05)
 
     def bring_up(self) -> None:
@@ -356,22 +398,23 @@ class LeaderProcess:
             hhat = self.board.wait(["csi"], t, timeout, lambda k: "CSI from the emulator", resend=self._resend,
                                    gone=lambda: self.presence.why_gone("link"))["csi"]
             ph.mark("wait CSI")
-            with self.lock:
-                if t > 0:
-                    x = self.core.observation(t, hhat).x
-                    cost = float(np.sum((x - self.core.r) ** 2))
-                    if not math.isfinite(cost) or cost > threshold:
-                        return "diverged"
-                decision, frames = self.core.decide(t, hhat)
-            delta = decision.delta.copy()
-            delta[list(self.lost)] = False  # a lost follower gets nothing: nobody waits for its setpoint
-            ph.mark("decide")
-            # the slot report first: it travels by Zenoh, the setpoints by UDP, and the emulator needs both
-            self._last_report = fabric.encode_flags(t, delta)
-            self._pubs["clock/leader"].put(self._last_report)
-            for k, f in frames.items():
-                if delta[k]:
-                    self.send(k, f)
+            with self.tx:
+                with self.lock:
+                    if t > 0:
+                        x = self.core.observation(t, hhat).x
+                        cost = float(np.sum((x - self.core.r) ** 2))
+                        if not math.isfinite(cost) or cost > threshold:
+                            return "diverged"
+                    decision, frames = self.core.decide(t, hhat)
+                delta = decision.delta.copy()
+                delta[list(self.lost)] = False  # a lost follower gets nothing: nobody waits for its setpoint
+                ph.mark("decide")
+                # the slot report first: it travels by Zenoh, the setpoints by UDP, and the emulator needs both
+                self._last_report = fabric.encode_flags(t, delta)
+                self._pubs["clock/leader"].put(self._last_report)
+                for k, f in frames.items():
+                    if delta[k]:
+                        self.send(k, f)
             ph.mark("send")
             ph.slot_done()
             self.decisions.append(delta)
@@ -419,8 +462,8 @@ class LeaderProcess:
             rec.last_sent = now
             with self.lock:
                 frames, ready = rec.step(self.core, now)
-            for f in frames:
-                self.send(k, f)
+                for f in frames:
+                    self.send(k, f)
             if ready and t + 2 < self._run_slots:  # (too near the end: it stays out)
                 del self._taking_back[k]
                 self._back_at[k] = t + 2
@@ -485,20 +528,21 @@ class LeaderProcess:
             except fabric.Missing:
                 self.stale += 1
             hhat = self.board.get("csi", t, hhat)
-            with self.lock:
-                if hhat is None or any(v.state is None for v in views):  # nothing to act on: a silent slot
-                    delta, frames = np.zeros(self.m, dtype=bool), {}
-                    self.core.skip(t)
-                else:
-                    x = self.core.observation(t, hhat).x
-                    cost = float(np.sum((x - self.core.r) ** 2))
-                    if t > 0 and (not math.isfinite(cost) or cost > threshold):
-                        return "diverged"
-                    decision, frames = self.core.decide(t, hhat)
-                    delta = decision.delta
-            self._pubs["clock/leader"].put(fabric.encode_flags(t, delta))
-            for k, f in frames.items():
-                self.send(k, f)
+            with self.tx:
+                with self.lock:
+                    if hhat is None or any(v.state is None for v in views):  # nothing to act on: a silent slot
+                        delta, frames = np.zeros(self.m, dtype=bool), {}
+                        self.core.skip(t)
+                    else:
+                        x = self.core.observation(t, hhat).x
+                        cost = float(np.sum((x - self.core.r) ** 2))
+                        if t > 0 and (not math.isfinite(cost) or cost > threshold):
+                            return "diverged"
+                        decision, frames = self.core.decide(t, hhat)
+                        delta = decision.delta
+                self._pubs["clock/leader"].put(fabric.encode_flags(t, delta))
+                for k, f in frames.items():
+                    self.send(k, f)
             sent = time.time()
             self._pubs["timing"].put(fabric.encode_timing(t, sent - start, sent > start + slot_s))
             self.decisions.append(delta.copy())
@@ -514,11 +558,14 @@ class LeaderProcess:
         Slots are wall-clock time from the first one; each slot the leader reads the newest telemetry of
         every vehicle (in the shared frame), takes the slot's CSI (``channel.medium = "mimo"``: from the
         emulator in front of the vehicles, which it starts with ``start``; ``"direct"``: H = I), decides,
-        and sends.  It measures the run itself: the error cost of the states it observes (seen one slot
-        later), its deltas (keep-alives included) and the radiated power ``||u||^2`` of each transmission.
+        clamps each setpoint into the vehicle's envelope (``[envelope]``) and sends.  It measures the run
+        itself: the error cost of the states it observes (seen one slot later), its deltas (keep-alives
+        included) and the radiated power ``||u||^2`` of each transmission; and it watches each vehicle
+        (:class:`~groundstation.flight_watch.FlightWatch`: on the ground, below the floor, off its target).
         A vehicle whose heartbeat stops for ``leader.flight.heartbeat_timeout_s`` is marked lost and gets
         nothing until it is heard again; a vehicle seen out of OFFBOARD is counted (``offboard_lost``).
         """
+        from .flight_watch import FlightWatch
         from .metrics import SlotLog
         from .stability import generic_ranks, theorem3_value
 
@@ -528,12 +575,22 @@ class LeaderProcess:
         margin = min(sc.sim.realtime_tick_ms / 1000.0, slot_s / 2)
         hb_timeout = sc.leader.flight.heartbeat_timeout_s
         views = self.core.views
+        zeros = np.zeros((self.m, 9, sc.channel.n_t))
+        shared = leader_flight.use_shared_frame(sc)
         with self.lock:
-            self.core.offsets = leader_flight.home_offsets(self)
+            self.core.offsets = leader_flight.frame_offsets(self)
             self.core.r = self.core.r.copy()
-            x0 = self.core.observation(0, np.zeros((self.m, 9, sc.channel.n_t))).x
+            x0 = self.core.observation(0, zeros).x
+            self.core.envelope_on = True  # from the first slot on, no setpoint leaves the envelope
         log = SlotLog(slots, self.m, float(np.sum((x0 - self.core.r) ** 2)), sc.run.divergence_factor)
         self.vehicle_log = log  # kept when the run ends early (Ctrl-C, a lost link): the slots so far
+        flight = sc.leader.flight
+        self.watch = watch = FlightWatch([v.sysid for v in views], slot_s, sc.envelope.min_height_m,
+                                         flight.off_target_m, flight.off_target_s, slots)
+        held = getattr(self, "held", None)  # the takeoff setpoints: what each vehicle holds at the first slot
+        self.commanded = np.array([np.nan if held is None or v.frame.height(held[k][2]) is None
+                                   else v.frame.height(held[k][2]) for k, v in enumerate(views)])
+        self.px4_time = {"first_slot": [None] * self.m, "last_slot": [None] * self.m}
         stream = self.stream
         if stream is not None:
             stream.begin(log)
@@ -542,10 +599,10 @@ class LeaderProcess:
         every = max(1, slots // 20)
         self.offboard_lost = np.zeros(self.m, dtype=int)
         self.recovering: dict[int, leader_flight.Recovery] = {}
+        self.catching_up: set[int] = set()  # taken back, not yet near its target
         self.recovered = 0
         self.stale = 0
         t0 = time.time() + (0.5 if mimo else 0.0)
-        flight = sc.leader.flight
         all_lost = no_csi = None  # since when every vehicle is lost; the first slot without CSI
         announced = time.monotonic()
         if mimo:
@@ -558,7 +615,13 @@ class LeaderProcess:
             now = time.monotonic()
             with self.lock:
                 self._check_vehicles(now, hb_timeout)
-                obs = self.core.observation(t, np.zeros((self.m, 9, sc.channel.n_t)))
+                if shared:  # (the rangefinder moves a vehicle's ground in flight)
+                    for k, v in enumerate(views):
+                        if v.frame.ground_z is not None:
+                            self.core.offsets[k, 2] = -v.frame.ground_z
+                obs = self.core.observation(t, zeros)
+                if t < slots:
+                    self._watch(watch, t, obs)
             cost = float(np.sum((obs.x - self.core.r) ** 2))
             if pending is not None:
                 pt, pdelta, ppower, plate = pending
@@ -597,17 +660,21 @@ class LeaderProcess:
                 hhat = self.board.get("csi", t, hhat)
                 if hhat is None:
                     hhat = np.broadcast_to(np.eye(9, sc.channel.n_t), (self.m, 9, sc.channel.n_t)).copy()
-            with self.lock:
-                decision, frames = self.core.decide(t, hhat)
-                alive = np.array([not v.lost and k not in self.recovering for k, v in enumerate(views)])
-                recovery_frames = self._recover(now, t)
-            delta = decision.delta & alive
-            for k, f in frames.items():
-                if delta[k]:
-                    self.send(k, f)
-            for k, fs in recovery_frames.items():
-                for f in fs:
-                    self.send(k, f)
+            with self.tx:
+                with self.lock:
+                    decision, frames = self.core.decide(t, hhat)
+                    alive = np.array([not v.lost and k not in self.recovering for k, v in enumerate(views)])
+                    recovery_frames = self._recover(now, t)
+                delta = decision.delta & alive
+                for k, f in frames.items():
+                    if delta[k]:
+                        self.send(k, f)
+                        h = views[k].frame.height(self.core.last_wire[k][2])
+                        self.commanded[k] = np.nan if h is None else h
+                for k, fs in recovery_frames.items():
+                    for f in fs:
+                        self.send(k, f)
+                    self.commanded[k] = np.nan
             if mimo:
                 self._pubs["clock/leader"].put(fabric.encode_flags(t, delta))
                 self.board.prune(t - 3)
@@ -618,6 +685,27 @@ class LeaderProcess:
             if (t + 1) % every == 0 or t + 1 == slots:
                 print(f"progress {t + 1}/{slots}", file=self.out, flush=True)
         return "completed", log
+
+    def _watch(self, watch, t: int, obs) -> None:
+        """Slot t's look at every vehicle in the run (under the lock): on the ground, height, off target; and
+        the PX4 clock (ODOMETRY time_usec) of the first and the last slot, to find the run in a vehicle's ULog."""
+        views = self.core.views
+        active = np.array([not v.lost and k not in self.recovering for k, v in enumerate(views)])
+        on_ground = np.array([v.landed_state == mav.MAV_LANDED_STATE_ON_GROUND for v in views])
+        height = np.array([np.nan if v.frame.height() is None else v.frame.height() for v in views])
+        error = np.linalg.norm(obs.x[:, :3] - self.core.r[:, :3], axis=1)
+        for k in list(self.catching_up):  # taken back: it flies to its target first (not off target until there)
+            if error[k] < self.sc.leader.flight.off_target_m:
+                self.catching_up.discard(k)
+            else:
+                error[k] = 0.0
+        clock = np.array([np.nan if v.odometry_usec is None else float(v.odometry_usec) for v in views])
+        watch.slot(t, active, on_ground, height, -self.core.r[:, 2], error, self.commanded, clock)
+        for k, v in enumerate(views):
+            if v.odometry_usec is not None:
+                if self.px4_time["first_slot"][k] is None:
+                    self.px4_time["first_slot"][k] = int(v.odometry_usec)
+                self.px4_time["last_slot"][k] = int(v.odometry_usec)
 
     def _sleep_until(self, start: float) -> None:
         """Sleep until wall-clock time ``start`` (a real-time slot's beginning); raise if the run was aborted."""
@@ -634,10 +722,9 @@ class LeaderProcess:
         held = getattr(self, "held", None)
         while time.time() < t0 - 0.01:
             with self.lock:
-                frames = [self.core.setpoint(k, held[k], KEEPALIVE_STAMP, POSITION_ONLY) if held is not None
-                          else self.core.keepalive(k) for k in range(self.m)]
-            for k, f in enumerate(frames):
-                self.send(k, f)
+                for k in range(self.m):
+                    self.send(k, self.core.setpoint(k, held[k], KEEPALIVE_STAMP, POSITION_ONLY) if held is not None
+                              else self.core.keepalive(k))
             time.sleep(max(0.0, min(0.1, t0 - 0.01 - time.time())))
 
     def _check_vehicles(self, now: float, hb_timeout: float) -> None:
@@ -671,6 +758,7 @@ class LeaderProcess:
             if ready:
                 del self.recovering[k]
                 self.recovered += 1
+                self.catching_up.add(k)
                 held = rec.goal.copy()
                 held[:3] += self.core.offsets[k]  # the policy's frame
                 restart = getattr(self.core.policy, "restart", None)
@@ -691,15 +779,51 @@ class LeaderProcess:
             log = SlotLog(sc.run.slots, self.m, 0.0, sc.run.divergence_factor)
         summary = make_summary(sc, self.core.model, log, status, wall, 0.0, None, None, engine="vehicles")
         policy = self.core.policy
+        watch = getattr(self, "watch", None)
+        watched = watch.per_vehicle() if watch is not None else [{} for _ in range(self.m)]
+        done = int(log.completed) if hasattr(log, "completed") else 0
+        per_vehicle = {}
+        for k, v in enumerate(self.core.views):
+            f = v.frame
+            per_vehicle[str(v.sysid)] = {
+                **watched[k],
+                "transmissions": int(log.delta[:done, k].sum()) if done else 0,
+                "clamps": self.core.clamps[k].as_dict(),
+                "ground_local_z_m": f.ground_z, "ground_source": f.source,
+                "frame_origin": "GPS_GLOBAL_ORIGIN" if f.origin is not None else
+                                ("HOME_POSITION" if f.home_geo is not None else None),
+                "offset_m": [float(x) for x in self.core.offsets[k]],
+            }
         summary["vehicles"] = {
             "sysids": [v.sysid for v in self.core.views],
+            "faults": list(getattr(self, "faults", [])),
             "offboard_lost_slots": [int(n) for n in getattr(self, "offboard_lost", np.zeros(self.m, dtype=int))],
             "keepalives": int(getattr(policy, "keepalives", 0)),
             "taken_back": int(getattr(self, "recovered", 0)),
             "stale_slots": int(getattr(self, "stale", 0)),
+            "gcs_heartbeats_sent": self.heartbeats,
+            "px4_time_usec": getattr(self, "px4_time", None),
+            "per_vehicle": per_vehicle,
             "final": {str(k): v for k, v in (report or {}).items()},
         }
         return DistributedResult(DistributedSetup(sc, self.core.model, None), log, summary, wall)
+
+    def flight_faults(self, action: str, report: dict | None) -> list[str]:
+        """What went wrong with the vehicles, whatever the last slot says: the watch's stretches (on the ground,
+        below the floor, off target) and, after a landing, a vehicle that is not down and disarmed."""
+        watch = getattr(self, "watch", None)
+        faults = []
+        if watch is not None:
+            watch.finish()
+            faults += watch.faults()
+        for sysid, r in (report or {}).items():
+            if r.get("lost"):
+                faults.append(f"vehicle {sysid} was lost at the end of the run")
+            elif action == "land" and not (r.get("on_ground") and not r.get("armed")):
+                faults.append(f"vehicle {sysid} did not land: landed state {r.get('landed_state')}, "
+                              f"{'armed' if r.get('armed') else 'disarmed'}")
+        self.faults = faults
+        return faults
 
     def _alive(self) -> list[int]:
         """The followers (0-based) the lockstep run still waits for."""
@@ -851,11 +975,15 @@ def main(args, scenario: Scenario) -> int:
         signal.signal(sig, on_signal)
     udp = threading.Thread(target=leader.serve_udp, daemon=True)
     udp.start()
+    beats = threading.Thread(target=leader.serve_heartbeats, daemon=True)
+    beats.start()
     status, code, log, started, report = "completed", 0, None, time.perf_counter(), None
     farewell = ("done", None)  # what the other processes hear at the end: done, or abort with a reason
     failure = None  # why the run stopped early (summary.json "stopped_because", as swarm run writes it)
     try:
         leader.discover()
+        if flying and scenario.channel.medium != "direct":
+            leader_flight.require_emulator(leader, scenario.leader.connection.discovery_timeout_s)
         if flying and scenario.leader.flight.preflight:
             leader_flight.preflight(leader, scenario.leader.connection.discovery_timeout_s)
         leader.bring_up()
@@ -889,6 +1017,13 @@ def main(args, scenario: Scenario) -> int:
             action = leader_flight.exit_action(scenario)
             print(f"leader: run {status}; exit action: {action}", file=leader.out, flush=True)
             report = leader_flight.leave(leader, action, scenario.leader.flight.exit_timeout_s)
+            if status in ("completed", "interrupted"):
+                for fault in leader.flight_faults(action, report):
+                    print(f"leader: FAULT: {fault}", file=sys.stderr, flush=True)
+                if status == "completed" and leader.faults:
+                    print(f"leader: the run completed its slots, but with {len(leader.faults)} vehicle fault(s)"
+                          " (summary.json vehicles.faults)", file=sys.stderr, flush=True)
+                    code = 4
         if session is not None and farewell[0] == "done":
             leader.done()
         elif session is not None and farewell[0] == "abort":
@@ -903,9 +1038,16 @@ def main(args, scenario: Scenario) -> int:
             print(f"results: {out_dir}", flush=True)
         elif out_dir is not None and flying:
             result = leader.vehicle_result(status, log or leader.vehicle_log, report, time.perf_counter() - started)
+            if failure is not None:
+                result.summary["stopped_because"] = failure
             leader.stream.finish(result, plots=not getattr(args, "no_plots", False))
+            if getattr(leader, "watch", None) is not None:
+                from swarm_scenario.files import atomic_write
+
+                atomic_write(out_dir / "vehicles.csv", leader.watch.csv())
             print(f"results: {out_dir}", flush=True)
         leader.close()
+        beats.join(timeout=2.0)
         leader.report_signing()
         if session is not None:
             session.close()

@@ -8,13 +8,15 @@ engine runs, fed the same numbers (the state as ODOMETRY carries it, in float32)
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from link import radio
-from mavwire import px4
+from mavwire import envelope, px4
 from mavwire.codec import Codec, Msg, mav
+from mavwire.vehicle_frame import VehicleFrame
 from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import PaperModel
 from swarm_sim.physics import rotate_to_body
@@ -45,6 +47,12 @@ class FollowerView:
     sensors_health: int | None = None  # SYS_STATUS
     sensors_present: int | None = None
     lost: bool = False
+    #: where its local frame sits and where its ground is in it (mavwire.vehicle_frame)
+    frame: VehicleFrame = field(default_factory=VehicleFrame)
+    #: the newest STATUSTEXTs it sent: (now, severity, text), chunks joined
+    texts: deque = field(default_factory=lambda: deque(maxlen=20))
+    text_count: int = 0  # STATUSTEXTs kept so far
+    _chunks: dict = field(default_factory=dict)
     _lpn: tuple | None = None  # (position, velocity) from LOCAL_POSITION_NED, when there is no ODOMETRY
     _rates: np.ndarray | None = None
 
@@ -67,6 +75,15 @@ class LeaderCore:
         self.index = {sysid: k for k, sysid in enumerate(sysids)}
         #: each vehicle's home in the shared frame (M, 3): positions are shifted by it in and out
         self.offsets = np.zeros((self.m, 3))
+        self.flying = scenario.swarm.model != "paper"
+        if self.flying:
+            rangefinder = scenario.leader.flight.height_reference == "rangefinder"
+            for v in self.views:
+                v.frame = VehicleFrame(rangefinder=rangefinder)
+        #: the safety envelope every slot's setpoint is clamped into (flying followers, from the first slot on)
+        self.limits = envelope.Limits.of(scenario.envelope) if self.flying else None
+        self.envelope_on = False
+        self.clamps = [envelope.ClampCounts() for _ in range(self.m)]
         self.model = model
         self.policy = make_policy(ctx)
         self.r = np.array(r0, dtype=float)
@@ -94,7 +111,10 @@ class LeaderCore:
     @staticmethod
     def _update(view: FollowerView, msg, now: float) -> None:
         kind = msg.get_type()
-        if kind == "HEARTBEAT":
+        view.frame.observe(msg, now)
+        if kind == "STATUSTEXT":
+            _statustext(view, msg, now)
+        elif kind == "HEARTBEAT":
             view.heartbeat_at = now
             view.custom_mode = msg.custom_mode
             view.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -173,11 +193,60 @@ class LeaderCore:
         s[:, :3] -= self.offsets  # back to each vehicle's local frame
         stamp = int(round(t * self.sc.run.slot_ms))
         mask = ALL_NINE if self.sc.swarm.model == "paper" else NINE_AND_YAW
+        if self.envelope_on:
+            decision = self._clamp(t, hhat, decision, s, mask)
         frames = {k: self.setpoint(k, s[k], stamp, mask) for k in range(self.m) if decision.delta[k]}
         self.last_wire = s
         self.r = self.model.target_step(self.r)
         self.slot = t + 1
         return decision, frames
+
+
+    def _clamp(self, t: int, hhat: np.ndarray, decision: Decision, s: np.ndarray, mask: int) -> Decision:
+        """The setpoints of slot t (``s``, local frames, changed in place) inside each vehicle's envelope.
+
+        A clamped setpoint is radiated as clamped (u again from it) and the policy is told that the vehicle holds
+        it; a refused one (not finite, or the vehicle's ground unknown) is not sent: delta = 0."""
+        delta, u = decision.delta.copy(), decision.u
+        for k in np.nonzero(delta)[0]:
+            v = self.views[k]
+            fields, kinds = envelope.clamp(s[k], mask, self.limits, v.frame.ground_z, v.frame.home_xy())
+            self.clamps[k].add(kinds)
+            if fields is None:
+                delta[k] = False
+                continue
+            if kinds:
+                s[k] = fields
+                shared = s[k].copy()
+                shared[:3] += self.offsets[k]
+                if u is decision.u:
+                    u = u.copy()
+                u[k] = radio.precode(hhat[k:k + 1], shared[None, :])[0]
+                restart = getattr(self.policy, "restart", None)
+                if restart is not None:
+                    restart(int(k), shared, t)
+        if u is decision.u and not (delta != decision.delta).any():
+            return decision
+        return Decision(delta, np.where(delta[:, None], u, 0.0))
+
+
+def _statustext(view: FollowerView, msg, now: float) -> None:
+    """Keep a vehicle's STATUSTEXT, its chunks (MAVLink 2: same id, chunk_seq 0, 1, ...) joined."""
+    text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+    text = text.rstrip("\x00")
+    ident = getattr(msg, "id", 0) or 0
+    if ident == 0:  # a message of one chunk
+        view.texts.append((now, int(msg.severity), text))
+        view.text_count += 1
+        return
+    parts = view._chunks.setdefault(ident, [])
+    parts.append(text)
+    if len(text) < 50:  # the last chunk is the short one
+        view.texts.append((now, int(msg.severity), "".join(parts)))
+        view.text_count += 1
+        del view._chunks[ident]
+    elif len(view._chunks) > 8:
+        view._chunks.pop(next(iter(view._chunks)))
 
 
 def _body_to_ned(q: np.ndarray, v_body: np.ndarray) -> np.ndarray:

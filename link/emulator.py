@@ -20,6 +20,12 @@ Two halves joined by Zenoh, so they can run on different hosts (``--side leader|
 Counters per follower link: frames in / out each way, setpoints dropped by policy (delta = 0), dropped
 by the channel, malformed.
 
+Flying followers (``swarm.model`` not the paper's): the follower side is also the vehicle's companion computer
+that turns a received radio vector into a PX4 setpoint, so it keeps every setpoint it delivers inside the
+vehicle's safety envelope (``[envelope]``, :mod:`mavwire.envelope`), from what the vehicle itself reports (its
+ground and home, :class:`mavwire.vehicle_frame.VehicleFrame`, read from the telemetry that passes through):
+received noise cannot send a vehicle into the ground.  Each clamp is counted (``clamped: <limit>``).
+
 With MAVLink signing (``[signing]``) the emulator sits in the trust domain, as a radio modem would: it verifies
 every frame from the leader (one replay table per follower: the leader's frames for one follower arrive in
 order, those for different followers need not) and drops what is unsigned, wrongly signed, replayed or stale;
@@ -40,8 +46,9 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
-from mavwire import px4
+from mavwire import envelope, px4
 from mavwire.codec import Codec, Msg, mav
+from mavwire.vehicle_frame import VehicleFrame
 from mavwire.signing import Signing, SigningStats, for_role
 from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import paper_setup
@@ -109,6 +116,24 @@ class Emulator:
         self._pending: dict[tuple[int, int], object] = {}  # (slot, m) -> the leader's setpoint message
         self._lost: dict[int, int | None] = {}  # lockstep: follower m the leader lost -> the slot it rejoins at
         self._lock = threading.Lock()
+        #: flying followers: each vehicle's frame (ground, home) from its telemetry, and the envelope
+        self.flying = scenario.swarm.model != "paper"
+        self.limits = envelope.Limits.of(scenario.envelope) if self.flying else None
+        rangefinder = scenario.leader.flight.height_reference == "rangefinder"
+        self.frames = {k + 1: VehicleFrame(rangefinder=rangefinder) for k in range(self.m)} if self.flying else {}
+        self._telemetry = {k + 1: Codec(0, 0) for k in range(self.m)} if self.flying else {}
+        ids = scenario.leader.connection.sysids
+        self._sysid = {k + 1: (ids[k] if ids is not None else k + 1) for k in range(self.m)}  # follower m's system id
+
+    def observe_vehicle(self, m: int, data: bytes) -> None:
+        """Follower m's telemetry passing through (flying followers): what the companion knows of its vehicle."""
+        frame = self.frames.get(m)
+        if frame is None:
+            return
+        now = time.monotonic()
+        for msg in self._telemetry[m].decode(data):
+            if msg.get_srcSystem() == self._sysid[m] and msg.get_srcComponent() == 1:
+                frame.observe(msg, now)
 
     def _verifier(self) -> Signing | None:
         return None if self.key is None else for_role(self.sc.signing, self.key, "emulator")
@@ -203,6 +228,7 @@ class Emulator:
                             self.counters[m]["untrusted telemetry dropped"] += 1
                             continue
                         port.peer = addr
+                    self.observe_vehicle(m, data)
                     if self._drop(self.sc.link.telemetry_loss):
                         self.counters[m]["telemetry dropped"] += 1
                         continue
@@ -312,7 +338,17 @@ class Emulator:
             c = self._codecs[(sysid, compid)] = Codec(sysid, compid, self._tx_signing)
         return c
 
-    def _frame(self, m: int, slot: int, uhat: np.ndarray, original) -> bytes:
+    def _frame(self, m: int, slot: int, uhat: np.ndarray, original) -> bytes | None:
+        """The frame follower m receives in ``slot``: ``original``'s fields replaced by ``uhat`` (noise alone
+        when None); for flying followers clamped into the vehicle's envelope, or None if refused."""
+        if self.flying and original is not None:
+            f = self.frames[m]
+            clamped, kinds = envelope.clamp(uhat, original.type_mask, self.limits, f.ground_z, f.home_xy())
+            for kind in kinds:
+                self.counters[m][f"clamped: {kind}"] += 1
+            if clamped is None:
+                return None
+            uhat = clamped
         if original is not None:
             fields = {f: getattr(original, f) for f in original.get_fieldnames()}
             codec = self._codec_for(original.get_srcSystem(), original.get_srcComponent())
@@ -374,8 +410,8 @@ class Emulator:
                     c["dropped by policy"] += 1
                 elif out.lost[m]:
                     c["dropped by channel"] += 1
-                if out.sent[m] and self._ports[("follower", m + 1)].send(self._frame(m + 1, t, out.uhat[m],
-                                                                                   frames.get(m))):
+                data = self._frame(m + 1, t, out.uhat[m], frames.get(m)) if out.sent[m] else None
+                if data is not None and self._ports[("follower", m + 1)].send(data):
                     c["follower frames out"] += 1
             sent.append(("radio", fabric.encode_radio(t, out.power, out.lost)))
             self._pubs["radio"].put(sent[-1][1])

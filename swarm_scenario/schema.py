@@ -371,6 +371,65 @@ class FlightConfig:
     recover: bool = field(default=True, metadata=spec(
         "Take a vehicle back during the run when it is heard but not flying in OFFBOARD (it restarted, or"
         " failed safe after a lost link): stream, OFFBOARD, arm, climb, then it rejoins the policy."))
+    anchor: str = field(default="first_vehicle", metadata=spec(
+        "Where the shared frame's horizontal origin is: 'first_vehicle' (follower 1's home, wherever the"
+        " vehicles are) or 'scenario' (sim.home_lat_deg / sim.home_lon_deg: a fixed place). Its vertical is each"
+        " vehicle's own ground either way: z = -(height above the ground the vehicle stood on).",
+        choices=("first_vehicle", "scenario")))
+    height_reference: str = field(default="rangefinder", metadata=spec(
+        "What heights are above: 'ground' (the local z the vehicle rested at before arming, the median of 3 s of"
+        " samples) or 'rangefinder' (that ground, moved in flight towards what a downward DISTANCE_SENSOR"
+        " measures, time constant 0.3 s: the ground under the vehicle, which also takes out the estimator's"
+        " height drift, measured +-1 m on PX4 SITL; a vehicle without one keeps its ground). Over uneven"
+        " terrain 'rangefinder' follows the terrain.", choices=("ground", "rangefinder")))
+    off_target_m: float = field(default=2.0, metadata=spec(
+        "During the slots, a vehicle farther than this from its target (3-D) for off_target_s is a fault of the"
+        " run (reported in summary.json vehicles.faults; the leader exits with status 4).", unit="m", gt=0.0))
+    off_target_s: float = field(default=2.0, metadata=spec(
+        "How long a vehicle may stay off its target, below the envelope's floor, or on the ground during the"
+        " slots before it is a fault of the run.", unit="s", ge=0.0, le=3600.0))
+
+
+@dataclass(frozen=True)
+class EnvelopeConfig:
+    """``[envelope]``: the safety envelope of each flying vehicle (mavwire.envelope, docs/px4.md).
+
+    No position setpoint of the run's slots leaves it: the leader clamps what it sends, and the channel
+    emulator's receiving half (the companion computer that turns a received radio vector into a PX4 setpoint)
+    clamps what it hands to a vehicle, each from what the vehicle itself reports (its ground and home).  Every
+    clamp is counted per vehicle and limit (summary.json vehicles.clamps; the emulator's report).  Heights are
+    above each vehicle's ground, distances from its home, in its own local frame.
+    """
+
+    min_height_m: float = field(default=1.0, metadata=spec(
+        "Floor: no setpoint below this height above the vehicle's ground.", unit="m", ge=0.0, le=10_000.0))
+    max_height_m: float = field(default=30.0, metadata=spec(
+        "Ceiling: no setpoint above this height above the vehicle's ground.", unit="m", gt=0.0, le=10_000.0))
+    max_distance_m: float = field(default=100.0, metadata=spec(
+        "No setpoint farther than this from the vehicle's home, horizontally.", unit="m", gt=0.0, le=1e6))
+    box_m: tuple[float, ...] | None = field(default=None, metadata=spec(
+        "A geofence box about the vehicle's home: [north min, north max, east min, east max] (unset: none).",
+        unit="m", length=4))
+    max_speed_mps: float = field(default=5.0, metadata=spec(
+        "Horizontal speed of a velocity setpoint, at most (PX4's MPC_XY_VEL_MAX is 12).", unit="m/s", gt=0.0,
+        le=100.0))
+    max_vertical_speed_mps: float = field(default=1.5, metadata=spec(
+        "Vertical speed of a velocity setpoint, at most (PX4: MPC_Z_VEL_MAX_DN 1.5, MPC_Z_VEL_MAX_UP 3).",
+        unit="m/s", gt=0.0, le=100.0))
+    max_accel_mps2: float = field(default=5.0, metadata=spec(
+        "Norm of the acceleration feed-forward of a setpoint, at most.", unit="m/s^2", gt=0.0, le=100.0))
+
+    def _check(self):
+        if self.min_height_m >= self.max_height_m:
+            yield "max_height_m", f"is {self.max_height_m:g}, not above min_height_m = {self.min_height_m:g}"
+        if self.box_m is not None:
+            n0, n1, e0, e1 = self.box_m
+            if not n0 < n1:
+                yield "box_m", f"north min {n0:g} is not below north max {n1:g}"
+            if not e0 < e1:
+                yield "box_m", f"east min {e0:g} is not below east max {e1:g}"
+            if not (n0 <= 0.0 <= n1 and e0 <= 0.0 <= e1):
+                yield "box_m", "does not contain the vehicle's home (0, 0)"
 
 
 @dataclass(frozen=True)
@@ -691,6 +750,7 @@ class Scenario:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig, metadata=spec("[zenoh]"))
     replay: ReplayConfig = field(default_factory=ReplayConfig, metadata=spec("[replay]"))
     signing: SigningConfig = field(default_factory=SigningConfig, metadata=spec("[signing]"))
+    envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig, metadata=spec("[envelope]"))
 
     def _check(self):
         ids = self.leader.connection.sysids
@@ -708,6 +768,11 @@ class Scenario:
             if self.leader.policy in ("paper", "semantic_riccati", "csi_lqr"):
                 yield "leader.policy", f"{self.leader.policy!r} assumes G = target_gain * I and zero input in silence;" \
                                        " flying followers hold their setpoint and track a moving target"
+            alt, env = self.leader.flight.takeoff_altitude_m, self.envelope
+            alt = 2.5 if alt is None else alt  # (leader_flight.takeoff_altitude's default for flying followers)
+            if alt > 0 and not env.min_height_m <= alt <= env.max_height_m:
+                yield "leader.flight.takeoff_altitude_m", f"is {alt:g} m, outside the envelope's heights" \
+                                                          f" [{env.min_height_m:g}, {env.max_height_m:g}] m"
             if self.leader.policy == "semantic" and self.leader.power.peak_dbw is not None:
                 yield "leader.power.peak_dbw", "per-slot caps are not supported by the hold-aware semantic policy" \
                                                " of flying followers (use average_dbw)"

@@ -287,3 +287,37 @@ def test_resampling_rules():
     vb = np.array([[1.0, -2.0, 0.5]])
     np.testing.assert_allclose(rotate_to_body(q[0], identify.body_to_ned(q, vb)[0]), vb[0], atol=1e-12)
     assert np.linalg.norm(identify.body_to_ned(q, vb)) == pytest.approx(np.linalg.norm(vb))
+
+
+def test_written_scenario_is_the_one_flown_with_the_fit(tmp_path, tlogs):
+    """tlogs in a leader's results folder (<out>/tlogs): the written scenario is that folder's scenario.toml (its
+    channel, targets, policy and flight settings) with the identified matrices; elsewhere, a template that flies
+    (direct links, a formation at 2.5 m), never the paper's MIMO defaults that need an emulator."""
+    import shutil
+
+    from net_helpers import ROOT
+    from swarm_scenario.load import dump_toml, read_toml
+
+    flown = tmp_path / "flight"
+    (flown / "tlogs").mkdir(parents=True)
+    for t in tlogs:
+        shutil.copy(t, flown / "tlogs" / t.name)
+    table = read_toml(ROOT / "configs" / "px4" / "formation.toml")
+    table["swarm"]["followers"] = 3
+    table["leader"]["p_on"] = 7.5
+    (flown / "scenario.toml").write_text(dump_toml(table))
+    parser = argparse.ArgumentParser()
+    identify.add_parser(parser.add_subparsers())
+    out = tmp_path / "identified"
+    args = parser.parse_args(["identify", *map(str, sorted((flown / "tlogs").glob("*.tlog"))), "--out", str(out)])
+    assert args.func(args) == 0
+    sc = load_scenario(out / "scenario.toml")
+    assert sc.leader.p_on == 7.5 and sc.channel.medium == "direct"
+    assert sc.swarm.formation_velocity_mps == (1.0, 0.0, 0.0)
+    assert sc.swarm.matrices == str((out / "identified.npz").resolve())
+    assert "the scenario flown" in (out / "scenario.toml").read_text()
+    other = tmp_path / "template"
+    args = parser.parse_args(["identify", *map(str, tlogs), "--out", str(other)])
+    assert args.func(args) == 0
+    sc = load_scenario(other / "scenario.toml")
+    assert sc.channel.medium == "direct" and sc.channel.n_t == 9 and sc.swarm.formation_origin_m[2] == -2.5

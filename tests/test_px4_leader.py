@@ -13,7 +13,7 @@ from groundstation.connections import parse_url
 from groundstation.leader import split_frames
 from groundstation.policies import Decision, Observation, make_policy
 from groundstation.policies.semantic_hold import HoldSemanticPolicy, KeepAlive, horizon_slots
-from mavwire.codec import Codec, Msg
+from mavwire.codec import Codec, Msg, mav
 from net_helpers import ROOT, Proc, sim_ports, swarm, toml_table
 from swarm_scenario.load import load_scenario, read_toml, scenario_from_table
 from swarm_scenario.validate import ScenarioError
@@ -550,6 +550,111 @@ def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_
             assert final["landed_state"] == 1 and not final["armed"], (sysid, final)
         link.p.wait(timeout=30)  # the leader's done ends the restarted emulator too
         assert link.p.returncode == 0, link.output()
+    finally:
+        watch.close()
+        leader.stop()
+        link.stop()
+        sim.stop()
+
+
+# -- issue 11: what real PX4 showed, checked on swarm sim (fast) ----------------------------------------
+def test_the_leader_sends_a_gcs_heartbeat_once_a_second_from_the_start(tmp_path):
+    """PX4 flags its GCS link lost without a HEARTBEAT of type GCS (and with NAV_DLL_ACT = 2 will not arm): the
+    leader sends one on every link from the moment it opens, before any vehicle is heard."""
+    import socket
+    import time
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.2)
+    port = sock.getsockname()[1]
+    scen = _write(tmp_path, "hb.toml", sim_ports(3), leader={"connection": {"discovery_timeout_s": 4.0}})
+    leader = Proc(swarm("leader", str(scen), "--no-plots", f"--connect=udpout://127.0.0.1:{port}"),
+                  tmp_path / "leader.log")
+    beats, decoder, start = [], Codec(0, 0), time.monotonic()
+    try:
+        while leader.alive() and time.monotonic() - start < 30:  # (it gives up after discovery_timeout_s)
+            try:
+                data = sock.recv(65535)
+            except socket.timeout:
+                continue
+            for m in decoder.decode(data):
+                if m.get_type() == "HEARTBEAT":
+                    beats.append((time.monotonic() - start, m))
+        leader.p.wait(timeout=20)
+        text = leader.output()
+    finally:
+        leader.stop()
+        sock.close()
+    assert len(beats) >= 4, (beats, text)  # from its start (~2 s of imports) to the 4 s discovery timeout
+    for _, m in beats:
+        assert (m.type, m.autopilot, m.get_srcSystem()) == (mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 245)
+    gaps = np.diff([t for t, _ in beats])
+    assert np.all((gaps > 0.8) & (gaps < 1.5)), gaps
+    assert leader.p.returncode == 3 and "no heartbeat from follower(s)" in text
+
+
+def test_a_mimo_scenario_without_an_emulator_is_refused_before_anything_arms(tmp_path):
+    ports = sim_ports(3)
+    scen = _write(tmp_path, "mimo.toml", ports, channel={"medium": "mimo", "n_t": 12},
+                  leader={"connection": {"discovery_timeout_s": 3.0}})
+    sim = Proc(swarm("sim", str(scen), "--duration", "60"), tmp_path / "sim.log")
+    leader = _leader(tmp_path, scen, ports, tmp_path / "out")
+    try:
+        leader.p.wait(timeout=60)
+        text = leader.output()
+        assert leader.p.returncode == 3, text
+        assert "no channel emulator (swarm link) is on the Zenoh fabric" in text
+        assert "armed in OFFBOARD" not in text
+    finally:
+        leader.stop()
+        sim.stop()
+
+
+def test_through_the_emulator_with_the_papers_noise_the_envelope_keeps_every_vehicle_above_its_floor(tmp_path):
+    """The paper's channel (noise_var = 1, pilot CSI at 10 dBW) delivers setpoints metres off: without the envelope
+    PX4 got velocities up to 116 m/s and positions 63 m below ground. The emulator's receiving half clamps each one into the vehicle's envelope, counted; the
+    vehicles (seen on their GCS links) never go below the floor."""
+    import math
+    import time
+
+    from swarm_sim.host import free_tcp_port
+
+    vehicles, leader_side = sim_ports(3), sim_ports(3)
+    zport = free_tcp_port()
+    noisy = {"medium": "mimo", "n_t": 12}  # as docs/px4.md printed it: the rest the defaults (noise 1, pilot 10 dBW)
+    scen = _write(tmp_path, "noisy.toml", vehicles, run={"slots": 200}, channel=noisy)
+    watch = GcsWatch(vehicles["gcs_remote_port"])
+    sim = Proc(swarm("sim", str(scen), "--duration", "150"), tmp_path / "sim.log")
+    link = Proc(swarm("link", str(scen), "--set", f"link.follower_remote_base={vehicles['api_remote_base']}",
+                      "--set", f"link.follower_local_base={vehicles['api_local_base']}",
+                      "--set", f"sim.api_remote_base={leader_side['api_remote_base']}",
+                      "--set", f"sim.api_local_base={leader_side['api_local_base']}",
+                      "--set", f'zenoh.listen=["tcp/127.0.0.1:{zport}"]'), tmp_path / "link.log")
+    out = tmp_path / "out"
+    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots",
+                        "--set", f"sim.api_remote_base={leader_side['api_remote_base']}",
+                        "--set", f'zenoh.connect=["tcp/127.0.0.1:{zport}"]'), tmp_path / "leader.log")
+    lowest = {m: -math.inf for m in (1, 2, 3)}
+    try:
+        started = False
+        while leader.alive():
+            started = started or "progress 10/200" in leader.output()
+            if started and "exit action" not in leader.output():
+                for m in (1, 2, 3):
+                    if m in watch.z:
+                        lowest[m] = max(lowest[m], watch.z[m])  # NED: the largest z is the lowest point
+            time.sleep(0.02)
+        text = leader.output()
+        assert leader.p.returncode in (0, 4), text  # (4: off target, the channel is that bad)
+        link.p.wait(timeout=30)
+        report = link.output()
+        for m in (1, 2, 3):
+            line = next(line for line in report.splitlines() if line.startswith(f"link {m}: "))
+            assert "clamped: min_height" in line or "clamped: speed" in line, line
+        print(report)
+        for m, z in lowest.items():  # the floor is 1 m above the ground (local z 0 in swarm sim): z <= -1 + 0.3
+            assert -10 < z < -0.7, (m, z, lowest)
     finally:
         watch.close()
         leader.stop()
