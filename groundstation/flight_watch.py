@@ -18,7 +18,7 @@ FLOOR_TOLERANCE_M = 0.3
 
 #: The per-slot columns of vehicles.csv (besides slot and sysid).
 ROW_FIELDS = ("px4_time_usec", "height_m", "commanded_height_m", "target_height_m", "target_error_m", "on_ground",
-              "active")
+              "active", "ground_local_z_m")
 
 _WHAT = {"ground": "on the ground", "floor": "below the envelope's floor", "off": "off its target"}
 
@@ -45,12 +45,15 @@ class FlightWatch:
         self.rows = {name: np.full((slots, m), np.nan) for name in ROW_FIELDS}
         self.recorded = 0
 
-    def slot(self, t: int, active, on_ground, height, target_height, error, commanded=None, px4_time=None) -> None:
+    def slot(self, t: int, active, on_ground, height, target_height, error, commanded=None, px4_time=None,
+             ground=None) -> None:
         """Slot t: ``active`` (M,) vehicles in the run; ``on_ground``; ``height`` above ground (NaN: unknown);
         ``target_height``; ``error`` the 3-D distance from the target; ``commanded`` the height above ground of
-        the setpoint the vehicle holds, as the leader meant it when it sent it; ``px4_time`` its clock (us)."""
+        the setpoint the vehicle holds, as the leader meant it when it sent it; ``px4_time`` its clock (us);
+        ``ground`` the local z of its ground as the leader estimates it."""
         if t < len(self.rows["height_m"]):
-            for name, value in zip(ROW_FIELDS, (px4_time, height, commanded, target_height, error, on_ground, active)):
+            for name, value in zip(ROW_FIELDS, (px4_time, height, commanded, target_height, error, on_ground, active,
+                                                ground)):
                 if value is not None:
                     self.rows[name][t] = np.asarray(value, dtype=float)
             self.recorded = t + 1

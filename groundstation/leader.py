@@ -259,10 +259,17 @@ class LeaderProcess:
         Built and sent under the leader's lock, as every frame the leader sends: with signing, a frame must leave
         in the order its timestamp was taken, or the receiver drops the older one as replayed."""
         with self.lock:
+            done = set()  # (connection, address): vehicles behind one radio or one address get one between them
             for k in range(self.m):
-                if self._conn_of[k] is not None:
-                    self.send(k, self.core.heartbeat(k))
-                    self.heartbeats += 1
+                conn = self._conn_of[k]
+                if conn is None:
+                    continue
+                where = (id(conn), None if conn.ep.stream else conn.peers.get(self.core.views[k].sysid))
+                if where in done:
+                    continue
+                done.add(where)
+                self.send(k, self.core.heartbeat(k))
+                self.heartbeats += 1
             for conn in self.conns:
                 if conn not in self._conn_of and (conn.default_peer is not None or conn.ep.stream):
                     if conn.send(self.core.heartbeat(0)):
@@ -700,7 +707,8 @@ class LeaderProcess:
             else:
                 error[k] = 0.0
         clock = np.array([np.nan if v.odometry_usec is None else float(v.odometry_usec) for v in views])
-        watch.slot(t, active, on_ground, height, -self.core.r[:, 2], error, self.commanded, clock)
+        ground = np.array([np.nan if v.frame.ground_z is None else v.frame.ground_z for v in views])
+        watch.slot(t, active, on_ground, height, -self.core.r[:, 2], error, self.commanded, clock, ground)
         for k, v in enumerate(views):
             if v.odometry_usec is not None:
                 if self.px4_time["first_slot"][k] is None:

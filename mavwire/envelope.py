@@ -10,7 +10,7 @@ vehicle's own local NED frame:
 - horizontal speed to ``max_speed_mps`` (the direction kept), vertical speed to ``max_vertical_speed_mps``;
 - acceleration (feed-forward) to ``max_accel_mps2`` (its norm; the direction kept);
 - near the floor, no push down: a position setpoint ``d`` metres above the floor may ask to descend at most
-  ``d / FLOOR_TIME_S`` m/s and with no downward acceleration (measured on swarm sim through an emulator with the
+  ``d / FLOOR_TIME_S`` m/s, and, within ``FLOOR_NO_PUSH_M``, with no downward acceleration (measured on swarm sim through an emulator with the
   paper's noise: setpoints clamped to the floor alone, but carrying 1.5 m/s down, took vehicles 0.4 m under it).
 
 A setpoint with a used field that is not finite is refused (None): PX4 reads NaN in a used field as "not
@@ -28,8 +28,10 @@ IGNORE = tuple(1 << i for i in range(9))
 #: The names a clamp reports, in a fixed order (summary keys).
 KINDS = ("min_height", "max_height", "distance", "box", "speed", "vertical_speed", "accel", "descent_near_floor",
          "not_finite", "no_ground")
-#: Near the floor a setpoint may descend at (height above the floor) / FLOOR_TIME_S at most.
+#: Near the floor a setpoint may descend at (height above the floor) / FLOOR_TIME_S at most ...
 FLOOR_TIME_S = 1.0
+#: ... and ask for no downward acceleration less than this above it.
+FLOOR_NO_PUSH_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -120,7 +122,7 @@ def clamp(fields, type_mask: int, lim: Limits, ground_z: float | None,
         if used[5] and f[5] > max(0.0, above / FLOOR_TIME_S):
             f[5] = max(0.0, above / FLOOR_TIME_S)
             hit.append("descent_near_floor")
-        if used[8] and f[8] > 0.0 and above < lim.max_vertical_speed_mps * FLOOR_TIME_S:
+        if used[8] and f[8] > 0.0 and above < FLOOR_NO_PUSH_M:
             f[8] = 0.0
             hit.append("descent_near_floor")
     acc = [i for i in (6, 7, 8) if used[i]]

@@ -245,6 +245,8 @@ class Truth:
     landed: np.ndarray
     command_t: np.ndarray  # vehicle_command samples (what PX4 was told, by MAVLink or itself)
     command: np.ndarray
+    setpoint_t: np.ndarray  # trajectory_setpoint samples: what PX4 was asked to fly (local NED)
+    setpoint_z: np.ndarray
     t0_us: int
 
     def command_times(self, command: int) -> np.ndarray:
@@ -264,7 +266,7 @@ def read_truth(path: Path, ground_alt_m: float) -> Truth:
     from pyulog import ULog
 
     topics = ["vehicle_global_position_groundtruth", "vehicle_status", "failsafe_flags", "vehicle_land_detected",
-              "vehicle_command"]
+              "vehicle_command", "trajectory_setpoint"]
     u = ULog(str(path), topics)
     data = {d.name: d.data for d in u.data_list if d.multi_id == 0}
     t0 = int(u.start_timestamp)
@@ -281,8 +283,10 @@ def read_truth(path: Path, ground_alt_m: float) -> Truth:
     if ff is None:
         ff = {"timestamp": np.array([t0]), "gcs_connection_lost": np.array([0])}
     vc = data.get("vehicle_command", {"timestamp": np.zeros(0, dtype=np.uint64), "command": np.zeros(0)})
+    sp = data.get("trajectory_setpoint", {"timestamp": np.zeros(0, dtype=np.uint64), "position[2]": np.zeros(0)})
     return Truth(t=t, agl=g["alt"] - ground_alt_m, north=north, east=east,
                  armed_t=secs(vs["timestamp"]), armed=vs["arming_state"] == 2, nav_state=vs["nav_state"],
                  gcs_lost_t=secs(ff["timestamp"]), gcs_lost=ff["gcs_connection_lost"].astype(bool),
                  landed_t=secs(ld["timestamp"]), landed=ld["landed"].astype(bool),
-                 command_t=secs(vc["timestamp"]), command=np.asarray(vc["command"], dtype=int), t0_us=t0)
+                 command_t=secs(vc["timestamp"]), command=np.asarray(vc["command"], dtype=int),
+                 setpoint_t=secs(sp["timestamp"]), setpoint_z=np.asarray(sp["position[2]"], dtype=float), t0_us=t0)

@@ -157,8 +157,8 @@ def test_near_the_floor_a_setpoint_may_not_push_down_faster_than_it_can_stop():
     for height, vz, expect in [(1.0, 1.0, 0.0), (1.5, 1.0, 0.5), (2.2, 1.0, 1.0), (5.0, 1.4, 1.4)]:
         f, kinds = clamp([0.0, 0.0, -height, 0.0, 0.0, vz, 0.0, 0.0, 0.5], ALL_NINE, LIM, ground, (0, 0))
         assert f[5] == pytest.approx(expect), (height, f)
-        assert f[8] == (0.0 if height - 1.0 < 1.5 else 0.5), (height, f)
-        assert ("descent_near_floor" in kinds) == (expect < vz or height - 1.0 < 1.5)
+        assert f[8] == (0.0 if height - 1.0 < 0.5 else 0.5), (height, f)
+        assert ("descent_near_floor" in kinds) == (expect < vz or height - 1.0 < 0.5)
 
 
 def test_clamp_only_looks_at_the_fields_the_type_mask_uses():

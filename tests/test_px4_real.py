@@ -61,32 +61,36 @@ def judge(out, sw, floor_m: float, tolerance_m: float = HEIGHT_TOLERANCE_M) -> d
     """Check one flight of ``sw`` from PX4's ULogs and the leader's per-slot record; returns what was measured.
 
     Per vehicle, over the run's slots (found in the ULog by the PX4 clock of each slot's state, ODOMETRY
-    time_usec): the ground-truth height above the vehicle's ground against the height the leader had commanded
-    (the setpoint it held, in height above the ground the leader estimated), on average within ``tolerance_m``;
-    never below ``floor_m`` (the envelope's floor); no GCS-link-lost flag from arming on; landed and disarmed at
-    the end."""
+    time_usec): the ground-truth height above the vehicle's ground against the height of the setpoint PX4 held
+    then (its ULog's trajectory_setpoint, what it was told: through the emulator, what the channel delivered),
+    above the ground the leader estimated for it, on average within ``tolerance_m``; never below ``floor_m`` (the
+    envelope's floor); no GCS-link-lost flag from arming on; landed and disarmed at the end."""
     summary = json.loads((out / "summary.json").read_text())
     rows = _rows(out)
     measured = {}
     for j, sysid in enumerate(sw.sysids):
         tr = px4_sitl.read_truth(sw.ulogs(j)[-1], sw.home[2])
-        mine = [r for r in rows[sysid] if r["px4_time_usec"] and r["commanded_height_m"]]
+        mine = [r for r in rows[sysid] if r["px4_time_usec"] and r["ground_local_z_m"]]
         assert len(mine) > 0.9 * len(rows[sysid]), (sysid, len(mine), len(rows[sysid]))
         ts = np.array([(int(r["px4_time_usec"]) - tr.t0_us) / 1e6 for r in mine])
-        commanded = np.array([float(r["commanded_height_m"]) for r in mine])
+        ground = np.array([float(r["ground_local_z_m"]) for r in mine])
+        held = tr.setpoint_z[np.clip(np.searchsorted(tr.setpoint_t, ts, side="right") - 1, 0, None)]
+        told = ground - held  # the height above its ground PX4 was told to fly at
+        meant = np.array([float(r["commanded_height_m"]) if r["commanded_height_m"] else np.nan for r in mine])
         agl = np.interp(ts, tr.t, tr.agl)
         during = (tr.t >= ts[0]) & (tr.t <= ts[-1])
         armed_at = tr.command_times(ARM)
         assert armed_at.size, f"vehicle {sysid} was never told to arm"
         gcs_lost = tr.gcs_lost[tr.gcs_lost_t >= armed_at[0]]
+        pv = summary["vehicles"]["per_vehicle"][str(sysid)]
         m = measured[sysid] = {
-            "height_error_m": float(np.mean(np.abs(agl - commanded))),
-            "height_mean_m": float(np.mean(agl)), "commanded_mean_m": float(np.mean(commanded)),
+            "height_error_m": float(np.mean(np.abs(agl - told))),
+            "error_vs_leader_meant_m": float(np.nanmean(np.abs(agl - meant))),
+            "height_mean_m": float(np.mean(agl)), "told_mean_m": float(np.mean(told)),
             "height_min_m": float(tr.agl[during].min()),
             "gcs_link_lost": bool(gcs_lost.any()),
             "landed_at_end": bool(tr.landed[-1]), "armed_at_end": bool(tr.armed[-1]),
-            "transmissions": summary["vehicles"]["per_vehicle"][str(sysid)]["transmissions"],
-            "clamps": summary["vehicles"]["per_vehicle"][str(sysid)]["clamps"],
+            "transmissions": pv["transmissions"], "clamps": pv["clamps"],
         }
         print(f"vehicle {sysid}: {json.dumps(m)}")
         assert m["height_error_m"] <= tolerance_m, (sysid, m)
