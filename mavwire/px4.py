@@ -17,13 +17,21 @@ AUTO_READY, AUTO_TAKEOFF, AUTO_LOITER, AUTO_MISSION, AUTO_RTL, AUTO_LAND = 1, 2,
 
 
 class FlightMode(Enum):
-    """The modes our vehicle implements, as (main, sub)."""
+    """The modes our vehicle knows, as (main, sub).  MISSION and the manual modes (POSCTL ... ACRO) can be selected
+    on the ground, as on PX4, but never armed in (no mission is flown, no manual input exists); PX4's failsafes
+    enter POSCTL, ALTCTL and STABILIZED after an offboard loss (swarm_sim.failsafe)."""
 
     HOLD = (AUTO, AUTO_LOITER)
     TAKEOFF = (AUTO, AUTO_TAKEOFF)
     LAND = (AUTO, AUTO_LAND)
     RTL = (AUTO, AUTO_RTL)
     OFFBOARD = (OFFBOARD, 0)
+    MISSION = (AUTO, AUTO_MISSION)
+    POSCTL = (POSCTL, 0)
+    ALTCTL = (ALTCTL, 0)
+    STABILIZED = (STABILIZED, 0)
+    MANUAL = (MANUAL, 0)
+    ACRO = (ACRO, 0)
 
     @property
     def custom_mode(self) -> int:
@@ -49,14 +57,24 @@ def mode_from_main_sub(main: int, sub: int) -> FlightMode | None:
     return None
 
 
-#: HEARTBEAT.base_mode flags PX4 sets per mode family (without SAFETY_ARMED).  AUTO modes set
-#: AUTO | GUIDED | STABILIZE; OFFBOARD (position/velocity control) sets STABILIZE only.
+#: HEARTBEAT.base_mode flags PX4 sets per mode family (without SAFETY_ARMED), measured on PX4 SITL a70a5583:
+#: AUTO modes 29 (AUTO | GUIDED | STABILIZE), OFFBOARD 17 (STABILIZE) while a setpoint stream controls it and 1
+#: (no flag) before, the manual modes 81 (MANUAL_INPUT | STABILIZE), ACRO 65 (MANUAL_INPUT).
 _AUTO_FLAGS = mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
+_MANUAL_FLAGS = mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
 
 
-def base_mode(mode: FlightMode, armed: bool) -> int:
+def base_mode(mode: FlightMode, armed: bool, offboard_controlling: bool = True) -> int:
     flags = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    flags |= mav.MAV_MODE_FLAG_STABILIZE_ENABLED if mode is FlightMode.OFFBOARD else _AUTO_FLAGS
+    main = mode.value[0]
+    if mode is FlightMode.OFFBOARD:
+        flags |= mav.MAV_MODE_FLAG_STABILIZE_ENABLED if offboard_controlling else 0
+    elif main == AUTO:
+        flags |= _AUTO_FLAGS
+    elif mode is FlightMode.ACRO:
+        flags |= mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    else:
+        flags |= _MANUAL_FLAGS
     if armed:
         flags |= mav.MAV_MODE_FLAG_SAFETY_ARMED
     return flags

@@ -393,13 +393,18 @@ class LeaderConfig:
 #: Telemetry streams a follower sends, with their default rates on the API link (Hz).
 DEFAULT_RATES_HZ = {
     "LOCAL_POSITION_NED": 30.0, "ATTITUDE": 30.0, "ODOMETRY": 30.0, "GLOBAL_POSITION_INT": 10.0,
-    "SYS_STATUS": 2.0, "EXTENDED_SYS_STATE": 2.0, "GPS_RAW_INT": 2.0, "BATTERY_STATUS": 0.5, "HOME_POSITION": 0.5,
+    "SYS_STATUS": 5.0, "EXTENDED_SYS_STATE": 5.0, "GPS_RAW_INT": 8.0, "BATTERY_STATUS": 0.5, "HOME_POSITION": 0.5,
+    "VFR_HUD": 10.0, "ALTITUDE": 10.0, "MISSION_CURRENT": 1.0, "SYSTEM_TIME": 1.0, "GPS_GLOBAL_ORIGIN": 0.0,
 }
 
 
 @dataclass(frozen=True)
 class StreamRates:
-    """``[sim.rates]``: telemetry rates per message (Hz; 0 switches a stream off).  HEARTBEAT is always 1 Hz."""
+    """``[sim.rates]``: telemetry rates per message (Hz; 0 switches a stream off).  HEARTBEAT is always 1 Hz.
+
+    Defaults are PX4's on its API (onboard) link, measured on PX4 SITL a70a5583, except ATTITUDE (PX4: 100 Hz)
+    and GLOBAL_POSITION_INT (PX4: 50 Hz), kept lower for the simulator's CPU per follower; PX4's other onboard
+    streams (ATTITUDE_QUATERNION, HIGHRES_IMU, ...) are not simulated (docs/px4-reference.md, "Differences")."""
 
     LOCAL_POSITION_NED: float = field(default=30.0, metadata=spec("LOCAL_POSITION_NED rate.", unit="Hz", ge=0.0, le=1000.0))
     ATTITUDE: float = field(default=30.0, metadata=spec("ATTITUDE rate.", unit="Hz", ge=0.0, le=1000.0))
@@ -407,15 +412,44 @@ class StreamRates:
                                                         le=1000.0))
     GLOBAL_POSITION_INT: float = field(default=10.0, metadata=spec("GLOBAL_POSITION_INT rate.", unit="Hz", ge=0.0,
                                                                    le=1000.0))
-    SYS_STATUS: float = field(default=2.0, metadata=spec("SYS_STATUS rate.", unit="Hz", ge=0.0, le=1000.0))
-    EXTENDED_SYS_STATE: float = field(default=2.0, metadata=spec("EXTENDED_SYS_STATE rate.", unit="Hz", ge=0.0,
+    SYS_STATUS: float = field(default=5.0, metadata=spec("SYS_STATUS rate.", unit="Hz", ge=0.0, le=1000.0))
+    EXTENDED_SYS_STATE: float = field(default=5.0, metadata=spec("EXTENDED_SYS_STATE rate.", unit="Hz", ge=0.0,
                                                                  le=1000.0))
-    GPS_RAW_INT: float = field(default=2.0, metadata=spec("GPS_RAW_INT rate.", unit="Hz", ge=0.0, le=1000.0))
+    GPS_RAW_INT: float = field(default=8.0, metadata=spec("GPS_RAW_INT rate.", unit="Hz", ge=0.0, le=1000.0))
     BATTERY_STATUS: float = field(default=0.5, metadata=spec("BATTERY_STATUS rate.", unit="Hz", ge=0.0, le=1000.0))
     HOME_POSITION: float = field(default=0.5, metadata=spec("HOME_POSITION rate.", unit="Hz", ge=0.0, le=1000.0))
+    VFR_HUD: float = field(default=10.0, metadata=spec("VFR_HUD rate.", unit="Hz", ge=0.0, le=1000.0))
+    ALTITUDE: float = field(default=10.0, metadata=spec("ALTITUDE rate.", unit="Hz", ge=0.0, le=1000.0))
+    MISSION_CURRENT: float = field(default=1.0, metadata=spec("MISSION_CURRENT rate.", unit="Hz", ge=0.0, le=1000.0))
+    SYSTEM_TIME: float = field(default=1.0, metadata=spec("SYSTEM_TIME rate.", unit="Hz", ge=0.0, le=1000.0))
+    GPS_GLOBAL_ORIGIN: float = field(default=0.0, metadata=spec(
+        "GPS_GLOBAL_ORIGIN rate (PX4: on request only).", unit="Hz", ge=0.0, le=1000.0))
 
     def as_dict(self) -> dict[str, float]:
         return {k: getattr(self, k) for k in DEFAULT_RATES_HZ}
+
+
+@dataclass(frozen=True)
+class Px4Params:
+    """``[sim.px4]``: PX4 parameters the followers boot with, by PX4's names (as ``PX4_PARAM_<NAME>`` does for PX4
+    SITL); a client changes them at run time with PARAM_SET.  Defaults are PX4's (the SIH airframe's
+    ``COM_RC_IN_MODE = 1``); where each takes effect: docs/protocol.md, "Failsafes"."""
+
+    NAV_DLL_ACT: int = field(default=0, metadata=spec(
+        "GCS connection loss action: 0 off, 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm. Not 0: arming is"
+        " refused while no GCS HEARTBEAT (MAV_TYPE_GCS) has been heard for COM_DL_LOSS_T.", ge=0, le=6))
+    COM_DL_LOSS_T: int = field(default=10, metadata=spec(
+        "GCS connection loss timeout: the link counts as lost this long after the last GCS HEARTBEAT (plus PX4's"
+        " 2.5 s heartbeat timeout).", unit="s", ge=5, le=300))
+    COM_OBL_RC_ACT: int = field(default=0, metadata=spec(
+        "Offboard loss action (no RC is ever simulated): 0 Position, 1 Altitude, 2 Stabilized (with a GCS"
+        " connected: that mode without sticks, 0 and 1 descend at MPC_LAND_SPEED and land; without one: Hold),"
+        " 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm.", ge=0, le=7))
+    COM_RC_IN_MODE: int = field(default=1, metadata=spec(
+        "Manual control input (PX4 SIH's 1: MAVLink joystick); kept for clients that read it, no manual input"
+        " is simulated.", ge=0, le=8))
+    COM_FAIL_ACT_T: float = field(default=5.0, metadata=spec(
+        "Hold this long before the GCS-loss failsafe action.", unit="s", ge=0.0, le=25.0))
 
 
 @dataclass(frozen=True)
@@ -453,9 +487,10 @@ class SimConfig:
     offboard_loss_timeout_s: float = field(default=1.0, metadata=spec(
         "COM_OF_LOSS_T: setpoints older than this count as lost.", unit="s", gt=0.0, le=60.0))
     offboard_loss_action: str | None = field(default=None, metadata=spec(
-        "Failsafe when offboard setpoints are lost: 'hold' (PX4's Hold), 'land', or 'none' (no failsafe; not"
-        " PX4). Unset: 'hold' for the quadrotor; 'none' for the paper model, whose silence (delta = 0) is an"
-        " input, not a lost link.", choices=("hold", "land", "none")))
+        "Failsafe when offboard setpoints are lost: 'px4' (what PX4 does: sim.px4.COM_OBL_RC_ACT), or, not as"
+        " PX4, always 'hold', always 'land', or 'none' (no failsafe). Unset: 'px4' for the quadrotor; 'none' for"
+        " the paper model, whose silence (delta = 0) is an input, not a lost link.",
+        choices=("px4", "hold", "land", "none")))
     disarm_after_land_s: float = field(default=2.0, metadata=spec("COM_DISARM_LAND: auto-disarm delay after landing.",
                                                                   unit="s", ge=0.0, le=600.0))
     disarm_preflight_s: float = field(default=10.0, metadata=spec(
@@ -466,6 +501,31 @@ class SimConfig:
     realtime_tick_ms: float = field(default=4.0, metadata=spec(
         "Real-time mode: how often the simulator wakes to integrate physics and send due telemetry.", unit="ms",
         gt=0.0, le=1000.0))
+    origin_below_ground_m: float = field(default=0.0, metadata=spec(
+        "The estimator's origin (GPS_GLOBAL_ORIGIN, the centre of the local NED frame) lies this far below the"
+        " follower's ground, so a vehicle on the ground reports local z = -this (PX4 SIH: 0.35 m, measured);"
+        " 0: the local frame is centred on home at the ground.", unit="m", ge=-100.0, le=100.0))
+    height_error_m: float = field(default=0.0, metadata=spec(
+        "Standard deviation of the estimator's height error (a first-order Gauss-Markov process with time"
+        " constant height_error_tau_s): local z and the altitudes the follower reports carry it, and the"
+        " follower flies its estimate, so its true height is off by it (PX4 SIH: about 0.1 m, measured);"
+        " 0: exact.", unit="m", ge=0.0, le=10.0))
+    height_error_tau_s: float = field(default=10.0, metadata=spec(
+        "Time constant of the height error.", unit="s", gt=0.0, le=3600.0))
+    home_alt_noise_m: float = field(default=0.0, metadata=spec(
+        "HOME_POSITION's altitude is re-set from a GNSS altitude with this standard deviation, every"
+        " home_reset_s while landed and disarmed and once at arming (its z moves with it; the ground does"
+        " not). PX4 SIH: about 0.6 m, measured; 0: home fixed.", unit="m", ge=0.0, le=100.0))
+    home_reset_s: float = field(default=1.0, metadata=spec(
+        "Mean interval between those home re-sets (exponentially distributed).", unit="s", gt=0.0, le=3600.0))
+    odometry_child_frame: str = field(default="body_frd", metadata=spec(
+        "ODOMETRY's child frame, in which its velocity is expressed: 'local_ned' (what PX4 a70a5583 sends,"
+        " measured) or 'body_frd' (velocity in the body frame).", choices=("local_ned", "body_frd")))
+    paper_divergence_m: float = field(default=1e6, metadata=spec(
+        "Paper model: a follower whose state leaves this bound (or stops being finite) is diverged: it says so"
+        " (STATUSTEXT, SYS_STATUS health, HEARTBEAT system_status EMERGENCY), refuses to arm and stops"
+        " reporting itself landed.", gt=0.0))
+    px4: Px4Params = field(default_factory=Px4Params, metadata=spec("[sim.px4]"))
     rates: StreamRates = field(default_factory=StreamRates, metadata=spec("[sim.rates]"))
 
     def ports(self, followers: int) -> dict[str, list[int]]:

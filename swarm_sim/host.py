@@ -133,7 +133,7 @@ def build_host(scenario: Scenario, followers: list[int], now: float = 0.0, neigh
     from mavwire.signing import for_role
 
     sw = scenario.swarm
-    cores = [VehicleCore(VehicleConfig.for_follower(m, sw, scenario.sim), now,
+    cores = [VehicleCore(VehicleConfig.for_follower(m, sw, scenario.sim, scenario.run.seed), now,
                          None if key is None else for_role(scenario.signing, key, "follower", m)) for m in followers]
     slot_s = scenario.run.slot_ms / 1000.0
     if sw.model == "paper":

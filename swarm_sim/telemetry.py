@@ -1,9 +1,9 @@
 """The telemetry a follower sends, built as plain :class:`~mavwire.codec.Msg` data from its state.
 
 Field conventions follow PX4's streams (docs/protocol.md): times are simulation time since boot;
-local positions are NED about the follower's home; ODOMETRY carries the whole 9-dim state
-(position, velocity in the body frame as PX4 sends it, body rates) with frame LOCAL_NED and child
-frame BODY_FRD.
+local positions are NED in the estimator's frame (:mod:`swarm_sim.estimator`: about the follower's home at its
+ground unless ``sim.origin_below_ground_m`` / ``sim.height_error_m`` say otherwise); ODOMETRY carries the whole
+9-dim state (position, velocity, body rates) with frame LOCAL_NED and child frame ``sim.odometry_child_frame``.
 """
 from __future__ import annotations
 
@@ -15,23 +15,29 @@ import numpy as np
 from mavwire import px4
 from mavwire.codec import Msg, mav
 
+from .estimator import Estimator
 from .geo import ned_to_geodetic
 from .physics import Snapshot, rotate_to_body
-from .vehicle_rules import Status
+from .vehicle_rules import Status, can_arm
 
-#: Sensors our simulated autopilot has (all simulated perfectly, so all healthy).
-SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mav.MAV_SYS_STATUS_SENSOR_3D_MAG
-           | mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mav.MAV_SYS_STATUS_SENSOR_GPS
-           | mav.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mav.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-           | mav.MAV_SYS_STATUS_SENSOR_YAW_POSITION | mav.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-           | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-           | mav.MAV_SYS_STATUS_SENSOR_BATTERY | mav.MAV_SYS_STATUS_PREARM_CHECK)
+#: SYS_STATUS sensor bits exactly as PX4 SITL a70a5583 (SIH) reports them on the ground, ready to arm (measured:
+#: present 0x0300402F, enabled 0x0301402F, health 0x1320C83F); MAVSDK reads GPS (0x20) for its position health and
+#: MAV_SYS_STATUS_PREARM_CHECK for is_armable.
+SENSORS_PRESENT, SENSORS_ENABLED, SENSORS_HEALTH = 0x0300402F, 0x0301402F, 0x1320C83F
+#: health bits a diverged paper model clears: GPS, XY position control, AHRS, pre-arm check
+DIVERGED_CLEARS = (mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                   | mav.MAV_SYS_STATUS_AHRS | mav.MAV_SYS_STATUS_PREARM_CHECK)
 
-#: PX4's capabilities bits (mavlink_main.cpp send_autopilot_capabilities).
+#: PX4's capabilities bits as PX4 SITL a70a5583 reports them (measured 59647: MISSION_FLOAT, PARAM_FLOAT,
+#: MISSION_INT, COMMAND_INT, PARAM_ENCODE_BYTEWISE, FTP, SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED,
+#: FLIGHT_TERMINATION, MAVLINK2, MISSION_FENCE, MISSION_RALLY), less SET_ATTITUDE_TARGET: attitude and thrust
+#: setpoints are not simulated (docs/px4-reference.md, "Differences").
 CAPABILITIES = (mav.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | mav.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2)
+                | mav.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE | mav.MAV_PROTOCOL_CAPABILITY_FTP
+                | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+                | mav.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mav.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | mav.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
 
 #: flight_sw_version as PX4 encodes it (0xMMmmPPTT): v1.15.0, release.
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
@@ -63,21 +69,26 @@ class Battery:
         return 4 * (3.5 + 0.7 * self.remaining)
 
 
-def heartbeat(status: Status) -> Msg:
-    if status.armed:
+def heartbeat(status: Status, offboard_controlling: bool = True) -> Msg:
+    """PX4's HEARTBEAT: system_status ACTIVE armed (CRITICAL in a failsafe), STANDBY disarmed and ready to arm,
+    UNINIT disarmed in a mode it cannot arm in (measured on PX4 SITL a70a5583: LAND, RTL, MISSION, OFFBOARD without
+    setpoints, the manual modes), EMERGENCY for a diverged model (ours)."""
+    if status.diverged:
+        system_status = mav.MAV_STATE_EMERGENCY
+    elif status.armed:
         system_status = mav.MAV_STATE_CRITICAL if status.failsafe else mav.MAV_STATE_ACTIVE
     else:
-        system_status = mav.MAV_STATE_STANDBY
+        system_status = mav.MAV_STATE_STANDBY if can_arm(status) else mav.MAV_STATE_UNINIT
     return Msg("HEARTBEAT", {
         "type": mav.MAV_TYPE_QUADROTOR, "autopilot": mav.MAV_AUTOPILOT_PX4,
-        "base_mode": px4.base_mode(status.mode, status.armed), "custom_mode": status.mode.custom_mode,
-        "system_status": system_status, "mavlink_version": 3,
+        "base_mode": px4.base_mode(status.mode, status.armed, offboard_controlling),
+        "custom_mode": status.mode.custom_mode, "system_status": system_status, "mavlink_version": 3,
     })
 
 
-def local_position_ned(now: float, s: Snapshot) -> Msg:
+def local_position_ned(now: float, s: Snapshot, est: Estimator) -> Msg:
     p, v = s.position, s.velocity
-    return Msg("LOCAL_POSITION_NED", {"time_boot_ms": _ms(now), "x": p[0], "y": p[1], "z": p[2],
+    return Msg("LOCAL_POSITION_NED", {"time_boot_ms": _ms(now), "x": p[0], "y": p[1], "z": est.z_est(p[2]),
                                       "vx": v[0], "vy": v[1], "vz": v[2]})
 
 
@@ -87,31 +98,37 @@ def attitude(now: float, s: Snapshot) -> Msg:
                             "rollspeed": w[0], "pitchspeed": w[1], "yawspeed": w[2]})
 
 
-def odometry(now: float, s: Snapshot) -> Msg:
+def odometry(now: float, s: Snapshot, est: Estimator, child_frame: str = "body_frd") -> Msg:
+    """ODOMETRY: position in the estimator's local frame; velocity in the child frame, LOCAL_NED as PX4 a70a5583
+    sends it (measured) or BODY_FRD."""
     p, w = s.position, s.body_rates
-    vb = rotate_to_body(s.quaternion, s.velocity)
+    if child_frame == "local_ned":
+        child, v = mav.MAV_FRAME_LOCAL_NED, s.velocity
+    else:
+        child, v = mav.MAV_FRAME_BODY_FRD, rotate_to_body(s.quaternion, s.velocity)
     return Msg("ODOMETRY", {
-        "time_usec": _us(now), "frame_id": mav.MAV_FRAME_LOCAL_NED, "child_frame_id": mav.MAV_FRAME_BODY_FRD,
-        "x": p[0], "y": p[1], "z": p[2], "q": [float(v) for v in s.quaternion],
-        "vx": vb[0], "vy": vb[1], "vz": vb[2], "rollspeed": w[0], "pitchspeed": w[1], "yawspeed": w[2],
+        "time_usec": _us(now), "frame_id": mav.MAV_FRAME_LOCAL_NED, "child_frame_id": child,
+        "x": p[0], "y": p[1], "z": est.z_est(p[2]), "q": [float(v_) for v_ in s.quaternion],
+        "vx": v[0], "vy": v[1], "vz": v[2], "rollspeed": w[0], "pitchspeed": w[1], "yawspeed": w[2],
         "pose_covariance": NAN_COV, "velocity_covariance": NAN_COV, "reset_counter": 0,
         "estimator_type": mav.MAV_ESTIMATOR_TYPE_AUTOPILOT, "quality": 100,
     })
 
 
-def global_position_int(now: float, s: Snapshot, home: tuple[float, float, float], home_alt: float) -> Msg:
-    lat, lon, alt = ned_to_geodetic(*s.position, *home)
+def global_position_int(now: float, s: Snapshot, home: tuple[float, float, float], est: Estimator) -> Msg:
+    lat, lon, _ = ned_to_geodetic(float(s.position[0]), float(s.position[1]), 0.0, *home)
+    alt = est.alt_est(s.position[2])
     v = s.velocity
     hdg = int(round(math.degrees(s.euler[2]) % 360.0 * 100)) % 36000 if math.isfinite(s.euler[2]) else 65535
     return Msg("GLOBAL_POSITION_INT", {
         "time_boot_ms": _ms(now), "lat": _clip32(lat * 1e7), "lon": _clip32(lon * 1e7),
-        "alt": _clip32(alt * 1000), "relative_alt": _clip32((alt - home_alt) * 1000),
+        "alt": _clip32(alt * 1000), "relative_alt": _clip32((alt - est.home_alt) * 1000),
         "vx": _clip16(v[0] * 100), "vy": _clip16(v[1] * 100), "vz": _clip16(v[2] * 100), "hdg": hdg,
     })
 
 
 def gps_raw_int(now: float, s: Snapshot, home: tuple[float, float, float]) -> Msg:
-    lat, lon, alt = ned_to_geodetic(*s.position, *home)
+    lat, lon, alt = ned_to_geodetic(*(float(v) for v in s.position), *home)
     speed = float(np.hypot(s.velocity[0], s.velocity[1]))
     heading = math.degrees(math.atan2(s.velocity[1], s.velocity[0])) if math.isfinite(speed) else float("nan")
     cog = int(round(heading % 360.0 * 100)) % 36000 if math.isfinite(heading) else 65535
@@ -123,10 +140,54 @@ def gps_raw_int(now: float, s: Snapshot, home: tuple[float, float, float]) -> Ms
     })
 
 
-def sys_status(battery: Battery, thrust: float, errors_comm: int, armable: bool) -> Msg:
-    health = SENSORS if armable else SENSORS & ~mav.MAV_SYS_STATUS_PREARM_CHECK
+def vfr_hud(s: Snapshot, est: Estimator) -> Msg:
+    """VFR_HUD as PX4 fills it for a multicopter: no airspeed (NaN), throttle in percent, AMSL altitude."""
+    v = s.velocity
+    speed = float(np.hypot(v[0], v[1]))
+    heading = int(round(math.degrees(s.euler[2]))) % 360 if math.isfinite(s.euler[2]) else 0
+    return Msg("VFR_HUD", {"airspeed": float("nan"), "groundspeed": speed, "heading": heading,
+                           "throttle": int(round(100 * min(max(s.thrust, 0.0), 1.0))),
+                           "alt": est.alt_est(s.position[2]), "climb": -float(v[2])})
+
+
+def altitude(now: float, s: Snapshot, est: Estimator) -> Msg:
+    """ALTITUDE: AMSL and local from the estimate, relative to home; terrain and bottom clearance from the true
+    height above the ground (PX4 SIH's distance sensor)."""
+    amsl = est.alt_est(s.position[2])
+    height = -float(s.position[2])
+    return Msg("ALTITUDE", {"time_usec": _us(now), "altitude_monotonic": amsl, "altitude_amsl": amsl,
+                            "altitude_local": -est.z_est(s.position[2]), "altitude_relative": amsl - est.home_alt,
+                            "altitude_terrain": height, "bottom_clearance": height})
+
+
+def system_time(now: float) -> Msg:
+    """SYSTEM_TIME: time since boot; no UTC time (0: unknown, the simulator has no clock of the world)."""
+    return Msg("SYSTEM_TIME", {"time_unix_usec": 0, "time_boot_ms": _ms(now)})
+
+
+def gps_global_origin(now: float, home: tuple[float, float, float], est: Estimator) -> Msg:
+    lat, lon, _ = home
+    return Msg("GPS_GLOBAL_ORIGIN", {"latitude": int(round(lat * 1e7)), "longitude": int(round(lon * 1e7)),
+                                     "altitude": int(round(est.origin_alt * 1000)), "time_usec": _us(now)})
+
+
+def flight_information(now: float) -> Msg:
+    return Msg("FLIGHT_INFORMATION", {"time_boot_ms": _ms(now), "arming_time_utc": 0, "takeoff_time_utc": 0,
+                                      "flight_uuid": 0, "landing_time": 0})
+
+
+def message_interval(message_id: int, interval_s: float | None) -> Msg:
+    """MESSAGE_INTERVAL: -1 for a stream that is off."""
+    return Msg("MESSAGE_INTERVAL", {"message_id": message_id,
+                                    "interval_us": -1 if interval_s is None else int(round(interval_s * 1e6))})
+
+
+def sys_status(battery: Battery, thrust: float, errors_comm: int, armable: bool, diverged: bool = False) -> Msg:
+    health = SENSORS_HEALTH if armable else SENSORS_HEALTH & ~mav.MAV_SYS_STATUS_PREARM_CHECK
+    if diverged:
+        health &= ~DIVERGED_CLEARS
     return Msg("SYS_STATUS", {
-        "onboard_control_sensors_present": SENSORS, "onboard_control_sensors_enabled": SENSORS,
+        "onboard_control_sensors_present": SENSORS_PRESENT, "onboard_control_sensors_enabled": SENSORS_ENABLED,
         "onboard_control_sensors_health": health, "load": 200,
         "voltage_battery": int(battery.voltage_v * 1000), "current_battery": int(battery.current_a(thrust) * 100),
         "battery_remaining": int(round(battery.remaining * 100)), "drop_rate_comm": 0,
@@ -149,11 +210,11 @@ def extended_sys_state(status: Status, landed_state: int) -> Msg:
     return Msg("EXTENDED_SYS_STATE", {"vtol_state": mav.MAV_VTOL_STATE_UNDEFINED, "landed_state": landed_state})
 
 
-def home_position(now: float, home: tuple[float, float, float]) -> Msg:
-    lat, lon, alt = home
+def home_position(now: float, home: tuple[float, float, float], est: Estimator) -> Msg:
+    lat, lon, _ = home
     return Msg("HOME_POSITION", {
-        "latitude": int(round(lat * 1e7)), "longitude": int(round(lon * 1e7)), "altitude": int(round(alt * 1000)),
-        "x": 0.0, "y": 0.0, "z": 0.0, "q": [1.0, 0.0, 0.0, 0.0], "approach_x": 0.0, "approach_y": 0.0,
+        "latitude": int(round(lat * 1e7)), "longitude": int(round(lon * 1e7)), "altitude": int(round(est.home_alt * 1000)),
+        "x": 0.0, "y": 0.0, "z": est.home_z, "q": [1.0, 0.0, 0.0, 0.0], "approach_x": 0.0, "approach_y": 0.0,
         "approach_z": 0.0, "time_usec": _us(now),
     })
 

@@ -1,21 +1,26 @@
 """The follower's arming / flight-mode state machine, as a table (PX4 commander semantics).
 
-State: armed or not, the flight mode, whether the land detector says landed, whether offboard
-setpoints are fresh (younger than the offboard-loss timeout, PX4's ``COM_OF_LOSS_T``), and
-whether the vehicle has taken off since it was armed.
+State: armed or not, the flight mode shown (``mode``) and the one the user asked for (``intended``: PX4's
+``nav_state_user_intention``, which a failsafe leaves alone), whether the land detector says landed, whether
+offboard setpoints are fresh (younger than ``COM_OF_LOSS_T``), whether the vehicle has taken off since it was
+armed, and what blocks arming (the GCS link lost while ``NAV_DLL_ACT`` wants one, a diverged model).
 
-Requests (from COMMAND_LONG / COMMAND_INT) are matched against :data:`RULES` in order; the first
-rule whose event matches and whose guard holds gives the MAV_RESULT of the COMMAND_ACK and the
-transition to apply (``None``: nothing changes, which makes repeats idempotent).  Internal events
-(offboard loss, takeoff done, landed, timers) are in :data:`INTERNAL`.  An event with no rule, or an
-internal event in a state where it cannot happen, raises :class:`IllegalEvent`.
+Requests (from COMMAND_LONG / COMMAND_INT) are matched against :data:`RULES` in order; the first rule whose
+event matches and whose guard holds gives the MAV_RESULT of the COMMAND_ACK and the transition to apply
+(``None``: nothing changes, which makes repeats idempotent).  Internal events (offboard loss, takeoff done,
+landed, timers) are in :data:`INTERNAL`.  An event with no rule, or an internal event in a state where it
+cannot happen, raises :class:`IllegalEvent`.
 
-What PX4 does and we mirror (docs/px4-reference.md): arming when already armed is ACCEPTED;
-OFFBOARD is TEMPORARILY_REJECTED without a fresh setpoint stream, and so is arming in OFFBOARD
-without one; disarming in the air is TEMPORARILY_REJECTED unless forced (param2 = 21196); modes PX4
-has but that cannot run here (manual modes without RC, MISSION without a mission) are
-TEMPORARILY_REJECTED; unknown modes are DENIED.  Our choice where PX4 versions differ: a takeoff
-while disarmed is TEMPORARILY_REJECTED (arm first), and RTL on the ground is TEMPORARILY_REJECTED.
+What PX4 does and we mirror (measured on PX4 SITL a70a5583, docs/px4-reference.md, "Differential tests"):
+arming when already armed is ACCEPTED; arming is TEMPORARILY_REJECTED in a mode that cannot fly now
+(OFFBOARD without a fresh setpoint stream, LAND, RTL, MISSION, the manual modes without manual control);
+disarming in the air is TEMPORARILY_REJECTED unless forced (param2 = 21196).  A disarmed vehicle accepts
+every mode it knows (OFFBOARD without setpoints, LAND, RTL, MISSION, TAKEOFF, the manual modes: PX4 selects
+them and then refuses to arm, its HEARTBEAT saying MAV_STATE_UNINIT); an armed one refuses with
+TEMPORARILY_REJECTED those that cannot run.  DO_SET_MODE with an unknown main mode, or without the custom-mode
+flag, is ACCEPTED and changes nothing; AUTO sub modes PX4 does not know are TEMPORARILY_REJECTED.  Ours, not
+PX4's: the sub modes PX4 has that we cannot simulate (FOLLOW_TARGET, PRECLAND, EXTERNAL1..8) are
+TEMPORARILY_REJECTED, armed or not.
 """
 from __future__ import annotations
 
@@ -31,6 +36,10 @@ DENIED = mav.MAV_RESULT_DENIED
 UNSUPPORTED = mav.MAV_RESULT_UNSUPPORTED
 FAILED = mav.MAV_RESULT_FAILED
 
+#: modes that need manual control input (none is ever simulated): selectable on the ground, never armed in
+MANUAL_MODES = frozenset({FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.STABILIZED, FlightMode.MANUAL,
+                          FlightMode.ACRO})
+
 
 class IllegalEvent(RuntimeError):
     """An event arrived in a state where the table has no rule for it."""
@@ -42,23 +51,44 @@ class Status:
 
     armed: bool = False
     mode: FlightMode = FlightMode.HOLD
+    intended: FlightMode = FlightMode.HOLD  # the user's mode (PX4's nav_state_user_intention)
     landed: bool = True
     offboard_fresh: bool = False
     taken_off: bool = False  # since the last arming
-    failsafe: bool = False  # the offboard-loss failsafe fired and no mode was chosen since
+    failsafe: bool = False  # a failsafe chose the mode and no mode was chosen since
+    failsafe_cause: str = ""  # "offboard" or "datalink" while failsafe
+    gcs_lost: bool = True  # no GCS HEARTBEAT for COM_DL_LOSS_T (PX4: lost until the first one)
+    gcs_required: bool = False  # NAV_DLL_ACT != 0
+    diverged: bool = False  # the paper model left its bound: it cannot fly
 
 
 @dataclass(frozen=True)
 class Request:
     """A command decoded into what the rules need."""
 
-    event: str  # "arm", "disarm", "set_mode", "takeoff", "land"
-    mode: FlightMode | None = None  # set_mode: the implemented mode asked for
-    known_mode: bool = True  # set_mode: PX4 has such a mode (even if it cannot run here)
+    event: str  # "arm", "disarm", "set_mode"
+    mode: FlightMode | None = None  # set_mode: the mode asked for
     forced: bool = False
+    noop: bool = False  # set_mode: PX4 accepts it and changes nothing (unknown main mode, no custom-mode flag)
+    unsupported: bool = False  # set_mode: an AUTO sub mode PX4 does not know
+    not_simulated: bool = False  # set_mode: a mode PX4 has that we cannot run (FOLLOW_TARGET, PRECLAND, ...)
 
 
 Guard = Callable[[Status, Request], bool]
+
+
+def mode_can_fly(s: Status, mode: FlightMode) -> bool:
+    """Whether ``mode`` can control an armed vehicle now (PX4's ``modeCanRun``)."""
+    if mode is FlightMode.OFFBOARD:
+        return s.offboard_fresh
+    return mode not in MANUAL_MODES and mode is not FlightMode.MISSION
+
+
+def can_arm(s: Status) -> bool:
+    """Whether an arm request would be accepted now: PX4's ``pre_flight_checks_pass`` (HEARTBEAT STANDBY)."""
+    if s.diverged or (s.gcs_required and s.gcs_lost):
+        return False
+    return s.mode in (FlightMode.HOLD, FlightMode.TAKEOFF) or (s.mode is FlightMode.OFFBOARD and s.offboard_fresh)
 
 
 def always(s: Status, r: Request) -> bool:
@@ -73,32 +103,28 @@ def is_disarmed(s: Status, r: Request) -> bool:
     return not s.armed
 
 
-def offboard_without_signal(s: Status, r: Request) -> bool:
-    return s.mode is FlightMode.OFFBOARD and not s.offboard_fresh
+def cannot_arm(s: Status, r: Request) -> bool:
+    return not can_arm(s)
 
 
 def in_air_not_forced(s: Status, r: Request) -> bool:
     return not s.landed and not r.forced
 
 
-def asks_offboard_without_signal(s: Status, r: Request) -> bool:
-    return r.mode is FlightMode.OFFBOARD and not s.offboard_fresh
+def asks_noop(s: Status, r: Request) -> bool:
+    return r.noop
 
 
-def asks_mode_we_cannot_run(s: Status, r: Request) -> bool:
-    return r.mode is None and r.known_mode
+def asks_unsupported(s: Status, r: Request) -> bool:
+    return r.unsupported
 
 
-def asks_unknown_mode(s: Status, r: Request) -> bool:
-    return r.mode is None and not r.known_mode
+def asks_not_simulated(s: Status, r: Request) -> bool:
+    return r.not_simulated
 
 
-def asks_takeoff_disarmed(s: Status, r: Request) -> bool:
-    return r.mode is FlightMode.TAKEOFF and not s.armed
-
-
-def asks_rtl_on_ground(s: Status, r: Request) -> bool:
-    return r.mode is FlightMode.RTL and s.landed
+def armed_asks_mode_that_cannot_fly(s: Status, r: Request) -> bool:
+    return s.armed and not mode_can_fly(s, r.mode)
 
 
 def asks_current_mode(s: Status, r: Request) -> bool:
@@ -113,20 +139,19 @@ class Rule:
     transition: str | None
 
 
-#: Command rules, first match wins.  ``takeoff`` and ``land`` commands arrive as ``set_mode``
-#: requests for TAKEOFF and LAND (PX4 turns NAV_TAKEOFF / NAV_LAND into those mode intentions).
+#: Command rules, first match wins.  ``takeoff``, ``land`` and ``rtl`` commands arrive as ``set_mode`` requests for
+#: TAKEOFF, LAND and RTL (PX4 turns NAV_TAKEOFF / NAV_LAND / NAV_RETURN_TO_LAUNCH into those mode intentions).
 RULES: tuple[Rule, ...] = (
     Rule("arm", is_armed, ACCEPTED, None),
-    Rule("arm", offboard_without_signal, TEMPORARILY_REJECTED, None),
+    Rule("arm", cannot_arm, TEMPORARILY_REJECTED, None),
     Rule("arm", always, ACCEPTED, "arm"),
     Rule("disarm", is_disarmed, ACCEPTED, None),
     Rule("disarm", in_air_not_forced, TEMPORARILY_REJECTED, None),
     Rule("disarm", always, ACCEPTED, "disarm"),
-    Rule("set_mode", asks_unknown_mode, DENIED, None),
-    Rule("set_mode", asks_mode_we_cannot_run, TEMPORARILY_REJECTED, None),
-    Rule("set_mode", asks_offboard_without_signal, TEMPORARILY_REJECTED, None),
-    Rule("set_mode", asks_takeoff_disarmed, TEMPORARILY_REJECTED, None),
-    Rule("set_mode", asks_rtl_on_ground, TEMPORARILY_REJECTED, None),
+    Rule("set_mode", asks_noop, ACCEPTED, None),
+    Rule("set_mode", asks_unsupported, TEMPORARILY_REJECTED, None),
+    Rule("set_mode", asks_not_simulated, TEMPORARILY_REJECTED, None),
+    Rule("set_mode", armed_asks_mode_that_cannot_fly, TEMPORARILY_REJECTED, None),
     Rule("set_mode", asks_current_mode, ACCEPTED, None),
     Rule("set_mode", always, ACCEPTED, "enter_mode"),
 )
@@ -142,6 +167,9 @@ class Internal:
 #: Internal events: each may only happen when its guard holds.
 INTERNAL: tuple[Internal, ...] = (
     Internal("offboard_lost", lambda s: s.mode is FlightMode.OFFBOARD and not s.offboard_fresh, "failsafe"),
+    Internal("offboard_back", lambda s: s.failsafe and s.failsafe_cause == "offboard" and s.offboard_fresh
+             and s.intended is FlightMode.OFFBOARD and s.armed, "resume"),
+    Internal("datalink_lost", lambda s: s.armed and s.gcs_lost and s.gcs_required, "datalink_failsafe"),
     Internal("takeoff_done", lambda s: s.mode is FlightMode.TAKEOFF and s.armed, "enter_hold"),
     Internal("auto_disarm", lambda s: s.armed and s.landed, "disarm"),
 )

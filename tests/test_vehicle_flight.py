@@ -29,10 +29,10 @@ def test_sits_on_the_ground_until_armed_and_told_to_fly():
 
 def test_takeoff_to_mis_takeoff_alt_then_hold_then_land_and_auto_disarm():
     host, c, core = quad()
-    assert c.result(mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # arm first
     c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
     assert c.result(mav.MAV_CMD_NAV_TAKEOFF, *([NAN] * 7)) == mav.MAV_RESULT_ACCEPTED
     assert core.status.mode is px4.FlightMode.TAKEOFF
+    assert "Using default takeoff altitude: 2.5 m\t" in core.log.texts()
     run_for(host, 10.0)
     assert core.status.mode is px4.FlightMode.HOLD  # takeoff done
     assert altitude(host) == pytest.approx(2.5, abs=0.15) and not core.status.landed
@@ -47,6 +47,26 @@ def test_takeoff_to_mis_takeoff_alt_then_hold_then_land_and_auto_disarm():
     run_for(host, 2.5)  # COM_DISARM_LAND = 2 s
     assert not core.status.armed
     assert [e.kind for e in core.events].count("disarmed") == 1
+
+
+def test_takeoff_chosen_disarmed_starts_at_arming_and_one_below_the_vehicle_does_not_climb():
+    """PX4 a70a5583 (measured): NAV_TAKEOFF disarmed is ACCEPTED (mode Takeoff, STANDBY: it can arm there, and
+    arming takes off); a takeoff altitude below the vehicle is ACCEPTED with "Already higher than takeoff
+    altitude" and it stays on the ground."""
+    host, c, core = quad()
+    assert c.result(mav.MAV_CMD_NAV_TAKEOFF) == mav.MAV_RESULT_ACCEPTED
+    assert core.status.mode is px4.FlightMode.TAKEOFF and core.can_arm
+    run_for(host, 1.0)
+    assert altitude(host) == pytest.approx(0.0, abs=1e-6)
+    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mav.MAV_RESULT_ACCEPTED
+    run_for(host, 8.0)
+    assert core.status.mode is px4.FlightMode.HOLD and altitude(host) == pytest.approx(2.5, abs=0.15)
+    host, c, core = quad()
+    c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    assert c.result(mav.MAV_CMD_NAV_TAKEOFF, *([NAN] * 6), core.cfg.home[2] - 10.0) == mav.MAV_RESULT_ACCEPTED
+    assert "Already higher than takeoff altitude\t" in core.log.texts()
+    run_for(host, 3.0)
+    assert core.status.mode is px4.FlightMode.TAKEOFF and altitude(host) == pytest.approx(0.0, abs=1e-6)
 
 
 def test_takeoff_altitude_from_param7_amsl_and_from_param_set():

@@ -87,30 +87,60 @@ def test_unused_params_arrive_as_nan_and_unknown_commands_are_unsupported():
     host, _ = host_for()
     c = Client(host)
     assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, NAN, NAN) == mav.MAV_RESULT_ACCEPTED
-    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, NAN) == mav.MAV_RESULT_UNSUPPORTED  # neither 0 nor 1
+    assert host.cores[0].status.armed
+    # p1 NaN is 0 to PX4 (lroundf on x86-64, measured on PX4 SITL): a disarm, ACCEPTED on the ground
+    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, NAN) == mav.MAV_RESULT_ACCEPTED
+    assert not host.cores[0].status.armed
+    assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 2.0) == []  # neither 0 nor 1: PX4 sends no ACK at all
+    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.6) == mav.MAV_RESULT_ACCEPTED  # lroundf(0.6) = 1: arm
+    assert host.cores[0].status.armed
     assert c.result(mav.MAV_CMD_DO_SET_SERVO, 1.0, 1500.0) == mav.MAV_RESULT_UNSUPPORTED
-    assert c.result(mav.MAV_CMD_DO_SET_MODE, NAN, 6.0, 0.0) == mav.MAV_RESULT_DENIED
+    assert c.result(mav.MAV_CMD_DO_SET_MODE, NAN, 6.0, 0.0) == mav.MAV_RESULT_DENIED  # ours (PX4: undefined cast)
 
 
 def test_offboard_needs_a_setpoint_stream_first():
+    """As PX4 a70a5583 (measured): OFFBOARD without setpoints is accepted on the ground, disarmed, but then it
+    cannot arm (HEARTBEAT UNINIT, base_mode without flags); armed, it is TEMPORARILY_REJECTED."""
     host, _ = host_for()
     c = Client(host)
+    core = host.cores[0]
     off = set_mode_params(px4.FlightMode.OFFBOARD)
+    assert c.result(mav.MAV_CMD_DO_SET_MODE, *off) == mav.MAV_RESULT_ACCEPTED
+    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    run_for(host, 1.0)
+    c.pump()
+    hb = c.of("HEARTBEAT")[-1]
+    assert hb.system_status == mav.MAV_STATE_UNINIT and hb.base_mode == mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert c.result(mav.MAV_CMD_DO_SET_MODE, *set_mode_params(px4.FlightMode.HOLD)) == mav.MAV_RESULT_ACCEPTED
+    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mav.MAV_RESULT_ACCEPTED  # armed in Hold
     assert c.result(mav.MAV_CMD_DO_SET_MODE, *off) == mav.MAV_RESULT_TEMPORARILY_REJECTED
     c.setpoint()
     assert c.result(mav.MAV_CMD_DO_SET_MODE, *off) == mav.MAV_RESULT_ACCEPTED
-    assert host.cores[0].status.mode is px4.FlightMode.OFFBOARD
+    assert core.status.mode is px4.FlightMode.OFFBOARD
 
 
 def test_modes_we_cannot_run_and_unknown_modes():
+    """PX4 a70a5583 (measured): a disarmed vehicle takes POSCTL and MISSION (no RC, no mission: it then cannot
+    arm); unknown main modes and a base mode without the custom flag are ACCEPTED and change nothing; unknown
+    AUTO sub modes are TEMPORARILY_REJECTED; armed, the modes that cannot fly are TEMPORARILY_REJECTED."""
     host, _ = host_for()
     c = Client(host)
+    core = host.cores[0]
     flags = float(mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
-    assert c.result(mav.MAV_CMD_DO_SET_MODE, flags, float(px4.POSCTL), 0.0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
-    assert c.result(mav.MAV_CMD_DO_SET_MODE, flags, 4.0, float(px4.AUTO_MISSION)) == mav.MAV_RESULT_TEMPORARILY_REJECTED
-    assert c.result(mav.MAV_CMD_DO_SET_MODE, flags, 42.0, 0.0) == mav.MAV_RESULT_DENIED
-    assert c.result(mav.MAV_CMD_DO_SET_MODE, 0.0, 6.0, 0.0) == mav.MAV_RESULT_DENIED  # no custom-mode flag
+    assert c.result(mav.MAV_CMD_DO_SET_MODE, flags, float(px4.POSCTL), 0.0) == mav.MAV_RESULT_ACCEPTED
+    assert core.status.mode is px4.FlightMode.POSCTL and not core.can_arm
+    assert c.result(mav.MAV_CMD_DO_SET_MODE, flags, 4.0, float(px4.AUTO_MISSION)) == mav.MAV_RESULT_ACCEPTED
+    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
     assert c.result(mav.MAV_CMD_DO_SET_MODE, *set_mode_params(px4.FlightMode.HOLD)) == mav.MAV_RESULT_ACCEPTED
+    assert c.result(mav.MAV_CMD_DO_SET_MODE, flags, 42.0, 0.0) == mav.MAV_RESULT_ACCEPTED
+    assert c.result(mav.MAV_CMD_DO_SET_MODE, 0.0, 6.0, 0.0) == mav.MAV_RESULT_ACCEPTED  # no custom-mode flag
+    assert core.status.mode is px4.FlightMode.HOLD  # neither changed anything
+    assert c.result(mav.MAV_CMD_DO_SET_MODE, flags, 4.0, 1.0) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # AUTO.READY
+    assert "Unsupported auto mode\t" in core.log.texts()
+    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mav.MAV_RESULT_ACCEPTED
+    assert c.result(mav.MAV_CMD_DO_SET_MODE, flags, float(px4.POSCTL), 0.0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    assert c.result(mav.MAV_CMD_DO_SET_MODE, flags, 4.0, float(px4.AUTO_MISSION)) == \
+        mav.MAV_RESULT_TEMPORARILY_REJECTED
 
 
 def test_offboard_loss_falls_back_to_hold_after_com_of_loss_t():
@@ -320,18 +350,36 @@ def test_malformed_datagrams_are_counted_and_survived():
 
 
 def test_parameters_over_the_parameter_protocol():
+    """PX4 a70a5583 (measured): a PARAM_SET of a known name with its own type is echoed in a PARAM_VALUE (and again,
+    on every link, a moment later); an unknown name or another type gets no answer; INT32 values travel byte for
+    byte.  Ours: a value the simulator cannot run is refused, answered with the current value and a STATUSTEXT."""
+    from swarm_sim.params import int_to_wire, wire_to_int
+
     host, _ = host_for()
-    c = Client(host)
+    c, gcs = Client(host), Client(host, link="gcs")
+    core = host.cores[0]
+
+    def param_set(name, value, ptype=mav.MAV_PARAM_TYPE_REAL32):
+        c.send(Msg("PARAM_SET", {"target_system": 1, "target_component": 1, "param_id": name.encode(),
+                                 "param_value": value, "param_type": ptype}))
+        return [m for m in c.pump() if m.get_type() == "PARAM_VALUE"]
+
     c.send(Msg("PARAM_REQUEST_LIST", {"target_system": 1, "target_component": 1}))
-    names = [m.param_id for m in c.pump() if m.get_type() == "PARAM_VALUE"]
-    assert "MIS_TAKEOFF_ALT" in names and "COM_OF_LOSS_T" in names
-    c.send(Msg("PARAM_SET", {"target_system": 1, "target_component": 1, "param_id": b"MIS_TAKEOFF_ALT",
-                             "param_value": 7.5, "param_type": mav.MAV_PARAM_TYPE_REAL32}))
-    pv = [m for m in c.pump() if m.get_type() == "PARAM_VALUE"]
-    assert pv and pv[0].param_value == 7.5 and host.cores[0].params.values["MIS_TAKEOFF_ALT"] == 7.5
-    c.send(Msg("PARAM_SET", {"target_system": 1, "target_component": 1, "param_id": b"COM_OF_LOSS_T",
-                             "param_value": -3.0, "param_type": mav.MAV_PARAM_TYPE_REAL32}))
-    assert not [m for m in c.pump() if m.get_type() == "PARAM_VALUE"]
+    got = {m.param_id: m for m in c.pump() if m.get_type() == "PARAM_VALUE"}
+    assert {"MIS_TAKEOFF_ALT", "COM_OF_LOSS_T", "NAV_DLL_ACT", "COM_OBL_RC_ACT", "COM_DL_LOSS_T"} <= set(got)
+    assert got["NAV_DLL_ACT"].param_type == mav.MAV_PARAM_TYPE_INT32 and wire_to_int(got["COM_DL_LOSS_T"].param_value) == 10
+    pv = param_set("MIS_TAKEOFF_ALT", 7.5)
+    assert len(pv) == 1 and pv[0].param_value == 7.5 and core.params.values["MIS_TAKEOFF_ALT"] == 7.5
+    run_for(host, 0.05)
+    assert len([m for m in c.pump() if m.get_type() == "PARAM_VALUE"]) == 1  # PX4's second copy
+    assert [m.param_value for m in gcs.pump() if m.get_type() == "PARAM_VALUE"] == [7.5]
+    assert param_set("NO_SUCH_PARAM", 1.0) == [] and param_set("MIS_TAKEOFF_ALT", 3.0, mav.MAV_PARAM_TYPE_INT32) == []
+    assert param_set("NAV_DLL_ACT", 2.0) == []  # REAL32 for an INT32 parameter: PX4 answers nothing
+    pv = param_set("NAV_DLL_ACT", int_to_wire(2), mav.MAV_PARAM_TYPE_INT32)
+    assert wire_to_int(pv[0].param_value) == 2 and core.status.gcs_required
+    pv = param_set("COM_OF_LOSS_T", -3.0)  # outside what we run: refused, the current value comes back
+    assert [m.param_value for m in pv] == [1.0] and core.params.values["COM_OF_LOSS_T"] == 1.0
+    assert any("COM_OF_LOSS_T: -3 is outside" in t for t in core.log.texts())
 
 
 def test_a_diverging_paper_state_still_encodes():
@@ -341,3 +389,12 @@ def test_a_diverging_paper_state_still_encodes():
     assert not np.all(np.isfinite(host.physics.x))
     c.pump()
     assert c.of("GLOBAL_POSITION_INT") and c.of("HEARTBEAT")
+    # and it says so: not landed, not healthy, not armable, an emergency, a STATUSTEXT (once a GCS listens)
+    core = host.cores[0]
+    assert core.status.diverged and not core.can_arm
+    assert c.of("HEARTBEAT")[-1].system_status == mav.MAV_STATE_EMERGENCY
+    assert c.of("EXTENDED_SYS_STATE")[-1].landed_state == mav.MAV_LANDED_STATE_UNDEFINED
+    health = c.of("SYS_STATUS")[-1].onboard_control_sensors_health
+    assert not health & mav.MAV_SYS_STATUS_SENSOR_GPS and not health & mav.MAV_SYS_STATUS_PREARM_CHECK
+    assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    assert [t for t in core.log.texts() if t.startswith("swarm sim: paper model diverged")]
