@@ -58,8 +58,8 @@ def mode_from_main_sub(main: int, sub: int) -> FlightMode | None:
 
 
 #: HEARTBEAT.base_mode flags PX4 sets per mode family (without SAFETY_ARMED), measured on PX4 SITL a70a5583:
-#: AUTO modes 29 (AUTO | GUIDED | STABILIZE), OFFBOARD 17 (STABILIZE) while a setpoint stream controls it and 1
-#: (no flag) before, the manual modes 81 (MANUAL_INPUT | STABILIZE), ACRO 65 (MANUAL_INPUT).
+#: AUTO modes 29 (AUTO | GUIDED | STABILIZE), OFFBOARD 17 (STABILIZE) once a setpoint came (PX4 keeps the flags of
+#: the last one, fresh or not) and 1 (no flag) before any, the manual modes 81 (MANUAL_INPUT | STABILIZE), ACRO 65.
 _AUTO_FLAGS = mav.MAV_MODE_FLAG_AUTO_ENABLED | mav.MAV_MODE_FLAG_GUIDED_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
 _MANUAL_FLAGS = mav.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | mav.MAV_MODE_FLAG_STABILIZE_ENABLED
 

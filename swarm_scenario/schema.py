@@ -521,6 +521,9 @@ class SimConfig:
     odometry_child_frame: str = field(default="body_frd", metadata=spec(
         "ODOMETRY's child frame, in which its velocity is expressed: 'local_ned' (what PX4 a70a5583 sends,"
         " measured) or 'body_frd' (velocity in the body frame).", choices=("local_ned", "body_frd")))
+    mode_ack_twice: bool = field(default=True, metadata=spec(
+        "Answer DO_SET_MODE with two COMMAND_ACKs, ACCEPTED and then the result, as PX4 a70a5583 does (measured:"
+        " also when the mode is then refused); false: the result only."))
     paper_divergence_m: float = field(default=1e6, metadata=spec(
         "Paper model: a follower whose state leaves this bound (or stops being finite) is diverged: it says so"
         " (STATUSTEXT, SYS_STATUS health, HEARTBEAT system_status EMERGENCY), refuses to arm and stops"

@@ -5,10 +5,13 @@ Pure: each handler takes the message and ``now`` and returns the messages to sen
 the retransmissions.  Measured on PX4 SITL a70a5583 (docs/px4-reference.md, "Mission protocol"):
 
 - upload: MISSION_COUNT n -> MISSION_REQUEST_INT 0 (sent again every 0.25 s until the item comes) -> ... ->
-  MISSION_ACK ACCEPTED after the last item; n = 0 clears;
+  MISSION_ACK ACCEPTED after the last item; an item out of sequence is ignored (the expected one is requested
+  again); MISSION_COUNT 0 clears;
 - download: MISSION_REQUEST_LIST -> MISSION_COUNT n -> MISSION_REQUEST_INT i -> MISSION_ITEM_INT i (``current``
-  1 on the current item) -> the client's MISSION_ACK ends it.  Until that ACK the manager is busy (also after a
-  count of 0): a MISSION_COUNT meanwhile gets MISSION_ACK ERROR for the type being sent;
+  1 on the current item) -> the client's MISSION_ACK ends it;
+- while a transfer is open (until it ends, or 5 s after its last step) the manager is busy, also after a download
+  of count 0: a MISSION_COUNT gets MISSION_ACK ERROR during a download and is ignored during an upload;
+  MISSION_CLEAR_ALL and a client's MISSION_ACK are ignored (during an upload);
 - MISSION_CLEAR_ALL -> MISSION_ACK ACCEPTED; a MISSION_REQUEST(_INT) outside a download is not answered;
 - MISSION_CURRENT: seq, total (65535 with no mission), mission_state 1 (none) or 2 (not started), mission_mode 2.
 """
@@ -64,17 +67,23 @@ class Missions:
                                            "mission_type": mission_type})
 
     # -- upload ----------------------------------------------------------------------------------------
-    def on_count(self, m, peer, now: float) -> list[Msg]:
+    def _busy(self, now: float) -> Transfer | None:
         t = self.transfer
-        if t is not None and t.kind == "download":
+        if t is not None and now - t.started > TIMEOUT_S:
+            self.transfer = t = None
+            self._count("mission transfer timed out")
+        return t
+
+    def on_count(self, m, peer, now: float) -> list[Msg]:
+        t = self._busy(now)
+        if t is not None:
             self._count("mission count while busy")
-            return [self._ack(peer, t.mission_type, ERROR)]
+            return [self._ack(peer, t.mission_type, ERROR)] if t.kind == "download" else []
         mtype = m.mission_type
         if mtype not in self.lists:
             return [self._ack(peer, mtype, mav.MAV_MISSION_UNSUPPORTED)]
         if m.count == 0:
             self.lists[mtype] = []
-            self.transfer = None
             return [self._ack(peer, mtype, ACCEPTED)]
         if m.count > MAX_ITEMS:
             return [self._ack(peer, mtype, mav.MAV_MISSION_NO_SPACE)]
@@ -82,15 +91,14 @@ class Missions:
         return [self._request(peer, mtype, 0)]
 
     def on_item(self, m, peer, now: float) -> list[Msg]:
-        t = self.transfer
+        t = self._busy(now)
         if t is None or t.kind != "upload" or m.mission_type != t.mission_type:
             self._count("mission item outside an upload")
             return []
-        if m.seq == t.next_seq - 1:  # a repeat of the last one
+        if m.seq != t.next_seq:  # a repeat, or out of sequence: ask for the one expected again
+            self._count("mission item out of sequence")
+            t.last_sent = now
             return [self._request(peer, t.mission_type, t.next_seq)]
-        if m.seq != t.next_seq:
-            self.transfer = None
-            return [self._ack(peer, t.mission_type, mav.MAV_MISSION_INVALID_SEQUENCE)]
         if m.command not in KNOWN_COMMANDS:
             self.transfer = None
             return [self._ack(peer, t.mission_type, mav.MAV_MISSION_UNSUPPORTED)]
@@ -107,6 +115,10 @@ class Missions:
 
     # -- download --------------------------------------------------------------------------------------
     def on_request_list(self, m, peer, now: float) -> list[Msg]:
+        t = self._busy(now)
+        if t is not None and t.kind == "upload":
+            self._count("mission request list while busy")
+            return []
         mtype = m.mission_type
         if mtype not in self.lists:
             return [self._ack(peer, mtype, mav.MAV_MISSION_UNSUPPORTED)]
@@ -116,10 +128,11 @@ class Missions:
                                       "mission_type": mtype})]
 
     def on_request(self, m, peer, now: float, as_int: bool) -> list[Msg]:
-        t = self.transfer
+        t = self._busy(now)
         if t is None or t.kind != "download" or m.mission_type != t.mission_type:
             self._count("mission request outside a download")
             return []
+        t.started = now
         if not 0 <= m.seq < t.count:
             return [self._ack(peer, t.mission_type, mav.MAV_MISSION_INVALID_SEQUENCE)]
         item = dict(self.lists[t.mission_type][m.seq])
@@ -136,6 +149,9 @@ class Missions:
 
     # -- the rest --------------------------------------------------------------------------------------
     def on_clear_all(self, m, peer, now: float) -> list[Msg]:
+        if self._busy(now) is not None:
+            self._count("mission clear while busy")
+            return []
         types = list(self.lists) if m.mission_type == mav.MAV_MISSION_TYPE_ALL else [m.mission_type]
         for mtype in types:
             if mtype in self.lists:
@@ -158,13 +174,9 @@ class Missions:
                                        mav.MISSION_STATE_NO_MISSION, "mission_mode": 2})
 
     def due(self, now: float) -> list[Msg]:
-        """The upload's request again every 0.25 s, until the client gives up (5 s without an item)."""
-        t = self.transfer
+        """The upload's request again every 0.25 s, until the transfer times out (5 s without an item)."""
+        t = self._busy(now)
         if t is None or t.kind != "upload":
-            return []
-        if now - t.started > TIMEOUT_S:
-            self.transfer = None
-            self._count("mission upload timed out")
             return []
         if now - t.last_sent >= RETRY_S:
             t.last_sent = now

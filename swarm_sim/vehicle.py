@@ -64,6 +64,7 @@ class VehicleConfig:
     estimator: dict = field(default_factory=dict)  # Estimator keyword arguments (sim.origin_below_ground_m, ...)
     odometry_child_frame: str = "body_frd"
     divergence_m: float = 1e6
+    mode_ack_twice: bool = True
     seed: int = 0
 
     @classmethod
@@ -83,7 +84,8 @@ class VehicleConfig:
             estimator={"origin_below_ground_m": sim.origin_below_ground_m, "height_error_m": sim.height_error_m,
                        "height_error_tau_s": sim.height_error_tau_s, "home_alt_noise_m": sim.home_alt_noise_m,
                        "home_reset_s": sim.home_reset_s},
-            odometry_child_frame=sim.odometry_child_frame, divergence_m=sim.paper_divergence_m, seed=seed,
+            odometry_child_frame=sim.odometry_child_frame, divergence_m=sim.paper_divergence_m,
+            mode_ack_twice=sim.mode_ack_twice, seed=seed,
         )
 
 
@@ -209,6 +211,8 @@ class VehicleCore:
         if result is None:
             self._event(now, "command", f"{command} -> no answer")
             return
+        if command == mav.MAV_CMD_DO_SET_MODE and self.cfg.mode_ack_twice:  # PX4 a70a5583: ACCEPTED, then the result
+            self.send(link, tm.command_ack(command, mav.MAV_RESULT_ACCEPTED, m.get_srcSystem(), m.get_srcComponent()))
         self.send(link, tm.command_ack(command, result, m.get_srcSystem(), m.get_srcComponent()))
         self._event(now, "command", f"{command} -> {result}")
 
@@ -463,9 +467,11 @@ class VehicleCore:
             self._check_divergence(snap, now)
         else:
             s.landed = bool(snap.landed)
+        if s.armed and not s.landed and was_landed and self.cfg.model != "paper":
+            self.say(now, st.INFO, "Takeoff detected\t")
         if s.armed and not s.landed:
             s.taken_off = True
-        if s.armed and s.taken_off and s.landed and not was_landed:
+        if s.armed and s.taken_off and s.landed and not was_landed and self.cfg.model != "paper":
             self.say(now, st.INFO, "Landing detected\t")
         self.est.step(now, dt, s.landed and not s.armed)
         self.battery.drain(snap.thrust, dt)
@@ -550,7 +556,7 @@ class VehicleCore:
 
     def _heartbeat(self) -> Msg:
         s = self.status
-        return tm.heartbeat(s, offboard_controlling=s.mode is not px4.FlightMode.OFFBOARD or s.offboard_fresh)
+        return tm.heartbeat(s, offboard_controlling=self.setpoint is not None)  # PX4: flags of the last setpoint
 
     def build(self, name: str, now: float) -> Msg:
         snap, est, s = self.snapshot, self.est, self.status

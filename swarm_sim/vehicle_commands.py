@@ -54,6 +54,9 @@ def arm(core, link, p, now):
     result = core.request(Request("arm" if action == 1 else "disarm", forced=forced), now)
     if action == 1 and result != ACCEPTED:
         core.say(now, st.CRITICAL, "Arming denied: Resolve system health failures first\t")
+        s = core.status
+        if s.gcs_required and s.gcs_lost:  # PX4's health report follows (measured, no tab)
+            core.say(now, st.CRITICAL, "Preflight Fail: No connection to the GCS")
     elif action == 1 and not was_armed:
         core.say(now, st.INFO, "Armed by external command\t")
     elif action == 0 and was_armed and not core.status.armed:

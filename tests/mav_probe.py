@@ -138,7 +138,14 @@ class Probe:
             "vx": vx, "vy": vy, "vz": vz, "afx": 0.0, "afy": 0.0, "afz": 0.0, "yaw": 0.0, "yaw_rate": 0.0}))
 
     def statustexts(self, t: float) -> list[str]:
-        return [m.text for m in self.since(t, "STATUSTEXT")]
+        """The texts of the STATUSTEXTs since ``t``, chunks joined (by ``id``), in the order they began."""
+        texts: list[list] = []  # [id, text]
+        for m in self.since(t, "STATUSTEXT"):
+            if m.chunk_seq > 0 and texts and texts[-1][0] == m.id:
+                texts[-1][1] += m.text
+            else:
+                texts.append([m.id, m.text])
+        return [text for _, text in texts]
 
 
 # -- pure helpers over a log ----------------------------------------------------------------------------------

@@ -1,0 +1,421 @@
+"""Probe sequences: the same scripted MAVLink exchanges for real PX4 SITL and for ``swarm sim``, each returning plain
+data (results, message kinds, fields) that tests/test_px4_differential.py compares reply by reply.
+
+Every sequence leaves the vehicle as it found it (disarmed, in Hold, parameters restored, no transfer open), so
+they run in any order on one PX4 boot.  They need a vehicle on the ground, disarmed, in Hold; only
+:func:`offboard_loss_flight` flies.
+"""
+from __future__ import annotations
+
+import math
+import statistics
+import struct
+import time
+
+from mav_probe import NAN, Probe, custom_mode_of, rates
+from mavwire.codec import Msg, mav, message_id
+
+HOLD = (4, 3)
+INT32, REAL32 = mav.MAV_PARAM_TYPE_INT32, mav.MAV_PARAM_TYPE_REAL32
+
+
+def i2f(v: int) -> float:
+    return struct.unpack("<f", struct.pack("<i", v))[0]
+
+
+def f2i(f: float) -> int:
+    return struct.unpack("<i", struct.pack("<f", f))[0]
+
+
+# -- small steps ---------------------------------------------------------------------------------------------
+def texts(p: Probe, t: float) -> list[str]:
+    """STATUSTEXTs since ``t``, without PX4's logger's ("[logger] ./log/....ulg": we write no ULog)."""
+    return [x for x in p.statustexts(t) if not x.startswith("[logger]")]
+
+
+def acks(p: Probe, t: float, command: int) -> list[int]:
+    return [m.result for m in p.since(t, "COMMAND_ACK", lambda m: m.command == command)]
+
+
+def heartbeat_now(p: Probe):
+    """The vehicle's HEARTBEAT right now (REQUEST_MESSAGE 0: PX4 answers it at once, as we do)."""
+    _, t = p.command(mav.MAV_CMD_REQUEST_MESSAGE, 0.0, settle=0.05)
+    hb = p.since(t, "HEARTBEAT")
+    return hb[0] if hb else None
+
+
+def state(p: Probe) -> tuple:
+    hb = heartbeat_now(p)
+    return custom_mode_of(hb), hb.base_mode, hb.system_status
+
+
+def command(p: Probe, cmd: int, *params, settle: float = 0.3, timeout: float = 1.0) -> dict:
+    """Every COMMAND_ACK of one command (PX4 answers DO_SET_MODE twice), then the state it left.  Without an ACK
+    the command is sent once more, as MAVSDK would (PX4 left one in about 30 unanswered in one run)."""
+    ack, t = p.command(cmd, *params, timeout=timeout, settle=settle)
+    if ack is None:
+        _, t = p.command(cmd, *params, timeout=timeout, settle=settle)
+    mode, base, status = state(p)
+    return {"acks": acks(p, t, cmd), "mode": mode, "base_mode": base, "system_status": status}
+
+
+def to_hold(p: Probe) -> None:
+    hb = heartbeat_now(p)
+    if hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
+        p.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0, settle=0.1)
+    if custom_mode_of(hb) != HOLD or hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
+        p.set_mode(*HOLD, settle=0.1)
+
+
+def gcs(p: Probe, seconds: float, setpoints: bool = False) -> None:
+    """Be a ground station for ``seconds``: a GCS HEARTBEAT every second (and setpoints at 20 Hz)."""
+    end = time.monotonic() + seconds
+    while True:
+        if p.now() - getattr(p, "_last_hb", -9.0) >= 1.0:
+            p.heartbeat()
+            p._last_hb = p.now()
+        if setpoints:
+            p.setpoint()
+        p.pump(0.05)
+        if time.monotonic() >= end:
+            return
+
+
+def param_set(p: Probe, name: str, value, ptype: int, settle: float = 0.4) -> list:
+    wire = i2f(value) if ptype == INT32 else value
+    t = p.send(Msg("PARAM_SET", {"target_system": p.target, "target_component": 1, "param_id": name.encode(),
+                                 "param_value": wire, "param_type": ptype}))
+    p.pump(settle)
+    # the distinct values: PX4 echoes a set at once and, through its parameter-change broadcast, usually again
+    # 10-20 ms later (not after the first change since boot; more copies when other modules touch parameters)
+    return list(dict.fromkeys((m.param_id, m.param_type, f2i(m.param_value) if m.param_type == INT32 else
+                               m.param_value) for m in p.since(t, "PARAM_VALUE", lambda m: m.param_id == name)))
+
+
+def ready(p: Probe, timeout: float = 30.0) -> None:
+    """Wait until the vehicle answers a parameter read and a command (PX4 ignored a PARAM_SET sent right after
+    its boot in one run of several)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        t = p.send(Msg("PARAM_REQUEST_READ", {"target_system": p.target, "target_component": 1,
+                                              "param_id": b"MIS_TAKEOFF_ALT", "param_index": -1}))
+        if p.wait(t, "PARAM_VALUE", timeout=0.5) is not None and heartbeat_now(p) is not None:
+            return
+    raise TimeoutError(f"system {p.target} does not answer parameter reads and commands")
+
+
+# -- sequences ---------------------------------------------------------------------------------------------------
+def streams(p: Probe, seconds: float = 5.0) -> dict:
+    """Default streams of the API link: message rates (Hz) and first samples of some."""
+    t = p.now()
+    p.pump(seconds)
+    r = rates(p.log, t, t + seconds)
+    first = {n: p.since(t, n)[0] for n in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "VFR_HUD",
+                                           "MISSION_CURRENT", "ODOMETRY", "PING", "TIMESYNC") if p.since(t, n)}
+    return {"rates": r, "first": first, "unknown_ids": dict(p.unknown)}
+
+
+def modes_disarmed(p: Probe) -> dict:
+    """DO_SET_MODE to every main / sub mode while disarmed on the ground: the ACKs and the state after each."""
+    out = {}
+    cases = [(6, 0), (4, 2), (4, 3), (4, 4), (4, 5), (4, 6), (4, 0), (4, 1), (4, 7), (4, 10), (4, 8), (4, 9),
+             (4, 11), (1, 0), (2, 0), (3, 0), (5, 0), (7, 0), (8, 0), (10, 0), (42, 0)]
+    for main, sub in cases:
+        out[f"custom {main}/{sub}"] = command(p, mav.MAV_CMD_DO_SET_MODE, 1.0, float(main), float(sub))
+        to_hold(p)
+    out["no custom flag 4/3"] = command(p, mav.MAV_CMD_DO_SET_MODE, 0.0, 6.0, 0.0)
+    out["base AUTO only"] = command(p, mav.MAV_CMD_DO_SET_MODE, float(mav.MAV_MODE_FLAG_AUTO_ENABLED))
+    to_hold(p)
+    for name, cmd in (("NAV_TAKEOFF", mav.MAV_CMD_NAV_TAKEOFF), ("NAV_LAND", mav.MAV_CMD_NAV_LAND),
+                      ("NAV_RETURN_TO_LAUNCH", mav.MAV_CMD_NAV_RETURN_TO_LAUNCH)):
+        out[f"{name} disarmed"] = command(p, cmd)
+        to_hold(p)
+    return out
+
+
+def arming(p: Probe) -> dict:
+    """COMPONENT_ARM_DISARM in each state on the ground (no takeoff)."""
+    out = {}
+    arm, disarm = (mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0), (mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+    out["disarm disarmed"] = command(p, *disarm)
+    out["arm in Hold"] = command(p, *arm)
+    out["arm armed"] = command(p, *arm)
+    out["p1 NaN armed"] = command(p, mav.MAV_CMD_COMPONENT_ARM_DISARM, NAN)
+    out["p1 2"] = command(p, mav.MAV_CMD_COMPONENT_ARM_DISARM, 2.0, timeout=0.8)
+    out["p1 0.6"] = command(p, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.6)
+    to_hold(p)
+    p.set_mode(4, 6, settle=0.1)
+    out["arm in Land"] = command(p, *arm)
+    p.set_mode(6, 0, settle=0.1)
+    out["arm in Offboard without setpoints"] = command(p, *arm)
+    to_hold(p)
+    out["takeoff below home, armed"] = _takeoff_below_home(p)
+    to_hold(p)
+    return out
+
+
+def _takeoff_below_home(p: Probe) -> dict:
+    home = p.since(0, "HOME_POSITION")[-1] if p.since(0, "HOME_POSITION") else None
+    if home is None:
+        p.command(mav.MAV_CMD_GET_HOME_POSITION, settle=0.3)
+        home = p.since(0, "HOME_POSITION")[-1]
+    p.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, settle=0.1)
+    got = command(p, mav.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, home.altitude / 1e3 - 10.0, settle=1.0)
+    return got
+
+
+def statustexts(p: Probe) -> dict:
+    """Rejections with and without a ground station listening: the texts PX4 sends."""
+    out = {}
+    t = p.now()
+    p.command(mav.MAV_CMD_MISSION_START, settle=0.3)
+    out["mission start, no GCS heartbeat"] = texts(p, t)
+    gcs(p, 1.2)
+    cases = [("mission start", (mav.MAV_CMD_MISSION_START,)),
+             ("AUTO.READY", (mav.MAV_CMD_DO_SET_MODE, 1.0, 4.0, 1.0)),
+             ("arm", (mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)),
+             ("disarm", (mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0))]
+    for label, cmd in cases:
+        t = p.now()
+        p.command(*cmd, settle=0.2)
+        gcs(p, 1.3)  # PX4 sends some of them a moment after the ACK
+        out[label] = texts(p, t)
+    p.set_mode(4, 6, settle=0.1)
+    t = p.now()
+    p.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, settle=0.2)
+    gcs(p, 1.5)
+    out["arm in Land"] = texts(p, t)
+    to_hold(p)
+    return out
+
+
+def requests(p: Probe) -> dict:
+    """REQUEST_MESSAGE, SET/GET_MESSAGE_INTERVAL, other commands: results and what came with them."""
+    out = {}
+    for name in ("AUTOPILOT_VERSION", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "FLIGHT_INFORMATION", "VFR_HUD",
+                 "SYS_STATUS", "HEARTBEAT", "STORAGE_INFORMATION", "PARAM_VALUE", "MESSAGE_INTERVAL"):
+        _, t = p.command(mav.MAV_CMD_REQUEST_MESSAGE, float(message_id(name)), settle=0.1)
+        out[f"REQUEST_MESSAGE {name}"] = (acks(p, t, mav.MAV_CMD_REQUEST_MESSAGE), bool(p.since(t, name)))
+    _, t = p.command(mav.MAV_CMD_REQUEST_MESSAGE, 397.0, settle=0.1)
+    out["REQUEST_MESSAGE 397 COMPONENT_METADATA"] = (acks(p, t, mav.MAV_CMD_REQUEST_MESSAGE), None)
+    vfr = float(message_id("VFR_HUD"))
+    for label, params in (("VFR_HUD 2 Hz", (vfr, 5e5)), ("HEARTBEAT", (0.0, 5e5)), ("id 9999", (9999.0, 5e5)),
+                          ("VFR_HUD default", (vfr, 0.0))):
+        _, t = p.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, *params, settle=0.05)
+        out[f"SET_MESSAGE_INTERVAL {label}"] = acks(p, t, mav.MAV_CMD_SET_MESSAGE_INTERVAL)
+    _, t = p.command(mav.MAV_CMD_GET_MESSAGE_INTERVAL, vfr, settle=0.1)
+    mi = p.since(t, "MESSAGE_INTERVAL")
+    out["GET_MESSAGE_INTERVAL VFR_HUD"] = (acks(p, t, mav.MAV_CMD_GET_MESSAGE_INTERVAL),
+                                           mi[0].interval_us if mi else None)
+    for label, cmd in (("unknown 31999", (31999,)), ("REQUEST_AUTOPILOT_CAPABILITIES", (520, 1.0)),
+                       ("REQUEST_PROTOCOL_VERSION", (519, 1.0)), ("GET_HOME_POSITION", (410,)),
+                       ("MISSION_START", (300,)), ("DO_REPOSITION NaN", (192,))):
+        _, t = p.command(*cmd, settle=0.05)
+        out[label] = acks(p, t, cmd[0])
+    av = p.since(0, "AUTOPILOT_VERSION")[-1]
+    out["capabilities"] = av.capabilities
+    out["flight_sw_version"] = av.flight_sw_version
+    return out
+
+
+def params(p: Probe) -> dict:
+    """Parameter protocol: reads, accepted and refused sets (everything restored)."""
+    out = {}
+
+    def read(name, index=-1):
+        t = p.send(Msg("PARAM_REQUEST_READ", {"target_system": p.target, "target_component": 1,
+                                              "param_id": name.encode(), "param_index": index}))
+        p.pump(0.3)
+        return [(m.param_id, m.param_type, f2i(m.param_value) if m.param_type == INT32 else m.param_value)
+                for m in p.since(t, "PARAM_VALUE")]
+
+    out["read MIS_TAKEOFF_ALT"] = read("MIS_TAKEOFF_ALT")
+    out["read NAV_DLL_ACT"] = read("NAV_DLL_ACT")
+    out["read COM_OBL_RC_ACT"] = read("COM_OBL_RC_ACT")
+    out["read COM_DL_LOSS_T"] = read("COM_DL_LOSS_T")
+    out["read unknown"] = read("NO_SUCH_PARAM")
+    out["read index 30000"] = read("", 30000)
+    out["set MIS_TAKEOFF_ALT 3.0"] = param_set(p, "MIS_TAKEOFF_ALT", 3.0, REAL32)
+    out["set MIS_TAKEOFF_ALT back"] = param_set(p, "MIS_TAKEOFF_ALT", 2.5, REAL32)
+    out["set unknown"] = param_set(p, "NO_SUCH_PARAM", 1.0, REAL32)
+    out["set REAL32 as INT32"] = param_set(p, "MIS_TAKEOFF_ALT", 3, INT32)
+    out["set INT32 as REAL32"] = param_set(p, "NAV_DLL_ACT", 1.0, REAL32)
+    out["set NAV_DLL_ACT 1"] = param_set(p, "NAV_DLL_ACT", 1, INT32)
+    out["set NAV_DLL_ACT back"] = param_set(p, "NAV_DLL_ACT", 0, INT32)
+    out["set MIS_TAKEOFF_ALT 5000"] = param_set(p, "MIS_TAKEOFF_ALT", 5000.0, REAL32)
+    param_set(p, "MIS_TAKEOFF_ALT", 2.5, REAL32)
+    t = p.send(Msg("PARAM_REQUEST_LIST", {"target_system": p.target, "target_component": 1}))
+    p.pump(3.0)
+    values = p.since(t, "PARAM_VALUE")
+    out["list"] = {"count_field": values[0].param_count if values else None, "received": len(values),
+                   "names": {m.param_id for m in values}}
+    return out
+
+
+def missions(p: Probe) -> dict:
+    """The mission protocol, client side done right (every download ACKed), plus PX4's busy state."""
+    out = {}
+    peer = (p.codec.sysid, p.codec.compid)
+    kinds = ("MISSION_COUNT", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_ITEM_INT")
+
+    def exchange(*msgs, settle=0.35):
+        t = p.send(*msgs)
+        p.pump(settle)
+        # distinct replies in order: how many of an upload's requests (sent again every 0.25 s) fall in the
+        # window depends on their phase
+        return list(dict.fromkeys(_mission_fields(m) for m in p.since(t) if m.get_type() in kinds))
+
+    def msg(name, **f):
+        return Msg(name, {"target_system": p.target, "target_component": 1, **f})
+
+    def item(seq, command=16):
+        return msg("MISSION_ITEM_INT", seq=seq, frame=mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command=command,
+                   current=0, autocontinue=1, param1=0.0, param2=0.0, param3=0.0, param4=NAN, x=473977420,
+                   y=85455940, z=10.0, mission_type=0)
+
+    out["clear"] = exchange(msg("MISSION_CLEAR_ALL", mission_type=0))
+    out["list empty"] = exchange(msg("MISSION_REQUEST_LIST", mission_type=0))
+    exchange(msg("MISSION_ACK", type=0, mission_type=0))
+    for mtype, name in ((1, "fence"), (2, "rally")):
+        out[f"list {name}"] = exchange(msg("MISSION_REQUEST_LIST", mission_type=mtype))
+        exchange(msg("MISSION_ACK", type=0, mission_type=mtype))
+    out["upload count 2"] = exchange(msg("MISSION_COUNT", count=2, mission_type=0), settle=0.1)
+    out["upload item 0"] = exchange(item(0, 22), settle=0.1)
+    out["upload item 1"] = exchange(item(1), settle=0.3)
+    out["current after upload"] = _current(p)
+    out["download list"] = exchange(msg("MISSION_REQUEST_LIST", mission_type=0))
+    out["download item 0"] = exchange(msg("MISSION_REQUEST_INT", seq=0, mission_type=0))
+    out["download item 1"] = exchange(msg("MISSION_REQUEST_INT", seq=1, mission_type=0))
+    out["download ack"] = exchange(msg("MISSION_ACK", type=0, mission_type=0))
+    out["request outside a transfer"] = exchange(msg("MISSION_REQUEST_INT", seq=0, mission_type=0))
+    out["clear again"] = exchange(msg("MISSION_CLEAR_ALL", mission_type=0))
+    out["current after clear"] = _current(p)
+    out["busy: list"] = exchange(msg("MISSION_REQUEST_LIST", mission_type=0))
+    out["busy: count"] = exchange(msg("MISSION_COUNT", count=1, mission_type=0))
+    exchange(msg("MISSION_ACK", type=0, mission_type=0))
+    out["wrong seq: count"] = exchange(msg("MISSION_COUNT", count=1, mission_type=0), settle=0.1)
+    out["wrong seq: item 3"] = exchange(item(3), settle=0.2)
+    p.pump(0.3)
+    out["count 0 during an upload"] = exchange(msg("MISSION_COUNT", count=0, mission_type=0))
+    out["the upload finished"] = exchange(item(0), settle=0.2)
+    out["clear at the end"] = exchange(msg("MISSION_CLEAR_ALL", mission_type=0))
+    out["count 0"] = exchange(msg("MISSION_COUNT", count=0, mission_type=0))
+    assert peer
+    return out
+
+
+def _mission_fields(m) -> tuple:
+    kind = m.get_type()
+    if kind == "MISSION_ACK":
+        return kind, m.type, m.mission_type
+    if kind == "MISSION_COUNT":
+        return kind, m.count, m.mission_type
+    if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+        return kind, m.seq, m.mission_type
+    return kind, m.seq, m.command, m.current, m.frame, m.x, m.y, m.z
+
+
+def _current(p: Probe) -> tuple:
+    t = p.now()
+    p.pump(1.2)
+    mc = p.since(t, "MISSION_CURRENT")
+    return (mc[-1].seq, mc[-1].total, mc[-1].mission_state) if mc else None
+
+
+def ping_timesync_ftp(p: Probe) -> dict:
+    out = {}
+    t = p.send(Msg("PING", {"time_usec": 123456, "seq": 7, "target_system": 0, "target_component": 0}))
+    p.pump(0.3)
+    out["ping"] = [(m.time_usec, m.seq, m.target_system, m.target_component) for m in p.since(t, "PING")
+                   if m.target_system != 0]
+    t = p.send(Msg("TIMESYNC", {"tc1": 0, "ts1": 999}))
+    p.pump(0.3)
+    out["timesync reply"] = [(m.tc1 != 0, m.ts1) for m in p.since(t, "TIMESYNC") if m.tc1 != 0]
+    seq = 100
+    for label, op, session, data in (("ResetSessions", 2, 0, b""), ("TerminateSession", 1, 0, b""),
+                                     ("ListDirectory /nope", 3, 0, b"/nope\0"),
+                                     ("OpenFileRO @PARAM/param.pck", 4, 0, b"@PARAM/param.pck?withdefaults=1\0"),
+                                     ("OpenFileRO /nope", 4, 0, b"/nope\0"), ("ReadFile session 7", 5, 7, b""),
+                                     ("BurstReadFile session 7", 15, 7, b""), ("CalcFileCRC32 /nope", 14, 0, b"/nope\0"),
+                                     ("RemoveFile /nope", 8, 0, b"/nope\0"), ("opcode 99", 99, 0, b""),
+                                     ("None", 0, 0, b""), ("ListDirectory /", 3, 0, b"/\0")):
+        seq += 1
+        head = struct.pack("<HBBBBBBI", seq, session, op, len(data), 0, 0, 0, 0)
+        t = p.send(Msg("FILE_TRANSFER_PROTOCOL", {"target_network": 0, "target_system": p.target,
+                                                  "target_component": 1,
+                                                  "payload": list(head + data) + [0] * (251 - 12 - len(data))}))
+        p.pump(0.3)
+        replies = []
+        for m in p.since(t, "FILE_TRANSFER_PROTOCOL"):
+            b = bytes(m.payload)
+            rseq, _s, opcode, size, req, _b, _p, _o = struct.unpack("<HBBBBBBI", b[:12])
+            replies.append({"seq": rseq - seq, "opcode": opcode, "req_opcode": req,
+                            "error": b[12] if opcode == 129 and size else None,
+                            "to": (m.target_system, m.target_component)})
+        out[f"ftp {label}"] = replies
+    return out
+
+
+def frames(p: Probe) -> dict:
+    """HOME_POSITION, GPS_GLOBAL_ORIGIN and the local frame on the ground: the relations between them."""
+    p.command(mav.MAV_CMD_REQUEST_MESSAGE, float(message_id("GPS_GLOBAL_ORIGIN")), settle=0.1)
+    p.command(mav.MAV_CMD_GET_HOME_POSITION, settle=0.1)
+    t = p.now()
+    p.pump(3.0)
+    origin = p.since(0, "GPS_GLOBAL_ORIGIN")[-1]
+    home = p.since(0, "HOME_POSITION")[-1]
+    lpn = p.since(t, "LOCAL_POSITION_NED")
+    gpi = p.since(t, "GLOBAL_POSITION_INT")
+    z = sum(m.z for m in lpn) / len(lpn)
+    alt = sum(m.alt for m in gpi) / len(gpi) / 1e3
+    return {"origin_alt": origin.altitude / 1e3, "home_alt": home.altitude / 1e3, "home_z": home.z,
+            "ground_z": z, "ground_alt": alt, "relative_alt": sum(m.relative_alt for m in gpi) / len(gpi) / 1e3}
+
+
+def offboard_loss_flight(p: Probe) -> dict:
+    """A GCS (HEARTBEATs throughout): arm, take off, OFFBOARD on a position setpoint stream holding where the takeoff
+    ended, stop it 2.5 s (the failsafe), resume (OFFBOARD again), stop it for good (the failsafe lands the
+    vehicle and it disarms)."""
+    to_hold(p)
+    gcs(p, 1.5)
+    ground_z = statistics.median(m.z for m in p.since(p.now() - 1.0, "LOCAL_POSITION_NED"))
+    p.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, settle=0.1)
+    _, t_takeoff = p.command(mav.MAV_CMD_NAV_TAKEOFF, settle=0.1)
+    gcs(p, 9.0)
+    here = p.since(p.now() - 0.5, "LOCAL_POSITION_NED")[-1]
+    hold = (here.x, here.y, here.z)
+
+    def stream(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            p.setpoint(*hold)
+            gcs(p, 0.05)
+
+    stream(1.0)
+    p.set_mode(6, 0, settle=0.0)
+    stream(3.0)
+    t_stop = p.now()
+    gcs(p, 2.5)  # the failsafe from 1 s on: longer than a heartbeat period, so that a HEARTBEAT shows it
+    t_resume = p.now()
+    stream(4.0)
+    t_stop2 = p.now()
+    gcs(p, 16.0)
+    hb = [(tm, custom_mode_of(m), bool(m.base_mode & 128), m.system_status) for tm, m in p.log
+          if m.get_type() == "HEARTBEAT" and tm >= t_takeoff]
+    lpn = [(tm, m.z, m.vz) for tm, m in p.log if m.get_type() == "LOCAL_POSITION_NED" and tm >= t_takeoff]
+    ext = [(tm, m.landed_state) for tm, m in p.log if m.get_type() == "EXTENDED_SYS_STATE" and tm >= t_takeoff]
+    said = [(tm, m.text) for tm, m in p.log if m.get_type() == "STATUSTEXT" and tm >= t_takeoff
+            and not m.text.startswith("[logger]")]
+    to_hold(p)
+    return {"t_takeoff": t_takeoff, "t_stop": t_stop, "t_resume": t_resume, "t_stop2": t_stop2, "heartbeats": hb,
+            "lpn": lpn, "landed": ext, "texts": said, "ground_z": ground_z, "hold_z": hold[2]}
+
+
+def transitions(series, t0: float, t1: float = math.inf) -> list:
+    """(time after t0, value) at each change of value in [t0, t1)."""
+    out, last = [], None
+    for t, *v in series:
+        if t0 <= t < t1 and tuple(v) != last:
+            out.append((t - t0, *v))
+            last = tuple(v)
+    return out
