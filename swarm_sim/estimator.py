@@ -5,7 +5,8 @@ Three things real PX4 SITL showed (measured on a70a5583, SIH; docs/px4-reference
 - the local NED frame is centred on the estimator's origin (GPS_GLOBAL_ORIGIN), not on home: the origin was
   0.35 m below the ground, so a vehicle on the ground reports local z of about -0.35 (``origin_below_ground_m``);
 - the estimate of height wanders: local z on the ground had a standard deviation of 0.10 m, 2-s means spread
-  over 0.45 m; the vehicle flies its estimate (``height_error_m``, a first-order Gauss-Markov process);
+  over 0.45 m; the vehicle flies its estimate (``height_error_m``: a first-order Gauss-Markov process with time
+  constant ``height_error_tau_s``, sampled every tenth of it and interpolated, so that it drifts smoothly);
 - HOME_POSITION's altitude is re-set from the GNSS altitude while the vehicle is landed and disarmed (and set
   to the current position at arming): after a flight it took 47 values in 30 s, between 487.9 and 490.9 m over
   a 489.4 m ground, its z moving with it (``home_alt_noise_m``, ``home_reset_s``).
@@ -32,7 +33,12 @@ class Estimator:
         self.sigma, self.tau = float(height_error_m), float(height_error_tau_s)
         self.home_noise, self.home_reset_s = float(home_alt_noise_m), float(home_reset_s)
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        self.error = self.sigma * float(self.rng.standard_normal()) if self.sigma > 0 else 0.0
+        # the error is a Gauss-Markov process sampled every tau / 10 and interpolated linearly in between (smooth,
+        # as an estimator's drift is): knots (t0, e0) and (t1, e1)
+        self._knot_s = self.tau / 10.0
+        e0 = self.sigma * float(self.rng.standard_normal()) if self.sigma > 0 else 0.0
+        self._knots = (0.0, e0, self._knot_s, self._next_knot(e0))
+        self.error = e0
         self.home_alt = self.ground_alt  # reported HOME_POSITION altitude (AMSL)
         self.home_updates = 0
         self._next_reset = self._draw_reset(0.0)
@@ -62,10 +68,19 @@ class Estimator:
         """The AMSL altitude the follower reports for a true ``z_phys``."""
         return self.origin_alt - self.z_est(z_phys)
 
-    def step(self, now: float, dt: float, on_ground_disarmed: bool) -> None:
-        if self.sigma > 0 and dt > 0:
-            a = math.exp(-dt / self.tau)
-            self.error = a * self.error + self.sigma * math.sqrt(1.0 - a * a) * float(self.rng.standard_normal())
+    def _next_knot(self, e: float) -> float:
+        if self.sigma <= 0:
+            return 0.0
+        a = math.exp(-self._knot_s / self.tau)
+        return a * e + self.sigma * math.sqrt(1.0 - a * a) * float(self.rng.standard_normal())
+
+    def step(self, now: float, on_ground_disarmed: bool) -> None:
+        if self.sigma > 0:
+            t0, e0, t1, e1 = self._knots
+            while now >= t1:
+                t0, e0, t1, e1 = t1, e1, t1 + self._knot_s, self._next_knot(e1)
+            self._knots = (t0, e0, t1, e1)
+            self.error = e0 + (e1 - e0) * (now - t0) / (t1 - t0)
         if self.home_noise > 0 and on_ground_disarmed and now >= self._next_reset:
             self.home_alt = self.ground_alt + self.home_noise * float(self.rng.standard_normal())
             self.home_updates += 1

@@ -410,7 +410,7 @@ class VehicleCore:
 
     def _on_timesync(self, link, m, now):
         if m.tc1 == 0:
-            self.send(link, Msg("TIMESYNC", {"tc1": int(now * 1e9), "ts1": m.ts1}))
+            self.send(link, Msg("TIMESYNC", {"tc1": max(int(now * 1e9), 1), "ts1": m.ts1}))  # (0 would be a request)
 
     def _for_me(self, m) -> bool:
         return m.target_system in (0, self.cfg.sysid) and m.target_component in (0, COMPID)
@@ -473,7 +473,7 @@ class VehicleCore:
             s.taken_off = True
         if s.armed and s.taken_off and s.landed and not was_landed and self.cfg.model != "paper":
             self.say(now, st.INFO, "Landing detected\t")
-        self.est.step(now, dt, s.landed and not s.armed)
+        self.est.step(now, s.landed and not s.armed)
         self.battery.drain(snap.thrust, dt)
         self._refresh(now)
         self._datalink(now)
