@@ -442,9 +442,9 @@ class Px4Params:
         "GCS connection loss timeout: the link counts as lost this long after the last GCS HEARTBEAT (plus PX4's"
         " 2.5 s heartbeat timeout).", unit="s", ge=5, le=300))
     COM_OBL_RC_ACT: int = field(default=0, metadata=spec(
-        "Offboard loss action (no RC is ever simulated): 0 Position, 1 Altitude, 2 Stabilized (with a GCS"
-        " connected: that mode without sticks, 0 and 1 descend at MPC_LAND_SPEED and land; without one: Hold),"
-        " 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm.", ge=0, le=7))
+        "Offboard loss action (no RC is ever simulated): 0 Position, 1 Altitude, 2 Stabilized (that mode without"
+        " sticks, as PX4 SITL flies it: 0 and 1 descend at MPC_LAND_SPEED and land, 2 holds), 3 Return, 4 Land,"
+        " 5 Hold, 6 Terminate, 7 Disarm.", ge=0, le=7))
     COM_RC_IN_MODE: int = field(default=1, metadata=spec(
         "Manual control input (PX4 SIH's 1: MAVLink joystick); kept for clients that read it, no manual input"
         " is simulated.", ge=0, le=8))

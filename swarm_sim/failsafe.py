@@ -4,12 +4,11 @@ No RC or joystick is ever simulated, so PX4's offboard-loss fallback is what PX4
 Measured on PX4 SITL a70a5583 (SIH, ``COM_RC_IN_MODE = 1``; docs/px4-reference.md, "Failsafes"), 1.0 s
 (``COM_OF_LOSS_T``) after the last setpoint, "Failsafe activated":
 
-- ``COM_OBL_RC_ACT`` 0 (Position, the default) with a GCS connected: the HEARTBEAT says POSCTL, system_status
-  CRITICAL, and with no sticks the vehicle descends at ``MPC_LAND_SPEED``, lands and disarms after
-  ``COM_DISARM_LAND``; then the HEARTBEAT shows OFFBOARD again (the user's mode), disarmed.  1 (Altitude): the
-  same in ALTCTL.  2 (Stabilized): STABILIZED, and the vehicle roughly held its height (here: it holds).
-- the same with no GCS HEARTBEAT for ``COM_DL_LOSS_T`` (the GCS link lost, as for a leader that sends none):
-  Hold, in the air, indefinitely (measured for 0; assumed for 1 and 2).
+- ``COM_OBL_RC_ACT`` 0 (Position, the default): the HEARTBEAT says POSCTL, system_status CRITICAL, and with
+  no sticks the vehicle descends at ``MPC_LAND_SPEED``, lands and disarms after ``COM_DISARM_LAND``; then the
+  HEARTBEAT shows OFFBOARD again (the user's mode), disarmed.  With a GCS connected or not (measured both: the
+  ULog's ``gcs_connection_lost`` was 0 in one flight, 1 in another).  1 (Altitude): the same in ALTCTL.
+  2 (Stabilized): STABILIZED, and the vehicle roughly held its height (here: it holds).
 - 3 Return, 4 Land, 5 Hold: that mode.  6 Terminate, 7 Disarm: motors off (not measured: PX4's own names).
 - the offboard fallback ends when the condition does: setpoints back, PX4 returns to OFFBOARD by itself
   (measured, docs/px4-reference.md); a mode chosen by the user ends it too.
@@ -36,12 +35,10 @@ class Action:
 HOLD = Action(FlightMode.HOLD, "hold")
 
 
-def offboard_loss(com_obl_rc_act: int, gcs_connected: bool) -> Action:
+def offboard_loss(com_obl_rc_act: int) -> Action:
     """The failsafe after an offboard loss (``COM_OBL_RC_ACT``), without manual control."""
     a = int(com_obl_rc_act)
     if a in (0, 1, 2):
-        if not gcs_connected:
-            return HOLD
         mode = (FlightMode.POSCTL, FlightMode.ALTCTL, FlightMode.STABILIZED)[a]
         return Action(mode, "hold" if a == 2 else "descend")
     return {3: Action(FlightMode.RTL, "return"), 4: Action(FlightMode.LAND, "land"), 5: HOLD,

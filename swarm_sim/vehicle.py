@@ -284,7 +284,7 @@ class VehicleCore:
         if choice == "none":
             return
         if choice == "px4":
-            action = failsafe.offboard_loss(self.params.values["COM_OBL_RC_ACT"], not self.status.gcs_lost)
+            action = failsafe.offboard_loss(self.params.values["COM_OBL_RC_ACT"])
         else:
             action = failsafe.fixed(choice)
         self.say(now, st.CRITICAL, "Failsafe activated\t")

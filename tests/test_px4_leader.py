@@ -454,7 +454,9 @@ def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_
 
 def test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does(tmp_path):
     """kill -9 of the leader mid-flight: the offboard stream stops, and after COM_OF_LOSS_T (1 s) every
-    vehicle leaves OFFBOARD for its failsafe (Hold, still armed, in the air), seen on the GCS link."""
+    vehicle leaves OFFBOARD for PX4's failsafe without RC (COM_OBL_RC_ACT 0: Position mode without sticks,
+    which descends, lands and disarms, then shows OFFBOARD again; measured on PX4 SITL a70a5583,
+    docs/px4-reference.md section 11), seen on the GCS link."""
     import os
     import signal
     import time
@@ -467,18 +469,20 @@ def test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does(tmp_path):
     sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
     out = tmp_path / "out"
     leader = _leader(tmp_path, scen, ports, out)
-    hold = px4.FlightMode.HOLD.value
+    posctl = px4.FlightMode.POSCTL.value
     try:
         _wait_for(lambda: "progress 200/4000" in leader.output(), 90, "the run to start", leader, sim)
         assert all(watch.mode(m) == ((px4.OFFBOARD, 0), True) for m in (1, 2, 3))
         os.kill(leader.pid, signal.SIGKILL)
         killed = time.monotonic()
         leader.p.wait(timeout=10)
-        held = _wait_for(lambda: all(watch.mode(m) == (hold, True) for m in (1, 2, 3)), 10, "Hold", leader, sim)
-        assert held - killed < 2.5, held - killed  # 1 s without setpoints, plus up to one heartbeat (1 Hz)
-        time.sleep(1.0)
+        fs = _wait_for(lambda: all(watch.mode(m) == (posctl, True) for m in (1, 2, 3)), 10, "POSCTL", leader, sim)
+        assert fs - killed < 2.5, fs - killed  # 1 s without setpoints, plus up to one heartbeat (1 Hz)
+        down = _wait_for(lambda: all(watch.mode(m) == ((px4.OFFBOARD, 0), False) for m in (1, 2, 3)), 30,
+                         "landed and disarmed", leader, sim)
+        assert down - killed > 4.0, down - killed  # it descended (2.5 m at 0.7 m/s) before it disarmed
         for m in (1, 2, 3):
-            assert watch.mode(m) == (hold, True) and watch.z[m] < -1.5, (m, watch.mode(m), watch.z.get(m))
+            assert watch.z[m] > -0.3, (m, watch.z.get(m))  # on the ground
         assert sim.alive()
     finally:
         watch.close()
@@ -503,7 +507,10 @@ def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_
     v, lead = vehicles["api_remote_base"], leader_side["api_remote_base"]
     zport = free_tcp_port()
     mimo = {"medium": "mimo", "n_t": 12, "csi": "pilot", "noise_var": 1e-4, "pilot_power_dbw": 30.0}
-    scen = _write(tmp_path, "mimo.toml", vehicles, run={"slots": 900}, channel=mimo)
+    # PX4 without RC lands after an offboard loss (COM_OBL_RC_ACT 0); to be taken back in the air the vehicles
+    # are told to hold instead, as one would configure PX4 for this (COM_OBL_RC_ACT 5: Hold)
+    scen = _write(tmp_path, "mimo.toml", vehicles, run={"slots": 900}, channel=mimo,
+                  sim={"px4": {"COM_OBL_RC_ACT": 5}})
     watch = GcsWatch(vehicles["gcs_remote_port"])
     sim = Proc(swarm("sim", str(scen), "--duration", "170"), tmp_path / "sim.log")
 

@@ -139,15 +139,16 @@ def test_offboard_loss_with_a_gcs_is_position_mode_without_sticks_it_lands_and_s
     assert core.log.texts()[-2:] == ["Landing detected\t", "Disarmed by landing\t"]
 
 
-def test_offboard_loss_without_a_gcs_holds_and_setpoints_back_resume_offboard():
-    """No GCS HEARTBEAT (the GCS link lost, as for a leader that sends none): Hold, in the air; a setpoint stream
-    back brings OFFBOARD back by itself (measured on PX4 for both)."""
+def test_offboard_loss_without_a_gcs_too_and_setpoints_back_resume_offboard():
+    """No GCS HEARTBEAT (as for a leader that sends none): the same Position-mode failsafe (measured on PX4 with
+    gcs_connection_lost 1); a setpoint stream back brings OFFBOARD back by itself (measured on PX4)."""
     host, c, core = quad()
     flying_offboard(host, c, gcs=False)
     run_for(host, 1.1)
-    assert core.status.mode is px4.FlightMode.HOLD and core.status.failsafe and core.status.armed
-    run_for(host, 5.0)
-    assert height(host) == pytest.approx(2.5, abs=0.2)  # holds
+    assert core.status.mode is px4.FlightMode.POSCTL and core.status.failsafe and core.status.armed
+    assert core.status.gcs_lost
+    run_for(host, 1.0)
+    assert height(host) < 2.2  # descending
     run_for(host, 0.2, every=lambda now: c.setpoint(0.0, 0.0, -2.5, type_mask=POS))
     assert core.status.mode is px4.FlightMode.OFFBOARD and not core.status.failsafe
 

@@ -79,7 +79,7 @@ def test_takeoff_altitude_from_param7_amsl_and_from_param_set():
 
 
 def test_offboard_holds_the_last_setpoint_then_fails_safe_to_hold():
-    host, c, core = quad()
+    host, c, core = quad(px4={"COM_OBL_RC_ACT": 5})  # Hold (PX4's default 0 lands: test_vehicle_failsafes.py)
     c.setpoint(2.0, 0.0, -3.0, type_mask=0x0C00 | 0b111111000)
     c.result(mav.MAV_CMD_DO_SET_MODE, *set_mode_params(px4.FlightMode.OFFBOARD))
     c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
