@@ -27,7 +27,7 @@ from mavwire.codec import Codec, Msg, mav
 from mavwire.signing import Signing
 from swarm_scenario.schema import DEFAULT_RATES_HZ, SimConfig, SwarmConfig
 
-from . import failsafe, ftp
+from . import failsafe
 from . import statustext as st
 from . import telemetry as tm
 from .datalink import DataLink
@@ -38,6 +38,7 @@ from .params import ParamTable
 from .physics import Control, Snapshot
 from .vehicle_commands import COMMANDS
 from .vehicle_rules import UNSUPPORTED, Request, Status, can_arm, decide, internal
+from .vehicle_services import SERVICES
 from .vehicle_setpoints import QUADROTOR_LIMITS, Setpoint, parse  # noqa: F401  (QUADROTOR_LIMITS: fuzz targets)
 
 COMPID = 1
@@ -48,6 +49,10 @@ STATE_MESSAGES = ("ODOMETRY", "LOCAL_POSITION_NED", "ATTITUDE")
 ON_REQUEST = STREAMS + ("AUTOPILOT_VERSION", "HEARTBEAT", "FLIGHT_INFORMATION")
 #: PX4 streams these two on its onboard link (measured: PING 1 Hz to every system, TIMESYNC requests 10 Hz)
 EXTRA_RATES_HZ = {"TIMESYNC": 10.0, "PING": 1.0}
+#: the GCS link: at most PX4's "normal" mavlink mode's rates for these (src/modules/mavlink/mavlink_main.cpp,
+#: configure_streams_to_default; docs/px4-reference.md section 7.2), the others as [sim.rates]
+GCS_LINK_MAX_HZ = {"SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0, "GPS_RAW_INT": 5.0, "VFR_HUD": 4.0,
+                   "ALTITUDE": 1.0, "SYSTEM_TIME": 0.0, "TIMESYNC": 0.0, "PING": 0.1}
 
 
 @dataclass(frozen=True)
@@ -132,13 +137,13 @@ class VehicleCore:
         self._armed_since = 0.0
         self._landed_since: float | None = None
         self._ping_seq = 0
-        self._mission_link = cfg.links[0]
+        self.mission_link = cfg.links[0]
         self._broadcast: list[Msg] = []  # to every link at the next emit (PX4's PARAM_VALUE after a change)
         self._out: dict[str, list[bytes]] = {link: [] for link in cfg.links}
-        self._intervals = {link: {n: self.default_interval(n) for n in STREAMS} for link in cfg.links}
+        self._intervals = {link: {n: self.default_interval(n, link) for n in STREAMS} for link in cfg.links}
         self._due = {link: {n: now for n in STREAMS} for link in cfg.links}
         self._heartbeat_due = {link: now for link in cfg.links}
-        self._sync_params()
+        self.sync_params()
 
     # -- input ------------------------------------------------------------------------------
     def receive(self, link: str, data: bytes, now: float) -> int:
@@ -336,83 +341,14 @@ class VehicleCore:
                 self.say(now, st.INFO, "GCS connection regained\t")
             self.status.gcs_lost = False
 
-    def _on_param_request_list(self, link, m, now):
-        if self._for_me(m):
-            for msg in self.params.all_msgs():
-                self.send(link, msg)
-
-    def _on_param_request_read(self, link, m, now):
-        if self._for_me(m):
-            name = self.params.lookup(m.param_id, m.param_index)
-            if name is not None:
-                self.send(link, self.params.value_msg(name))
-            else:
-                self.stats["param read of an unknown parameter"] += 1
-
-    def _on_param_set(self, link, m, now):
-        if not self._for_me(m):
-            return
-        name, refused = self.params.set(m.param_id, m.param_value, m.param_type)
-        if name is None:
-            self.stats["param set of an unknown parameter or type"] += 1  # PX4 answers nothing either
-            return
-        self.send(link, self.params.value_msg(name))
-        if refused:
-            self.stats["param set refused"] += 1
-            self.say(now, st.WARNING, f"swarm sim: {refused}")
-            return
-        self._broadcast.append(self.params.value_msg(name))  # PX4's second PARAM_VALUE, ~20 ms later, every link
-        self._sync_params()
-
-    def _sync_params(self) -> None:
+    def sync_params(self) -> None:
         self.status.gcs_required = self.params.values["NAV_DLL_ACT"] != 0
 
-    def _mission(self, handler, link, m, now, *extra):
-        if self._for_me(m):
-            self._mission_link = link
-            for msg in handler(m, (m.get_srcSystem(), m.get_srcComponent()), now, *extra):
-                self.send(link, msg)
+    def broadcast(self, msg: Msg) -> None:
+        """Send ``msg`` on every link at the next telemetry step."""
+        self._broadcast.append(msg)
 
-    def _on_mission_count(self, link, m, now):
-        self._mission(self.missions.on_count, link, m, now)
-
-    def _on_mission_item(self, link, m, now):
-        self._mission(self.missions.on_item, link, m, now)
-
-    def _on_mission_request_list(self, link, m, now):
-        self._mission(self.missions.on_request_list, link, m, now)
-
-    def _on_mission_request_int(self, link, m, now):
-        self._mission(self.missions.on_request, link, m, now, True)
-
-    def _on_mission_request(self, link, m, now):
-        self._mission(self.missions.on_request, link, m, now, False)
-
-    def _on_mission_ack(self, link, m, now):
-        self._mission(self.missions.on_ack, link, m, now)
-
-    def _on_mission_clear_all(self, link, m, now):
-        self._mission(self.missions.on_clear_all, link, m, now)
-
-    def _on_mission_set_current(self, link, m, now):
-        self._mission(self.missions.on_set_current, link, m, now)
-
-    def _on_ftp(self, link, m, now):
-        if m.target_system in (0, self.cfg.sysid) and m.target_component in (0, COMPID):
-            reply = ftp.answer(m, (m.get_srcSystem(), m.get_srcComponent()))
-            if reply is not None:
-                self.send(link, reply)
-
-    def _on_ping(self, link, m, now):
-        if m.target_system == 0 and m.target_component == 0:  # a request (a reply to ours is addressed to us)
-            self.send(link, Msg("PING", {"time_usec": m.time_usec, "seq": m.seq,
-                                         "target_system": m.get_srcSystem(), "target_component": m.get_srcComponent()}))
-
-    def _on_timesync(self, link, m, now):
-        if m.tc1 == 0:
-            self.send(link, Msg("TIMESYNC", {"tc1": max(int(now * 1e9), 1), "ts1": m.ts1}))  # (0 would be a request)
-
-    def _for_me(self, m) -> bool:
+    def for_me(self, m) -> bool:
         return m.target_system in (0, self.cfg.sysid) and m.target_component in (0, COMPID)
 
     # -- physics ------------------------------------------------------------------------------
@@ -531,8 +467,10 @@ class VehicleCore:
             self.say(now, st.INFO, "Disarmed by auto preflight disarming\t")
 
     # -- telemetry ----------------------------------------------------------------------------
-    def default_interval(self, name: str) -> float | None:
+    def default_interval(self, name: str, link: str = "api") -> float | None:
         hz = self.cfg.rates_hz.get(name, 0.0)
+        if link == "gcs":
+            hz = min(hz, GCS_LINK_MAX_HZ.get(name, hz))
         return 1.0 / hz if hz > 0 else None
 
     def interval(self, link: str, name: str) -> float | None:
@@ -609,7 +547,7 @@ class VehicleCore:
         In lockstep the API link's state messages go out once per slot (:meth:`emit_state`) instead.
         """
         for msg in self.missions.due(now):
-            self.send(self._mission_link, msg)
+            self.send(self.mission_link, msg)
         broadcast, self._broadcast = self._broadcast, []
         for link in self.cfg.links:
             for msg in broadcast:
@@ -643,19 +581,5 @@ _HANDLERS = {
     "COMMAND_INT": VehicleCore._on_command_int,
     "SET_POSITION_TARGET_LOCAL_NED": VehicleCore._on_setpoint,
     "HEARTBEAT": VehicleCore._on_heartbeat,
-    "PARAM_REQUEST_LIST": VehicleCore._on_param_request_list,
-    "PARAM_REQUEST_READ": VehicleCore._on_param_request_read,
-    "PARAM_SET": VehicleCore._on_param_set,
-    "MISSION_COUNT": VehicleCore._on_mission_count,
-    "MISSION_ITEM_INT": VehicleCore._on_mission_item,
-    "MISSION_ITEM": VehicleCore._on_mission_item,
-    "MISSION_REQUEST_LIST": VehicleCore._on_mission_request_list,
-    "MISSION_REQUEST_INT": VehicleCore._on_mission_request_int,
-    "MISSION_REQUEST": VehicleCore._on_mission_request,
-    "MISSION_ACK": VehicleCore._on_mission_ack,
-    "MISSION_CLEAR_ALL": VehicleCore._on_mission_clear_all,
-    "MISSION_SET_CURRENT": VehicleCore._on_mission_set_current,
-    "FILE_TRANSFER_PROTOCOL": VehicleCore._on_ftp,
-    "PING": VehicleCore._on_ping,
-    "TIMESYNC": VehicleCore._on_timesync,
+    **SERVICES,
 }

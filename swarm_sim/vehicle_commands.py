@@ -165,7 +165,7 @@ def set_message_interval(core, link, p, now):
         return FAILED
     if any(math.isfinite(v) and v != 0 for v in (p[2], p[3], p[6])):
         return FAILED
-    core.set_interval(link, name, None if interval < 0 else (core.default_interval(name) if interval == 0
+    core.set_interval(link, name, None if interval < 0 else (core.default_interval(name, link) if interval == 0
                                                                else interval / 1e6), now)
     return ACCEPTED
 
