@@ -106,13 +106,14 @@ def ready(p: Probe, timeout: float = 30.0) -> None:
 
 # -- sequences ---------------------------------------------------------------------------------------------------
 def streams(p: Probe, seconds: float = 5.0) -> dict:
-    """Default streams of the API link: message rates (Hz) and first samples of some."""
+    """Default streams of the API link: message rates (Hz) and the last sample of some (PX4's pre-arm health bit
+    came a moment after a parameter change: the last sample of the window is settled)."""
     t = p.now()
     p.pump(seconds)
     r = rates(p.log, t, t + seconds)
-    first = {n: p.since(t, n)[0] for n in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "VFR_HUD",
+    last = {n: p.since(t, n)[-1] for n in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "VFR_HUD",
                                            "MISSION_CURRENT", "ODOMETRY", "PING", "TIMESYNC") if p.since(t, n)}
-    return {"rates": r, "first": first, "unknown_ids": dict(p.unknown)}
+    return {"rates": r, "last": last, "unknown_ids": dict(p.unknown)}
 
 
 def modes_disarmed(p: Probe) -> dict:

@@ -18,6 +18,7 @@ import pytest
 import px4_probes as pp
 import px4_sitl
 from mav_probe import Probe
+from mavwire.codec import mav
 from net_helpers import Proc, sim_ports, swarm, toml_table
 
 #: [sim] keys whose defaults are not PX4's yet (the leader on main does not handle them; the lead flips them)
@@ -135,19 +136,23 @@ def test_default_streams_kinds_and_rates(vehicles):
         expect = lower_rate.get(name, pr[name])
         assert abs(hz - expect) <= max(0.25 * expect, 0.3), (name, pr[name], hz)
     assert set(px4["unknown_ids"]) <= {8, 380, 410, 411, 436}, px4["unknown_ids"]  # LINK_NODE_STATUS ... CURRENT_MODE
-    hb_p, hb_s = px4["first"]["HEARTBEAT"], sim["first"]["HEARTBEAT"]
+    hb_p, hb_s = px4["last"]["HEARTBEAT"], sim["last"]["HEARTBEAT"]
     for f in ("type", "autopilot", "base_mode", "custom_mode", "system_status", "mavlink_version"):
         assert getattr(hb_p, f) == getattr(hb_s, f), f
+    # PX4's LOGGING bit comes and goes with its logger (absent in one run) and PREARM_CHECK was clear in another
+    # (a moment after a parameter change): the rest must match, and the sim is ready to arm
+    varies = mav.MAV_SYS_STATUS_LOGGING | mav.MAV_SYS_STATUS_PREARM_CHECK
     for f in ("onboard_control_sensors_present", "onboard_control_sensors_enabled", "onboard_control_sensors_health"):
-        assert getattr(px4["first"]["SYS_STATUS"], f) == getattr(sim["first"]["SYS_STATUS"], f), f
+        assert getattr(px4["last"]["SYS_STATUS"], f) & ~varies == getattr(sim["last"]["SYS_STATUS"], f) & ~varies, f
+    assert sim["last"]["SYS_STATUS"].onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
     for msg, fields in (("EXTENDED_SYS_STATE", ("vtol_state", "landed_state")),
                         ("MISSION_CURRENT", ("seq", "total", "mission_state", "mission_mode")),
                         ("ODOMETRY", ("frame_id", "child_frame_id", "estimator_type")),
                         ("PING", ("target_system", "target_component"))):
         for f in fields:
-            assert getattr(px4["first"][msg], f) == getattr(sim["first"][msg], f), (msg, f)
-    assert math.isnan(px4["first"]["VFR_HUD"].airspeed) and math.isnan(sim["first"]["VFR_HUD"].airspeed)
-    assert px4["first"]["TIMESYNC"].tc1 == 0 == sim["first"]["TIMESYNC"].tc1  # requests, as PX4's
+            assert getattr(px4["last"][msg], f) == getattr(sim["last"][msg], f), (msg, f)
+    assert math.isnan(px4["last"]["VFR_HUD"].airspeed) and math.isnan(sim["last"]["VFR_HUD"].airspeed)
+    assert px4["last"]["TIMESYNC"].tc1 == 0 == sim["last"]["TIMESYNC"].tc1  # requests, as PX4's
 
 
 def test_do_set_mode_to_every_mode_while_disarmed(vehicles):
