@@ -82,9 +82,12 @@ def gcs(p: Probe, seconds: float, setpoints: bool = False) -> None:
 
 
 def param_set(p: Probe, name: str, value, ptype: int, settle: float = 0.4) -> list:
+    """The distinct PARAM_VALUEs of ``name`` after a PARAM_SET: waits up to 2 s for the first (PX4 answered the
+    first change after boot only after 0.4 s in one run), then ``settle`` for more."""
     wire = i2f(value) if ptype == INT32 else value
     t = p.send(Msg("PARAM_SET", {"target_system": p.target, "target_component": 1, "param_id": name.encode(),
                                  "param_value": wire, "param_type": ptype}))
+    p.wait(t, "PARAM_VALUE", lambda m: m.param_id == name, timeout=2.0)
     p.pump(settle)
     # the distinct values: PX4 echoes a set at once and, through its parameter-change broadcast, usually again
     # 10-20 ms later (not after the first change since boot; more copies when other modules touch parameters)
