@@ -17,6 +17,7 @@ the retransmissions.  Measured on PX4 SITL a70a5583 (docs/px4-reference.md, "Mis
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from mavwire.codec import Msg, mav
@@ -102,6 +103,10 @@ class Missions:
         if m.command not in KNOWN_COMMANDS:
             self.transfer = None
             return [self._ack(peer, t.mission_type, mav.MAV_MISSION_UNSUPPORTED)]
+        if m.get_type() == "MISSION_ITEM" and not (math.isfinite(m.x) and math.isfinite(m.y)
+                                                   and abs(m.x) <= 180 and abs(m.y) <= 180):
+            self.transfer = None  # (float degrees that no int 1e7 degrees can hold)
+            return [self._ack(peer, t.mission_type, mav.MAV_MISSION_INVALID_PARAM5_X)]
         t.items.append(_item_fields(m))
         t.next_seq += 1
         t.last_sent, t.started = now, now

@@ -173,7 +173,7 @@ def set_message_interval(core, link, p, now):
 def get_message_interval(core, link, p, now):
     """510: MESSAGE_INTERVAL (interval -1 off; 0 for a message we never stream: "not available"), ACCEPTED."""
     msg_id = _round(p[0])
-    if msg_id is None:
+    if msg_id is None or not 0 <= msg_id <= 0xFFFF:  # (MESSAGE_INTERVAL.message_id is a uint16)
         return DENIED
     name = message_name(msg_id)
     if name in core.streams:

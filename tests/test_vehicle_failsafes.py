@@ -308,3 +308,50 @@ def test_mission_upload_download_busy_and_timeout():
     assert m.due(11.3) == [] and m.transfer is None  # the upload timed out after 5 s
     assert kinds(m.on_clear_all(M("MISSION_CLEAR_ALL", mission_type=0), peer, 12.0)) == [("MISSION_ACK", 0)]
     assert m.current_msg().fields["total"] == 65535 and not m.has_mission
+
+
+def test_service_messages_with_any_field_values_are_survived():
+    """Missions, FTP, PING, TIMESYNC, parameters and commands with extreme fields (NaN, inf, out-of-range
+    integers): nothing raises (found: GET_MESSAGE_INTERVAL of id 1e9 overflowed MESSAGE_INTERVAL's uint16)."""
+    import random
+
+    from mavwire.codec import message_class
+
+    rng = random.Random(7)
+    host, c, core = quad()
+    floats = (NAN, float("inf"), -float("inf"), 0.0, 1e30, -1e30, 3.4e38, 1.5)
+    bits = {"uint8_t": 8, "int8_t": 8, "uint16_t": 16, "int16_t": 16, "uint32_t": 32, "int32_t": 32, "uint64_t": 64,
+            "int64_t": 64}
+    names = ("MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST", "MISSION_REQUEST_INT",
+             "MISSION_REQUEST_LIST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT", "FILE_TRANSFER_PROTOCOL",
+             "PING", "TIMESYNC", "PARAM_SET", "PARAM_REQUEST_READ", "COMMAND_LONG", "COMMAND_INT", "HEARTBEAT")
+
+    def value(ftype):
+        if ftype in ("float", "double"):
+            return rng.choice(floats)
+        n = bits[ftype]
+        lo, hi = (-(1 << (n - 1)), (1 << (n - 1)) - 1) if ftype.startswith("int") else (0, (1 << n) - 1)
+        return rng.choice((lo, hi, 0, 1, rng.randint(lo, hi)))
+
+    assert c.result(mav.MAV_CMD_GET_MESSAGE_INTERVAL, 1e9) == mav.MAV_RESULT_DENIED
+    for i in range(3000):
+        name = rng.choice(names)
+        cls = message_class(name)
+        fields = {}
+        for f, ftype, length in zip(cls.fieldnames, cls.fieldtypes, cls.lengths):
+            if ftype == "char":
+                fields[f] = bytes(rng.randint(32, 126) for _ in range(rng.randint(0, min(length, 16))))
+            else:
+                fields[f] = [value(ftype) for _ in range(length)] if length > 1 else value(ftype)
+        for f in ("target_system", "target_component"):
+            if f in fields and rng.random() < 0.8:
+                fields[f] = 1
+        if "command" in fields and rng.random() < 0.8:
+            fields["command"] = rng.choice((400, 176, 22, 21, 20, 300, 185, 511, 510, 512, 520, 519, 410, 528, 16))
+        c.send(Msg(name, fields))
+        if i % 100 == 0:
+            run_for(host, 0.05)
+            c.pump()
+            c.inbox.clear()
+    run_for(host, 0.5)
+    assert c.pump()  # still answering and streaming
