@@ -93,7 +93,7 @@ class Probe:
         return [m for (tm, m) in self.log if tm >= t and (name is None or m.get_type() == name)
                 and (where is None or where(m))]
 
-    def wait(self, t: float, name: str, where=None, timeout: float = 2.0):
+    def wait(self, t: float, name: str | None, where=None, timeout: float = 2.0):
         """The first ``name`` message logged at or after ``t`` (that ``where`` accepts), waiting up to ``timeout``;
         None if none came."""
         end = time.monotonic() + timeout

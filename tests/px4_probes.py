@@ -38,10 +38,22 @@ def acks(p: Probe, t: float, command: int) -> list[int]:
 
 
 def heartbeat_now(p: Probe):
-    """The vehicle's HEARTBEAT right now (REQUEST_MESSAGE 0: PX4 answers it at once, as we do)."""
-    _, t = p.command(mav.MAV_CMD_REQUEST_MESSAGE, 0.0, settle=0.05)
-    hb = p.since(t, "HEARTBEAT")
-    return hb[0] if hb else None
+    """The vehicle's HEARTBEAT right now (REQUEST_MESSAGE 0: PX4 answers it at once, as we do; asked again if it
+    does not come in 1.5 s, which happened with the machine's load at 11)."""
+    for _ in range(2):
+        _, t = p.command(mav.MAV_CMD_REQUEST_MESSAGE, 0.0)
+        hb = p.wait(t, "HEARTBEAT", timeout=1.5)
+        if hb is not None:
+            return hb
+    return None
+
+
+def acked(p: Probe, cmd: int, *params, settle: float = 0.1) -> float:
+    """Send a command, once more if no ACK came in 1.5 s; returns the time of the send that was answered."""
+    ack, t = p.command(cmd, *params, settle=settle)
+    if ack is None:
+        _, t = p.command(cmd, *params, settle=settle)
+    return t
 
 
 def state(p: Probe) -> tuple:
@@ -119,6 +131,17 @@ def streams(p: Probe, seconds: float = 5.0) -> dict:
     last = {n: p.since(t, n)[-1] for n in ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "VFR_HUD",
                                            "MISSION_CURRENT", "ODOMETRY", "PING", "TIMESYNC") if p.since(t, n)}
     return {"rates": r, "last": last, "unknown_ids": dict(p.unknown)}
+
+
+def configured_rates(p: Probe, names) -> dict[str, float | None]:
+    """GET_MESSAGE_INTERVAL of each message: the rate the vehicle is set to stream it at (Hz; None: off or not
+    available), independent of how fast a loaded machine lets it send."""
+    out = {}
+    for name in names:
+        t = acked(p, mav.MAV_CMD_GET_MESSAGE_INTERVAL, float(message_id(name)), settle=0.0)
+        mi = p.wait(t, "MESSAGE_INTERVAL", lambda m, i=message_id(name): m.message_id == i, timeout=1.0)
+        out[name] = None if mi is None or mi.interval_us <= 0 else round(1e6 / mi.interval_us, 2)
+    return out
 
 
 def modes_disarmed(p: Probe) -> dict:
@@ -200,23 +223,23 @@ def requests(p: Probe) -> dict:
     out = {}
     for name in ("AUTOPILOT_VERSION", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "FLIGHT_INFORMATION", "VFR_HUD",
                  "SYS_STATUS", "HEARTBEAT", "STORAGE_INFORMATION", "PARAM_VALUE", "MESSAGE_INTERVAL"):
-        _, t = p.command(mav.MAV_CMD_REQUEST_MESSAGE, float(message_id(name)), settle=0.1)
+        t = acked(p, mav.MAV_CMD_REQUEST_MESSAGE, float(message_id(name)))
         out[f"REQUEST_MESSAGE {name}"] = (acks(p, t, mav.MAV_CMD_REQUEST_MESSAGE), bool(p.since(t, name)))
-    _, t = p.command(mav.MAV_CMD_REQUEST_MESSAGE, 397.0, settle=0.1)
+    t = acked(p, mav.MAV_CMD_REQUEST_MESSAGE, 397.0)
     out["REQUEST_MESSAGE 397 COMPONENT_METADATA"] = (acks(p, t, mav.MAV_CMD_REQUEST_MESSAGE), None)
     vfr = float(message_id("VFR_HUD"))
     for label, params in (("VFR_HUD 2 Hz", (vfr, 5e5)), ("HEARTBEAT", (0.0, 5e5)), ("id 9999", (9999.0, 5e5)),
                           ("VFR_HUD default", (vfr, 0.0))):
-        _, t = p.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, *params, settle=0.05)
+        t = acked(p, mav.MAV_CMD_SET_MESSAGE_INTERVAL, *params, settle=0.05)
         out[f"SET_MESSAGE_INTERVAL {label}"] = acks(p, t, mav.MAV_CMD_SET_MESSAGE_INTERVAL)
-    _, t = p.command(mav.MAV_CMD_GET_MESSAGE_INTERVAL, vfr, settle=0.1)
+    t = acked(p, mav.MAV_CMD_GET_MESSAGE_INTERVAL, vfr)
     mi = p.since(t, "MESSAGE_INTERVAL")
     out["GET_MESSAGE_INTERVAL VFR_HUD"] = (acks(p, t, mav.MAV_CMD_GET_MESSAGE_INTERVAL),
                                            mi[0].interval_us if mi else None)
     for label, cmd in (("unknown 31999", (31999,)), ("REQUEST_AUTOPILOT_CAPABILITIES", (520, 1.0)),
                        ("REQUEST_PROTOCOL_VERSION", (519, 1.0)), ("GET_HOME_POSITION", (410,)),
                        ("MISSION_START", (300,)), ("DO_REPOSITION NaN", (192,))):
-        _, t = p.command(*cmd, settle=0.05)
+        t = acked(p, *cmd, settle=0.05)
         out[label] = acks(p, t, cmd[0])
     av = p.since(0, "AUTOPILOT_VERSION")[-1]
     out["capabilities"] = av.capabilities
@@ -231,7 +254,8 @@ def params(p: Probe) -> dict:
     def read(name, index=-1):
         t = p.send(Msg("PARAM_REQUEST_READ", {"target_system": p.target, "target_component": 1,
                                               "param_id": name.encode(), "param_index": index}))
-        p.pump(0.3)
+        p.wait(t, "PARAM_VALUE", timeout=1.0)
+        p.pump(0.1)
         return [(m.param_id, m.param_type, f2i(m.param_value) if m.param_type == INT32 else m.param_value)
                 for m in p.since(t, "PARAM_VALUE")]
 
@@ -264,12 +288,19 @@ def missions(p: Probe) -> dict:
     peer = (p.codec.sysid, p.codec.compid)
     kinds = ("MISSION_COUNT", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_ITEM_INT")
 
+    previous: list = []
+
     def exchange(*msgs, settle=0.35):
         t = p.send(*msgs)
+        p.wait(t, None, lambda m: m.get_type() in kinds, timeout=1.0)  # (a late answer must not spill over)
         p.pump(settle)
         # distinct replies in order: how many of an upload's requests (sent again every 0.25 s) fall in the
-        # window depends on their phase
-        return list(dict.fromkeys(_mission_fields(m) for m in p.since(t) if m.get_type() in kinds))
+        # window depends on their phase, and a request of the previous step sent again before this step arrived
+        # (PX4 on a loaded machine) is not an answer to it
+        got = list(dict.fromkeys(_mission_fields(m) for m in p.since(t) if m.get_type() in kinds))
+        got = [r for r in got if not (r[0] == "MISSION_REQUEST_INT" and r in previous and len(got) > 1)]
+        previous[:] = got
+        return got
 
     def msg(name, **f):
         return Msg(name, {"target_system": p.target, "target_component": 1, **f})
@@ -331,11 +362,11 @@ def _current(p: Probe) -> tuple:
 def ping_timesync_ftp(p: Probe) -> dict:
     out = {}
     t = p.send(Msg("PING", {"time_usec": 123456, "seq": 7, "target_system": 0, "target_component": 0}))
-    p.pump(0.3)
+    p.wait(t, "PING", lambda m: m.target_system != 0, timeout=1.5)
     out["ping"] = [(m.time_usec, m.seq, m.target_system, m.target_component) for m in p.since(t, "PING")
                    if m.target_system != 0]
     t = p.send(Msg("TIMESYNC", {"tc1": 0, "ts1": 999}))
-    p.pump(0.3)
+    p.wait(t, "TIMESYNC", lambda m: m.tc1 != 0, timeout=1.5)
     out["timesync reply"] = [(m.tc1 != 0, m.ts1) for m in p.since(t, "TIMESYNC") if m.tc1 != 0]
     seq = 100
     for label, op, session, data in (("ResetSessions", 2, 0, b""), ("TerminateSession", 1, 0, b""),
@@ -350,9 +381,19 @@ def ping_timesync_ftp(p: Probe) -> dict:
         t = p.send(Msg("FILE_TRANSFER_PROTOCOL", {"target_network": 0, "target_system": p.target,
                                                   "target_component": 1,
                                                   "payload": list(head + data) + [0] * (251 - 12 - len(data))}))
-        p.pump(0.3)
+        reply_to = (seq + 1) & 0xFFFF
+
+        def answer(m):
+            return struct.unpack("<H", bytes(m.payload[:2]))[0] == reply_to
+
+        if p.wait(t, "FILE_TRANSFER_PROTOCOL", answer, timeout=2.0) is None:  # once more, as MAVProxy does
+            p.send(Msg("FILE_TRANSFER_PROTOCOL", {"target_network": 0, "target_system": p.target,
+                                                  "target_component": 1,
+                                                  "payload": list(head + data) + [0] * (251 - 12 - len(data))}))
+            p.wait(t, "FILE_TRANSFER_PROTOCOL", answer, timeout=2.0)
+        p.pump(0.05)
         replies = []
-        for m in p.since(t, "FILE_TRANSFER_PROTOCOL"):
+        for m in p.since(t, "FILE_TRANSFER_PROTOCOL", answer)[:1]:
             b = bytes(m.payload)
             rseq, _s, opcode, size, req, _b, _p, _o = struct.unpack("<HBBBBBBI", b[:12])
             replies.append({"seq": rseq - seq, "opcode": opcode, "req_opcode": req,

@@ -134,9 +134,20 @@ def test_default_streams_kinds_and_rates(vehicles):
     pr, sr = px4["rates"], sim["rates"]
     assert set(sr) <= set(pr), f"swarm sim streams what PX4 does not: {set(sr) - set(pr)}"
     assert set(pr) - set(sr) <= not_simulated, f"PX4 streams what we do not: {set(pr) - set(sr) - not_simulated}"
-    for name, hz in sr.items():
-        expect = lower_rate.get(name, pr[name])
-        assert abs(hz - expect) <= max(0.25 * expect, 0.3), (name, pr[name], hz)
+    # the configured rates (GET_MESSAGE_INTERVAL) must be PX4's; what arrives only roughly (a real-time process on
+    # a machine at load 12 on 2 cores sent LOCAL_POSITION_NED at 16 Hz of 30 once)
+    names = sorted(set(sr) - {"HEARTBEAT"})
+    cp, cs = both(vehicles, pp.configured_rates, names)
+    for name in names:
+        if name in lower_rate:
+            expect, tol = lower_rate[name], 0.02
+        elif cp[name] is None:  # PX4: "unlimited", sent on each update (GPS_RAW_INT 8 Hz, MISSION_CURRENT 1 Hz)
+            expect, tol = pr[name], 0.2
+        else:
+            expect, tol = cp[name], 0.02
+        assert cs[name] == pytest.approx(expect, rel=tol), (name, cp[name], pr[name], cs[name])
+        for who, got, want in (("PX4", pr, cp[name] or pr[name]), ("swarm sim", sr, cs[name])):
+            assert 0.4 * want <= got[name] <= 1.5 * want + 0.3, (who, name, want, got[name])
     assert set(px4["unknown_ids"]) <= {8, 380, 410, 411, 436}, px4["unknown_ids"]  # LINK_NODE_STATUS ... CURRENT_MODE
     hb_p, hb_s = px4["last"]["HEARTBEAT"], sim["last"]["HEARTBEAT"]
     for f in ("type", "autopilot", "base_mode", "custom_mode", "system_status", "mavlink_version"):
@@ -176,8 +187,9 @@ def test_statustext_on_rejections(vehicles):
 
 def test_request_message_intervals_and_other_commands(vehicles):
     px4, sim = both(vehicles, pp.requests)
-    if px4["REQUEST_MESSAGE SYS_STATUS"] == ([2], True):  # PX4 denies a request of a stream with nothing new to
-        px4["REQUEST_MESSAGE SYS_STATUS"] = ([0], True)   # send at that instant (1 run in 8): the stream went on
+    for name in ("SYS_STATUS", "VFR_HUD"):  # PX4 denies a request of a stream that has nothing new to send at that
+        if px4[f"REQUEST_MESSAGE {name}"] == ([2], True):  # instant (once each in ~20 runs); the stream went on
+            px4[f"REQUEST_MESSAGE {name}"] = ([0], True)
     compare("requests", px4, sim)
 
 
