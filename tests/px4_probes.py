@@ -49,10 +49,8 @@ def heartbeat_now(p: Probe):
 
 
 def acked(p: Probe, cmd: int, *params, settle: float = 0.1) -> float:
-    """Send a command, once more if no ACK came in 1.5 s; returns the time of the send that was answered."""
-    ack, t = p.command(cmd, *params, settle=settle)
-    if ack is None:
-        _, t = p.command(cmd, *params, settle=settle)
+    """Send a command and wait for its ACK (up to ANSWER_S); returns the time it was sent."""
+    _, t = p.command(cmd, *params, settle=settle, timeout=ANSWER_S)
     return t
 
 
@@ -61,12 +59,16 @@ def state(p: Probe) -> tuple:
     return custom_mode_of(hb), hb.base_mode, hb.system_status
 
 
-def command(p: Probe, cmd: int, *params, settle: float = 0.3, timeout: float = 1.0) -> dict:
-    """Every COMMAND_ACK of one command (PX4 answers DO_SET_MODE twice), then the state it left.  Without an ACK
-    the command is sent once more, as MAVSDK would (PX4 left one in about 30 unanswered in one run)."""
-    ack, t = p.command(cmd, *params, timeout=timeout, settle=settle)
-    if ack is None:
-        _, t = p.command(cmd, *params, timeout=timeout, settle=settle)
+#: how long to wait for an answer: PX4 SITL (and the simulator) answered up to 2-3 s late with the machine at
+#: load 13 on 2 cores; waits end at the answer, so only a request without one (an expected silence) pays it
+ANSWER_S = 3.0
+#: how long to listen when no answer is expected
+SILENCE_S = 0.6
+
+
+def command(p: Probe, cmd: int, *params, settle: float = 0.3, timeout: float = ANSWER_S) -> dict:
+    """Every COMMAND_ACK of one command (PX4 answers DO_SET_MODE twice), then the state it left."""
+    _, t = p.command(cmd, *params, timeout=timeout, settle=settle)
     mode, base, status = state(p)
     return {"acks": acks(p, t, cmd), "mode": mode, "base_mode": base, "system_status": status}
 
@@ -93,14 +95,15 @@ def gcs(p: Probe, seconds: float, setpoints: bool = False) -> None:
             return
 
 
-def param_set(p: Probe, name: str, value, ptype: int, settle: float = 0.4) -> list:
-    """The distinct PARAM_VALUEs of ``name`` after a PARAM_SET: waits up to 2 s for the first (PX4 answered the
-    first change after boot only after 0.4 s in one run), then ``settle`` for more."""
+def param_set(p: Probe, name: str, value, ptype: int, settle: float = 0.4, answer: bool = True) -> list:
+    """The distinct PARAM_VALUEs of ``name`` after a PARAM_SET: waits for the first (up to ANSWER_S, if one is
+    expected), then ``settle`` for more."""
     wire = i2f(value) if ptype == INT32 else value
     t = p.send(Msg("PARAM_SET", {"target_system": p.target, "target_component": 1, "param_id": name.encode(),
                                  "param_value": wire, "param_type": ptype}))
-    p.wait(t, "PARAM_VALUE", lambda m: m.param_id == name, timeout=2.0)
-    p.pump(settle)
+    if answer:
+        p.wait(t, "PARAM_VALUE", lambda m: m.param_id == name, timeout=ANSWER_S)
+    p.pump(settle if answer else SILENCE_S)
     # the distinct values: PX4 echoes a set at once and, through its parameter-change broadcast, usually again
     # 10-20 ms later (not after the first change since boot; more copies when other modules touch parameters)
     return list(dict.fromkeys((m.param_id, m.param_type, f2i(m.param_value) if m.param_type == INT32 else
@@ -139,7 +142,7 @@ def configured_rates(p: Probe, names) -> dict[str, float | None]:
     out = {}
     for name in names:
         t = acked(p, mav.MAV_CMD_GET_MESSAGE_INTERVAL, float(message_id(name)), settle=0.0)
-        mi = p.wait(t, "MESSAGE_INTERVAL", lambda m, i=message_id(name): m.message_id == i, timeout=1.0)
+        mi = p.wait(t, "MESSAGE_INTERVAL", lambda m, i=message_id(name): m.message_id == i, timeout=ANSWER_S)
         out[name] = None if mi is None or mi.interval_us <= 0 else round(1e6 / mi.interval_us, 2)
     return out
 
@@ -207,7 +210,7 @@ def statustexts(p: Probe) -> dict:
     for label, cmd in cases:
         t = p.now()
         p.command(*cmd, settle=0.2)
-        gcs(p, 1.3)  # PX4 sends some of them a moment after the ACK
+        gcs(p, 2.0)  # PX4 sends some of them a moment after the ACK (later on a loaded machine)
         out[label] = texts(p, t)
     p.set_mode(4, 6, settle=0.1)
     t = p.now()
@@ -251,11 +254,12 @@ def params(p: Probe) -> dict:
     """Parameter protocol: reads, accepted and refused sets (everything restored)."""
     out = {}
 
-    def read(name, index=-1):
+    def read(name, index=-1, answer=True):
         t = p.send(Msg("PARAM_REQUEST_READ", {"target_system": p.target, "target_component": 1,
                                               "param_id": name.encode(), "param_index": index}))
-        p.wait(t, "PARAM_VALUE", timeout=1.0)
-        p.pump(0.1)
+        if answer:
+            p.wait(t, "PARAM_VALUE", timeout=ANSWER_S)
+        p.pump(0.1 if answer else SILENCE_S)
         return [(m.param_id, m.param_type, f2i(m.param_value) if m.param_type == INT32 else m.param_value)
                 for m in p.since(t, "PARAM_VALUE")]
 
@@ -263,13 +267,13 @@ def params(p: Probe) -> dict:
     out["read NAV_DLL_ACT"] = read("NAV_DLL_ACT")
     out["read COM_OBL_RC_ACT"] = read("COM_OBL_RC_ACT")
     out["read COM_DL_LOSS_T"] = read("COM_DL_LOSS_T")
-    out["read unknown"] = read("NO_SUCH_PARAM")
-    out["read index 30000"] = read("", 30000)
+    out["read unknown"] = read("NO_SUCH_PARAM", answer=False)
+    out["read index 30000"] = read("", 30000, answer=False)
     out["set MIS_TAKEOFF_ALT 3.0"] = param_set(p, "MIS_TAKEOFF_ALT", 3.0, REAL32)
     out["set MIS_TAKEOFF_ALT back"] = param_set(p, "MIS_TAKEOFF_ALT", 2.5, REAL32)
-    out["set unknown"] = param_set(p, "NO_SUCH_PARAM", 1.0, REAL32)
-    out["set REAL32 as INT32"] = param_set(p, "MIS_TAKEOFF_ALT", 3, INT32)
-    out["set INT32 as REAL32"] = param_set(p, "NAV_DLL_ACT", 1.0, REAL32)
+    out["set unknown"] = param_set(p, "NO_SUCH_PARAM", 1.0, REAL32, answer=False)
+    out["set REAL32 as INT32"] = param_set(p, "MIS_TAKEOFF_ALT", 3, INT32, answer=False)
+    out["set INT32 as REAL32"] = param_set(p, "NAV_DLL_ACT", 1.0, REAL32, answer=False)
     out["set NAV_DLL_ACT 1"] = param_set(p, "NAV_DLL_ACT", 1, INT32)
     out["set NAV_DLL_ACT back"] = param_set(p, "NAV_DLL_ACT", 0, INT32)
     out["set MIS_TAKEOFF_ALT 5000"] = param_set(p, "MIS_TAKEOFF_ALT", 5000.0, REAL32)
@@ -290,10 +294,11 @@ def missions(p: Probe) -> dict:
 
     previous: list = []
 
-    def exchange(*msgs, settle=0.35):
+    def exchange(*msgs, settle=0.35, answer=True):
         t = p.send(*msgs)
-        p.wait(t, None, lambda m: m.get_type() in kinds, timeout=1.0)  # (a late answer must not spill over)
-        p.pump(settle)
+        if answer:  # (a late answer must not spill over into the next step)
+            p.wait(t, None, lambda m: m.get_type() in kinds, timeout=ANSWER_S)
+        p.pump(settle if answer else SILENCE_S)
         # distinct replies in order: how many of an upload's requests (sent again every 0.25 s) fall in the
         # window depends on their phase, and a request of the previous step sent again before this step arrived
         # (PX4 on a loaded machine) is not an answer to it
@@ -312,10 +317,10 @@ def missions(p: Probe) -> dict:
 
     out["clear"] = exchange(msg("MISSION_CLEAR_ALL", mission_type=0))
     out["list empty"] = exchange(msg("MISSION_REQUEST_LIST", mission_type=0))
-    exchange(msg("MISSION_ACK", type=0, mission_type=0))
+    exchange(msg("MISSION_ACK", type=0, mission_type=0), answer=False)
     for mtype, name in ((1, "fence"), (2, "rally")):
         out[f"list {name}"] = exchange(msg("MISSION_REQUEST_LIST", mission_type=mtype))
-        exchange(msg("MISSION_ACK", type=0, mission_type=mtype))
+        exchange(msg("MISSION_ACK", type=0, mission_type=mtype), answer=False)
     out["upload count 2"] = exchange(msg("MISSION_COUNT", count=2, mission_type=0), settle=0.1)
     out["upload item 0"] = exchange(item(0, 22), settle=0.1)
     out["upload item 1"] = exchange(item(1), settle=0.3)
@@ -323,13 +328,13 @@ def missions(p: Probe) -> dict:
     out["download list"] = exchange(msg("MISSION_REQUEST_LIST", mission_type=0))
     out["download item 0"] = exchange(msg("MISSION_REQUEST_INT", seq=0, mission_type=0))
     out["download item 1"] = exchange(msg("MISSION_REQUEST_INT", seq=1, mission_type=0))
-    out["download ack"] = exchange(msg("MISSION_ACK", type=0, mission_type=0))
-    out["request outside a transfer"] = exchange(msg("MISSION_REQUEST_INT", seq=0, mission_type=0))
+    out["download ack"] = exchange(msg("MISSION_ACK", type=0, mission_type=0), answer=False)
+    out["request outside a transfer"] = exchange(msg("MISSION_REQUEST_INT", seq=0, mission_type=0), answer=False)
     out["clear again"] = exchange(msg("MISSION_CLEAR_ALL", mission_type=0))
     out["current after clear"] = _current(p)
     out["busy: list"] = exchange(msg("MISSION_REQUEST_LIST", mission_type=0))
     out["busy: count"] = exchange(msg("MISSION_COUNT", count=1, mission_type=0))
-    exchange(msg("MISSION_ACK", type=0, mission_type=0))
+    exchange(msg("MISSION_ACK", type=0, mission_type=0), answer=False)
     out["wrong seq: count"] = exchange(msg("MISSION_COUNT", count=1, mission_type=0), settle=0.1)
     out["wrong seq: item 3"] = exchange(item(3), settle=0.2)
     p.pump(0.3)
@@ -353,8 +358,11 @@ def _mission_fields(m) -> tuple:
 
 
 def _current(p: Probe) -> tuple:
-    t = p.now()
+    """The MISSION_CURRENT of a moment from now (the stream's 1 Hz, or later on a loaded machine)."""
+    t = p.now() + 0.2
     p.pump(1.2)
+    if not p.since(t, "MISSION_CURRENT"):
+        p.wait(t, "MISSION_CURRENT", timeout=ANSWER_S)
     mc = p.since(t, "MISSION_CURRENT")
     return (mc[-1].seq, mc[-1].total, mc[-1].mission_state) if mc else None
 
@@ -362,11 +370,11 @@ def _current(p: Probe) -> tuple:
 def ping_timesync_ftp(p: Probe) -> dict:
     out = {}
     t = p.send(Msg("PING", {"time_usec": 123456, "seq": 7, "target_system": 0, "target_component": 0}))
-    p.wait(t, "PING", lambda m: m.target_system != 0, timeout=1.5)
+    p.wait(t, "PING", lambda m: m.target_system != 0, timeout=ANSWER_S)
     out["ping"] = [(m.time_usec, m.seq, m.target_system, m.target_component) for m in p.since(t, "PING")
                    if m.target_system != 0]
     t = p.send(Msg("TIMESYNC", {"tc1": 0, "ts1": 999}))
-    p.wait(t, "TIMESYNC", lambda m: m.tc1 != 0, timeout=1.5)
+    p.wait(t, "TIMESYNC", lambda m: m.tc1 != 0, timeout=ANSWER_S)
     out["timesync reply"] = [(m.tc1 != 0, m.ts1) for m in p.since(t, "TIMESYNC") if m.tc1 != 0]
     seq = 100
     for label, op, session, data in (("ResetSessions", 2, 0, b""), ("TerminateSession", 1, 0, b""),
@@ -442,7 +450,9 @@ def offboard_loss_flight(p: Probe) -> dict:
     p.set_mode(6, 0, settle=0.0)
     stream(3.0)
     t_stop = p.now()
-    gcs(p, 2.5)  # the failsafe from 1 s on: longer than a heartbeat period, so that a HEARTBEAT shows it
+    gcs(p, 2.0)  # the failsafe from 1 s on: longer than a heartbeat period, so that a HEARTBEAT shows it
+    heartbeat_now(p)  # (and one asked for, in case a loaded machine delays the periodic ones)
+    gcs(p, 0.5)
     t_resume = p.now()
     stream(4.0)
     t_stop2 = p.now()
