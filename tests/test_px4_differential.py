@@ -104,9 +104,9 @@ def test_gcs_link_arming_with_nav_dll_act_and_statustext_only_to_a_gcs(vehicles)
         t = p.now()
         out["arm without GCS"] = pp.command(p, 400, 1.0)["acks"]
         out["texts without GCS"] = pp.texts(p, t)
-        pp.gcs(p, 1.5)
+        pp.gcs(p, 2.5)
         said = pp.texts(p, t)
-        # PX4's health report "Preflight Fail: No connection to the GCS" came before, after, or (1 run in 3) not
+        # PX4's health report "Preflight Fail: No connection to the GCS" came before, after, or (in some runs) not
         # within the window; the sim sends it after the refusal
         out["texts once a GCS listens"] = [x for x in said if not x.startswith("Preflight Fail")]
         out["preflight fail"] = "Preflight Fail: No connection to the GCS" in said
@@ -120,7 +120,7 @@ def test_gcs_link_arming_with_nav_dll_act_and_statustext_only_to_a_gcs(vehicles)
     assert sim.pop("preflight fail")
     px4.pop("preflight fail")
     if px4["set"] == [] and sim["set"] == [("NAV_DLL_ACT", pp.INT32, 2)]:
-        px4["set"] = sim["set"]  # PX4 applied but did not echo the first PARAM_SET after boot in 2 boots of ~12
+        px4["set"] = sim["set"]  # PX4 applied but did not echo the first PARAM_SET after boot (2 boots of about 20)
     compare("gcs", px4, sim)
 
 
