@@ -29,6 +29,9 @@ class Probe:
                  host: str = "127.0.0.1"):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        # PX4 streams ~500 messages/s; a probe thread descheduled for seconds on a loaded machine (load 12-16 on 2
+        # cores) overflowed the default 208 KB buffer and lost the answer it waited for
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sock.bind((host, listen_port))
         self.sock.settimeout(0.02)
         self.codec = Codec(sysid, compid)
@@ -106,7 +109,7 @@ class Probe:
             self.pump(0.02)
 
     def command(self, command: int, *params: float, target_system: int | None = None, target_component: int = 1,
-                timeout: float = 1.5, settle: float = 0.0):
+                timeout: float = 3.0, settle: float = 0.0):
         """Send a COMMAND_LONG (unset params NaN, as MAVSDK); returns (ack or None, send time).  ``settle``: keep
         receiving this long after the ack (for what the vehicle says after it)."""
         p = list(params) + [NAN] * (7 - len(params))

@@ -78,7 +78,7 @@ def to_hold(p: Probe) -> None:
     if hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
         p.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0, settle=0.1)
     if custom_mode_of(hb) != HOLD or hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED:
-        p.set_mode(*HOLD, settle=0.1)
+        p.set_mode(*HOLD, settle=0.2)  # (both of its ACKs, before the next command counts its own)
 
 
 def gcs(p: Probe, seconds: float, setpoints: bool = False) -> None:
