@@ -12,8 +12,8 @@ Per slot t (DESIGN.md section 4, collapsed into one process):
 6. the followers step eq. (2); the target steps ``r <- G r``; metrics are recorded.
 
 Followers that fly (``swarm.model = "quadrotor"``) hold their last received setpoint (zero-order hold)
-and are stepped by the nonlinear quadrotor physics of :mod:`swarm_sim.quadrotor_plant` (no plant noise;
-the leader's policy still plans with its linear model).
+and are stepped by the nonlinear quadrotor physics of :mod:`swarm_sim.quadrotor_plant` (no plant noise; the
+scenario's airframe and estimator error; the leader's policy still plans with its linear model).
 
 The same core functions (``swarm_sim.paper_model``, ``link.*``, ``groundstation.policies``)
 serve the distributed processes, which is what makes the two agree.
@@ -124,7 +124,7 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
     if cfg.swarm.model == "quadrotor":  # the nonlinear vehicles, not the leader's linear model
         from swarm_sim.quadrotor_plant import QuadrotorPlant
 
-        plant = QuadrotorPlant(x, cfg.run.slot_ms / 1000.0)
+        plant = QuadrotorPlant.for_scenario(cfg, x)
         x = plant.state()
     status = "completed"
     if stream is not None:

@@ -38,6 +38,7 @@ STREAMS = {
     "channel_noise": 4,
     "plant_noise": 5,
     "loss_uniform": 6,
+    "estimator_error": 7,  # per follower (follower_generator), not per slot: quadrotor followers' estimator error
 }
 
 SLOT_STREAMS = ("fading", "pilot_noise", "channel_noise", "plant_noise", "loss_uniform")
@@ -46,6 +47,12 @@ SLOT_STREAMS = ("fading", "pilot_noise", "channel_noise", "plant_noise", "loss_u
 def stream_generator(seed: int, name: str) -> np.random.Generator:
     """The generator of stream ``name`` under root ``seed``."""
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(STREAMS[name],))))
+
+
+def follower_generator(seed: int, name: str, follower: int) -> np.random.Generator:
+    """Follower ``follower``'s (0-based) own generator of stream ``name`` under root ``seed``: spawn key
+    ``(k, follower)``, so what one follower draws does not depend on how many others there are or who hosts them."""
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=(STREAMS[name], follower))))
 
 
 def slot_shape(name: str, followers: int, n_t: int) -> tuple[int, ...]:

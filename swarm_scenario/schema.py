@@ -95,6 +95,14 @@ class SwarmConfig:
     model: str = field(default="paper", metadata=spec(
         "Physics of the followers: 'paper' (the linear model of eq. 2) or 'quadrotor' (a multicopter under"
         " PX4-style cascaded control, docs/models.md).", choices=("paper", "quadrotor")))
+    airframe: str = field(default="sih_quadx", metadata=spec(
+        "Quadrotor followers: the physical parameters, 'sih_quadx' (PX4 SITL's SIH quadrotor, the vehicle swarm sim"
+        " is calibrated against) or 'x500' (x500-like); the leader's hover linearisation uses the same"
+        " (docs/models.md, 'Airframes').", choices=("sih_quadx", "x500")))
+    estimator: str = field(default="px4", metadata=spec(
+        "Quadrotor followers: what their controllers and telemetry see, 'px4' (the state plus PX4 EKF2's error as"
+        " measured on PX4 SITL, drawn from run.seed per follower) or 'ideal' (the true state); docs/models.md,"
+        " 'Estimator error'.", choices=("px4", "ideal")))
     a_scale: float | None = field(default=None, metadata=spec(
         "Multiply every N(0,1) block of A by this factor (default 1: the paper's A).", gt=0.0))
     a_spectral_radius: float | None = field(default=None, metadata=spec(

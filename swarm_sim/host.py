@@ -142,9 +142,9 @@ def build_host(scenario: Scenario, followers: list[int], now: float = 0.0, neigh
         ps = paper_setup(scenario, streams=("plant_noise",))
         physics = PaperPhysics(ps.model, ps.x0, [m - 1 for m in followers], ps.draws, neighbours)
     else:
-        from .quadrotor import QuadrotorBatch, QuadrotorParams
+        from .quadrotor_plant import scenario_batch
 
-        physics = QuadrotorPhysics(QuadrotorBatch(QuadrotorParams(), len(followers)))
+        physics = QuadrotorPhysics(scenario_batch(scenario, [m - 1 for m in followers]))
     return SwarmHost(cores, physics, slot_s, now)
 
 
@@ -174,9 +174,12 @@ class QuadrotorPhysics:
         return self.snapshots()
 
     def snapshots(self) -> list[Snapshot]:
+        """What each vehicle knows of itself: position, velocity and body rates as its estimator reports them (the
+        state itself with an ideal estimator), attitude, acceleration, land detector and thrust as they are."""
         b = self.batch
-        pos, vel, q, eul = b.position, b.velocity, b.quaternion, b.euler()
-        rates, acc, landed, thrust = b.body_rates, b.acceleration, b.landed, b.thrust_fraction
+        est, q, eul = b.estimate(), b.quaternion, b.euler()
+        pos, vel, rates = est.position, est.velocity, est.body_rates
+        acc, landed, thrust = b.acceleration, b.landed, b.thrust_fraction
         return [Snapshot(pos[k].copy(), vel[k].copy(), q[k].copy(), eul[k].copy(), rates[k].copy(), acc[k].copy(),
                          bool(landed[k]), float(thrust[k])) for k in range(len(pos))]
 

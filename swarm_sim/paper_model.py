@@ -151,12 +151,12 @@ def quadrotor_model(cfg: SwarmConfig, slot_s: float) -> PaperModel:
     """The hover linearisation of the quadrotor under PX4-style control, one slot of ``slot_s`` seconds.
 
     Every follower gets the same reduced (a, b) of :func:`swarm_sim.quadrotor_linear.linearize_hover`
-    (default airframe), no coupling, zero-order hold of the setpoint and a constant-velocity target.
+    (``swarm.airframe``), no coupling, zero-order hold of the setpoint and a constant-velocity target.
     """
     from .quadrotor_linear import linearize_hover
-    from .quadrotor_params import QuadrotorParams
+    from .quadrotor_params import airframe
 
-    lin = _hover_linearization(QuadrotorParams(), round(slot_s, 9), linearize_hover)
+    lin = _hover_linearization(airframe(cfg.airframe), round(slot_s, 9), linearize_hover)
     m = cfg.followers
     return PaperModel(a_self=np.tile(lin.a, (m, 1, 1)), a_next=np.zeros((m, STATE_DIM, STATE_DIM)),
                       b=np.tile(lin.b, (m, 1, 1)), target_gain=1.0,

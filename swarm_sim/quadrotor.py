@@ -58,6 +58,7 @@ class Constants:
         self.rate_d = rows(p.MC_ROLLRATE_D, p.MC_PITCHRATE_D, p.MC_YAWRATE_D)
         self.rate_int_lim = rows(p.MC_RR_INT_LIM, p.MC_PR_INT_LIM, p.MC_YR_INT_LIM)
         self.inertia = rows(*p.inertia_kg_m2)
+        self.angular_drag = p.angular_drag_nm_per_rad_s
         self.inv_inertia = 1.0 / self.inertia
         self.torque_unit = rows(*p.torque_per_unit_nm)
         self.torque_max = rows(*p.max_torque_nm)
@@ -168,22 +169,25 @@ def _constrain_xy(v0: np.ndarray, v1: np.ndarray, vmax: float) -> np.ndarray:
     return np.select([ns <= vmax, n0 >= vmax, same, n0 < 1e-3], [s, u0 * vmax, u0 * vmax, u1 * vmax], general)
 
 
-def control(c: Constants, x: np.ndarray, sp: Setpoints, r: np.ndarray, ang_acc: np.ndarray):
+def control(c: Constants, x: np.ndarray, sp: Setpoints, r: np.ndarray, ang_acc: np.ndarray,
+            est: np.ndarray | None = None):
     """One evaluation of the whole cascade at state ``x`` (26, K) with ``r = R(q)`` (3, 3, K).
 
-    ``ang_acc`` (3, K) is the measured angular acceleration (rate D term).  Returns the thrust
-    command (K,) [N], torque command (3, K) [N m] and the rates of the velocity and rate
-    integrators (3, K).
+    ``ang_acc`` (3, K) is the measured angular acceleration (rate D term); ``est`` (9, K), if given, the
+    estimator's error ``[position, velocity, body rates]``, which the position, velocity and rate loops see
+    on top of the state.  Returns the thrust command (K,) [N], torque command (3, K) [N m] and the rates of
+    the velocity and rate integrators (3, K).
     """
     prm, g1, hover = c.p, G_STANDARD, c.p.MPC_THR_HOVER
+    p_hat, v_hat, w_hat = (x[P], x[V], x[W]) if est is None else (x[P] + est[0:3], x[V] + est[3:6], x[W] + est[6:9])
     # --- PositionControl::_positionControl
-    vel_sp = sp.vel_base - sp.kp * x[P]
+    vel_sp = sp.vel_base - sp.kp * p_hat
     vx, vy, vz = vel_sp
     if (vx * vx + vy * vy).max() > c.vxy2:
         vel_sp[:2] = _constrain_xy(vel_sp[:2] - sp.vel[:2], sp.vel[:2], prm.MPC_XY_VEL_MAX)
     np.minimum(np.maximum(vz, c.vz_up, out=vz), c.vz_dn, out=vz)
     # --- _velocityControl + _accelerationControl
-    err = vel_sp - x[V]
+    err = vel_sp - v_hat
     acc = sp.kv * err
     acc += sp.vel_mask * x[VEL_INT]
     acc -= sp.kd * x[VEL_DOT]
@@ -244,7 +248,7 @@ def control(c: Constants, x: np.ndarray, sp: Setpoints, r: np.ndarray, ang_acc: 
         rate_sp += sp.yaw_rate * r[2]  # yaw-rate feed-forward about the NED z axis
     np.minimum(np.maximum(rate_sp, c.neg_rate_max, out=rate_sp), c.rate_max, out=rate_sp)
     # --- RateControl::update
-    rate_sp -= x[W]  # the rate error from here on
+    rate_sp -= w_hat  # the rate error from here on
     u = c.rate_p * rate_sp
     u += x[RATE_INT]
     u -= c.rate_d * ang_acc
@@ -293,9 +297,11 @@ def _limited_thrust(c: Constants, ax, ay, az, h2):
 
 
 def angular_acceleration(c: Constants, x: np.ndarray, torque: np.ndarray) -> np.ndarray:
-    """``J^-1 (torque - omega x J omega)`` (3, K)."""
+    """``J^-1 (torque - omega x J omega - k_w omega)`` (3, K), ``k_w`` the angular drag."""
     w = x[W]
     gyro = _CROSS @ (w[:, None, :] * (w * c.inertia)[None, :, :]).reshape(9, w.shape[1])
+    if c.angular_drag:
+        gyro += c.angular_drag * w
     return (torque - gyro) * c.inv_inertia
 
 
@@ -318,14 +324,16 @@ def closed_loop_field(c: Constants, x: np.ndarray, sp: Setpoints) -> np.ndarray:
     return dx
 
 
-def step(c: Constants, x: np.ndarray, sp: Setpoints, h: float, free: np.ndarray | None) -> None:
-    """Advance ``x`` (26, K) in place by one substep ``h`` [s]; ``free`` (K,) is 0 where held by the ground."""
+def step(c: Constants, x: np.ndarray, sp: Setpoints, h: float, free: np.ndarray | None,
+         est: np.ndarray | None = None) -> None:
+    """Advance ``x`` (26, K) in place by one substep ``h`` [s]; ``free`` (K,) is 0 where held by the ground;
+    ``est`` (9, K) the estimator error the controller sees during the substep (None: the true state)."""
     prm, k = c.p, x.shape[1]
     r = rotation(x[Q])
     ang_acc = angular_acceleration(c, x, x[TORQUE])
     if free is not None:
         ang_acc *= free
-    thrust_cmd, tq_cmd, vi_rate, ri_rate = control(c, x, sp, r, ang_acc)
+    thrust_cmd, tq_cmd, vi_rate, ri_rate = control(c, x, sp, r, ang_acc, est)
     # motor lag, exact for commands held over the substep; `mean` is the average over the substep
     tau = prm.motor_time_constant_s
     e = math.exp(-h / tau)
@@ -376,13 +384,36 @@ def step(c: Constants, x: np.ndarray, sp: Setpoints, h: float, free: np.ndarray 
     vd += a_mean
 
 
-class QuadrotorBatch:
-    """K multicopters under PX4-style control (module docstring); read-outs are (K, ...) arrays."""
+@dataclass(frozen=True)
+class Estimate:
+    """What the vehicles' estimators report (and their controllers act on): (K, 3) arrays, NED / FRD."""
 
-    def __init__(self, params: QuadrotorParams, count: int):
+    position: np.ndarray
+    velocity: np.ndarray
+    body_rates: np.ndarray
+
+
+class QuadrotorBatch:
+    """K multicopters under PX4-style control (module docstring); read-outs are (K, ...) arrays.
+
+    ``estimator`` (a :class:`~swarm_sim.estimator.EstimatorError`, e.g. ``PX4_SIH``): the controllers and
+    :meth:`estimate` see the state plus that error, drawn for followers ``followers`` (default 0..K-1) of root
+    ``seed`` on the substep grid (``swarm_sim.estimator``); None: they see the true state (an ideal estimator).
+    """
+
+    def __init__(self, params: QuadrotorParams, count: int, estimator=None, seed: int = 0, followers=None):
         if count < 1:
             raise ValueError(f"count must be >= 1, got {count}")
         self.params, self.count = params, int(count)
+        self._noise = None
+        self._t = 0.0  # simulation time since the batch was made [s]: the estimator error's clock
+        if estimator is not None:
+            from .estimator import EstimatorNoise
+
+            followers = list(range(self.count)) if followers is None else list(followers)
+            if len(followers) != self.count:
+                raise ValueError(f"{len(followers)} follower numbers for {self.count} vehicles")
+            self._noise = EstimatorNoise(estimator, params.substep_s, seed, followers)
         self._c = Constants(params, self.count)
         self._x = np.zeros((STATE_SIZE, self.count))
         self._contact = np.zeros(self.count, dtype=bool)
@@ -433,7 +464,8 @@ class QuadrotorBatch:
         n = max(1, math.ceil(dt / prm.substep_s - 1e-9))
         for i in range(n):
             h = prm.substep_s if i < n - 1 else dt - prm.substep_s * (n - 1)
-            step(c, x, sp, h, (~self._contact).astype(float) if self._contact.any() else None)
+            step(c, x, sp, h, (~self._contact).astype(float) if self._contact.any() else None, self._error())
+            self._t += h
             if self._contact.any() or x[2].max() > prm.ground_d_m - 0.05:
                 self._update_contact()
         x[Q] /= np.sqrt(np.sum(x[Q] * x[Q], axis=0))
@@ -476,7 +508,26 @@ class QuadrotorBatch:
         tm[2] = np.where(st[1], tm[2] + dt, 0.0)
         st[2] = tm[2] >= hold
 
+    def _error(self) -> np.ndarray | None:
+        """The estimator error (9, K) now (its value on the grid step the current time falls in), or None."""
+        if self._noise is None:
+            return None
+        return self._noise.at(int(math.floor(self._t / self._noise.h + 1e-6)))
+
     # ------------------------------------------------------------------ read-outs (copies)
+    def estimator_error(self) -> np.ndarray:
+        """(K, 9) what the estimators get wrong now, ``[position, velocity, body rates]`` (zeros if ideal)."""
+        e = self._error()
+        return np.zeros((self.count, 9)) if e is None else e.T.copy()
+
+    def estimate(self) -> Estimate:
+        """What the estimators report now: the state plus the estimator error (the state itself without one)."""
+        e = self._error()
+        x = self._x
+        if e is None:
+            return Estimate(x[P].T.copy(), x[V].T.copy(), x[W].T.copy())
+        return Estimate((x[P] + e[0:3]).T.copy(), (x[V] + e[3:6]).T.copy(), (x[W] + e[6:9]).T.copy())
+
     @property
     def position(self) -> np.ndarray:
         """(K, 3) NED position [m]."""

@@ -20,6 +20,8 @@ class QuadrotorParams:
     """Total thrust at full throttle [N]; None: ``mass * gravity / MPC_THR_HOVER`` (hover at MPC_THR_HOVER)."""
     drag_n_per_m_s: float = 0.25
     """Linear (isotropic) drag coefficient [N per m/s]."""
+    angular_drag_nm_per_rad_s: float = 0.0
+    """Linear angular damping of the body rates [N m per rad/s] (SIH's SIH_KDW)."""
     motor_time_constant_s: float = 0.03
     """First-order lag of thrust and torques behind their commands [s]."""
     torque_per_unit_nm: tuple[float, float, float] = (4.905, 4.905, 1.962)
@@ -123,6 +125,8 @@ class QuadrotorParams:
         bad = [n for n in positive if not getattr(self, n) > 0]
         bad += [n for n in ("inertia_kg_m2", "torque_per_unit_nm", "max_torque_nm")
                 if len(getattr(self, n)) != 3 or min(getattr(self, n)) <= 0]
+        if not self.angular_drag_nm_per_rad_s >= 0:
+            bad.append("angular_drag_nm_per_rad_s")
         if self.max_thrust_n is not None and not self.max_thrust_n > 0:
             bad.append("max_thrust_n")
         if not 0 < self.MPC_THR_MIN < self.MPC_THR_HOVER < self.MPC_THR_MAX <= 1:
@@ -138,6 +142,30 @@ class QuadrotorParams:
         if self.max_thrust_n is not None:
             return float(self.max_thrust_n)
         return self.mass_kg * self.gravity_m_s2 / self.MPC_THR_HOVER
+
+
+#: PX4 SITL's SIH quadrotor x (airframe 10040_sihsim_quadx, SIH's parameter defaults: SIH_MASS 1 kg, SIH_IXX/IYY/IZZ
+#: 0.025/0.025/0.03 kg m^2, SIH_T_MAX 5 N and SIH_Q_MAX 0.1 N m per motor, SIH_L_ROLL/L_PITCH 0.2 m, SIH_KDV 1 N s/m,
+#: SIH_KDW 0.025 N m s/rad, SIH_T_TAU 0.05 s) under PX4's control allocation (rotors at (+-1, +-1) m, roll and pitch
+#: columns normalised to +-1/sqrt 2 per motor, yaw to +-1): a unit normalised roll or pitch torque is
+#: 0.2 * 5 * 4 / sqrt 2 = 2.828 N m, yaw 0.1 * 4 = 0.4 N m; saturation with the motors swinging +-0.49 about hover
+#: (SIH hovers at 9.81 / 20 = 0.49): 0.2 * 5 * 4 * 0.49 = 1.96 N m, 0.1 * 4 * 0.49 = 0.196 N m.  The hover thrust is
+#: exact at MPC_THR_HOVER (max_thrust_n None: 19.6 N, not SIH's 20 N), as after PX4's hover-thrust estimator has
+#: converged.  docs/models.md, "Airframes".
+SIH_QUADX = dict(mass_kg=1.0, inertia_kg_m2=(0.025, 0.025, 0.03), drag_n_per_m_s=1.0, angular_drag_nm_per_rad_s=0.025,
+                 motor_time_constant_s=0.05, torque_per_unit_nm=(2.828, 2.828, 0.4), max_torque_nm=(1.96, 1.96, 0.196))
+
+#: ``swarm.airframe`` -> the parameters (``x500``: the x500-like defaults of :class:`QuadrotorParams`).
+AIRFRAMES = ("sih_quadx", "x500")
+
+
+def airframe(name: str) -> QuadrotorParams:
+    """The parameters of a named airframe (:data:`AIRFRAMES`)."""
+    if name == "sih_quadx":
+        return QuadrotorParams(**SIH_QUADX)
+    if name == "x500":
+        return QuadrotorParams()
+    raise ValueError(f"unknown airframe {name!r}; expected one of {AIRFRAMES}")
 
 
 @dataclass(frozen=True)

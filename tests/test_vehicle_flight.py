@@ -10,7 +10,9 @@ from sim_helpers import NAN, Client, host_for, run_for, set_mode_params
 
 
 def quad(**sim):
-    host, sc = host_for({"swarm": {"model": "quadrotor"}, "sim": sim})
+    # an ideal estimator: these tests hold the flight modes to centimetres of the true state (with PX4's estimator
+    # error, swarm.estimator = "px4", the vehicle holds its estimate, 0.3-0.4 m from the truth: docs/models.md)
+    host, sc = host_for({"swarm": {"model": "quadrotor", "estimator": "ideal"}, "sim": sim})
     return host, Client(host), host.cores[0]
 
 
@@ -84,7 +86,9 @@ def test_offboard_position_and_velocity_setpoints_are_tracked():
     np.testing.assert_allclose(host.physics.batch.position[0], [3.0, -2.0, -4.0], atol=0.2)
     # velocity only (NaN position): 1 m/s north
     run_for(host, 4.0, every=lambda now: c.setpoint(vx=1.0, type_mask=0x0C00 | 0b111000111))
-    np.testing.assert_allclose(host.physics.batch.velocity[0], [1.0, 0.0, 0.0], atol=0.15)
+    # SIH's drag (1 N s/m on 1 kg) against PX4's velocity PI: 0.82 m/s after 4 s, 1 m/s only after ~20 s (PX4 SITL
+    # flies the same: 0.83 after 5 s, docs/models.md "Airframes"); on the x500 airframe 1.05
+    np.testing.assert_allclose(host.physics.batch.velocity[0], [0.82, 0.0, 0.0], atol=0.1)
 
 
 def test_rtl_flies_home_and_lands():
