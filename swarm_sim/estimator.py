@@ -135,11 +135,11 @@ def _psd_factor(m: np.ndarray) -> np.ndarray:
 #: PX4 EKF2 on SIH (PX4 main a70a5583931d, quadrotor x, defaults), measured by bench/px4_calibrate.py: the mean
 #: over the vehicles and flights of docs/data/px4_calibration.json ("model"), which a test keeps equal to these.
 PX4_SIH = EstimatorError(
-    north=AxisError(f=(-0.552, 0.452, -0.755, 0.424), q=(0.00043, 0.00033, 0.00189)),
-    east=AxisError(f=(-0.866, 0.649, -0.955, 0.504), q=(0.00067, 0.00095, 0.01248)),
-    down=AxisError(f=(-0.274, 0.691, -0.104, 0.021), q=(0.00326, 0.00089, 0.00791)),
-    rate_std=(0.070, 0.035, 0.015),
-    rate_tau_s=(0.014, 0.015, 0.013),
+    north=AxisError(f=(-0.596, 0.479, -0.769, 0.454), q=(0.000429, 0.000407, 0.00217)),
+    east=AxisError(f=(-0.8, 0.632, -0.81, 0.446), q=(0.000638, 0.000851, 0.0125)),
+    down=AxisError(f=(-0.253, 0.674, -0.0783, -0.0389), q=(0.00257, 0.00115, 0.00819)),
+    rate_std=(0.0823, 0.0411, 0.0174),
+    rate_tau_s=(0.00648, 0.00657, 0.00588),
 )
 
 
