@@ -73,34 +73,80 @@ def _records(root: Path):
         return [Recording(**r) for r in pickle.load(fh)]
 
 
-def pooled_model(series: list[cs.Series]) -> dict:
-    """The estimator-error model from every vehicle's flight: per NED axis the Gauss-Markov fit of the pooled lag-0
-    and lag-1 covariances (Yule-Walker on their sums, so the fit is one stationary process and its white-noise
-    intensity Q is positive semi-definite), per body axis the mean OU std and correlation time."""
-    from scipy.linalg import logm
+MAX_LAG_S = 5.0  # the lags the model's correlations are fitted over (the closed loop's band: 0.2-1 Hz and below)
 
+
+def _pooled_covariances(series: list[cs.Series], ax: int, lags: int) -> np.ndarray:
+    """(lags + 1, 2, 2): E[(e_p, e_v)(t + k GM_DT) (e_p, e_v)(t)^T] over every vehicle's flight, each flight's mean
+    removed, the biased estimator (sums over all flights divided by all their samples)."""
     a, b = cf.phase_window("hover")[0] + cf.SETTLE_S, cf.DURATION_S
     step = int(round(cs.GM_DT / cs.DT))
+    c, n = np.zeros((lags + 1, 2, 2)), np.zeros(lags + 1)
+    for s in series:
+        sel = s.window(a, b)
+        ep, ev = (s.est_p - s.true_p)[sel, ax][::step], (s.est_v - s.true_v)[sel, ax][::step]
+        x = np.stack([ep - ep.mean(), ev - ev.mean()])
+        for k in range(lags + 1):
+            c[k] += x[:, k:] @ x[:, :x.shape[1] - k].T
+            n[k] += x.shape[1]
+    return c / n[:, None, None]
+
+
+def fit_axis(c: np.ndarray, dt: float) -> dict:
+    """The 2-state Gauss-Markov process (F, Q) whose correlations ``expm(F k dt) P`` (P: F P + P F^T + Q = 0) are
+    nearest, in least squares over every lag k of ``c`` (each entry scaled by the two stds), to the measured ones.
+    Started from the Yule-Walker fit at one lag (``F = logm(C1 C0^-1) / dt``), which matches lag 0 and 1 exactly
+    but not the longer ones; Q is kept positive semi-definite by fitting its Cholesky factor."""
+    from scipy.linalg import expm, logm, solve_continuous_lyapunov
+    from scipy.optimize import least_squares
+
+    sd = np.sqrt(np.diag(c[0]))
+    scale = np.outer(sd, sd)
+    f0 = np.real(logm(c[1] @ np.linalg.inv(c[0]))) / dt
+    q0 = -(f0 @ c[0] + c[0] @ f0.T)
+    l0 = np.linalg.cholesky(q0 + 1e-12 * np.eye(2))
+
+    def unpack(z):
+        lo = np.array([[z[4], 0.0], [z[5], z[6]]])
+        return z[:4].reshape(2, 2), lo @ lo.T
+
+    def residuals(z):
+        f, q = unpack(z)
+        if np.max(np.real(np.linalg.eigvals(f))) >= 0:
+            return np.full(c.size, 10.0)
+        p = solve_continuous_lyapunov(f, -q)
+        return np.concatenate([((expm(f * k * dt) @ p - c[k]) / scale).ravel() for k in range(len(c))])
+
+    z0 = np.concatenate([f0.ravel(), [l0[0, 0], l0[1, 0], l0[1, 1]]])
+    sol = least_squares(residuals, z0)
+    f, q = unpack(sol.x)
+    p = solve_continuous_lyapunov(f, -q)
+    check = {}
+    for lag_s in (0.5, 1.0, 2.0, 3.0, 5.0):
+        k = int(round(lag_s / dt))
+        if k < len(c):
+            check[f"{lag_s:g}"] = {"data": (c[k] / scale).ravel().tolist(),
+                                   "model": (expm(f * lag_s) @ p / scale).ravel().tolist()}
+    return {"F": f.tolist(), "Q": [q[0, 0], q[0, 1], q[1, 1]], "std_p": math.sqrt(p[0, 0]),
+            "std_v": math.sqrt(p[1, 1]), "corr_pv": p[0, 1] / math.sqrt(p[0, 0] * p[1, 1]),
+            "F_eigenvalues": [str(complex(round(z.real, 4), round(z.imag, 4))) for z in np.linalg.eigvals(f)],
+            "data_std_p": float(sd[0]), "data_std_v": float(sd[1]),
+            "squared_residual": float(np.sum(sol.fun ** 2)), "squared_residual_yule_walker": float(np.sum(
+                residuals(z0) ** 2)), "yule_walker": {"F": f0.tolist(), "Q": [q0[0, 0], q0[0, 1], q0[1, 1]]},
+            "correlations_ee_pv_vp_vv_at_lag_s": check}
+
+
+def pooled_model(series: list[cs.Series]) -> dict:
+    """The estimator-error model from every vehicle's flight: per NED axis the Gauss-Markov process fitted to the
+    pooled correlation matrices at lags 0 to MAX_LAG_S (:func:`fit_axis`), per body axis the rms std and mean
+    correlation time of the body-rate error (:func:`calibration_series.rate_error`)."""
+    a, b = cf.phase_window("hover")[0] + cf.SETTLE_S, cf.DURATION_S
+    lags = int(round(MAX_LAG_S / cs.GM_DT))
     out = {}
     for ax, name in enumerate("ned"):
-        c0 = np.zeros((2, 2))
-        c1 = np.zeros((2, 2))
-        n = 0
-        for s in series:
-            sel = s.window(a, b)
-            ep, ev = (s.est_p - s.true_p)[sel, ax][::step], (s.est_v - s.true_v)[sel, ax][::step]
-            x = np.stack([ep - ep.mean(), ev - ev.mean()])
-            c0 += x @ x.T
-            c1 += x[:, 1:] @ x[:, :-1].T
-            n += x.shape[1]
-        c0 /= n
-        c1 /= n
-        f = np.real(logm(c1 @ np.linalg.inv(c0))) / cs.GM_DT
-        q = -(f @ c0 + c0 @ f.T)
-        out[name] = {"F": f.tolist(), "Q": [q[0, 0], q[0, 1], q[1, 1]], "std_p": math.sqrt(c0[0, 0]),
-                     "std_v": math.sqrt(c0[1, 1]), "corr_pv": c0[0, 1] / math.sqrt(c0[0, 0] * c0[1, 1]),
-                     "F_eigenvalues": [str(complex(round(z.real, 4), round(z.imag, 4))) for z in np.linalg.eigvals(f)],
-                     "samples": n}
+        out[name] = fit_axis(_pooled_covariances(series, ax, lags), cs.GM_DT)
+        out[name]["samples"] = int(sum(np.count_nonzero(s.window(a, b)[::int(round(cs.GM_DT / cs.DT))])
+                                       for s in series))
     for ax, name in enumerate(("roll", "pitch", "yaw")):
         fits = [cs.rate_error(s, a, b, ax) for s in series]
         out[f"rate_{name}"] = {"std": float(np.sqrt(np.mean([f_["std"] ** 2 for f_ in fits]))),

@@ -135,9 +135,9 @@ def _psd_factor(m: np.ndarray) -> np.ndarray:
 #: PX4 EKF2 on SIH (PX4 main a70a5583931d, quadrotor x, defaults), measured by bench/px4_calibrate.py: the mean
 #: over the vehicles and flights of docs/data/px4_calibration.json ("model"), which a test keeps equal to these.
 PX4_SIH = EstimatorError(
-    north=AxisError(f=(-0.596, 0.479, -0.769, 0.454), q=(0.000429, 0.000407, 0.00217)),
-    east=AxisError(f=(-0.8, 0.632, -0.81, 0.446), q=(0.000638, 0.000851, 0.0125)),
-    down=AxisError(f=(-0.253, 0.674, -0.0783, -0.0389), q=(0.00257, 0.00115, 0.00819)),
+    north=AxisError(f=(-0.694, 0.511, -0.753, 0.374), q=(0.00151, 0.0024, 0.00692)),
+    east=AxisError(f=(-0.608, 0.452, -0.517, 0.177), q=(0.00304, 0.00705, 0.0261)),
+    down=AxisError(f=(-0.229, 0.569, -0.0815, -0.0487), q=(0.00472, 0.00389, 0.00911)),
     rate_std=(0.0823, 0.0411, 0.0174),
     rate_tau_s=(0.00648, 0.00657, 0.00588),
 )
