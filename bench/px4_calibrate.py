@@ -8,7 +8,7 @@ bench/calibration_flight.py's schedule on all of them at once with pymavlink, la
 their ULogs and link recordings under ``--data``.  From every vehicle's ULog (pyulog): EKF2's estimate against SIH's
 ground truth (position, velocity, body rates; distance sensor), the estimate against the setpoint in hover (what a
 leader sees), the truth against it, and the step responses.  The estimator-error model is the Gauss-Markov fit of
-the pooled covariances of every vehicle (``model``); ``swarm_sim.estimator.PX4_SIH`` holds it (a test keeps the two
+the pooled covariances of every vehicle (``model``); ``swarm_sim.estimator_error.PX4_SIH`` holds it (a test keeps the two
 equal).  Then the same flight on ``swarm sim``'s quadrotor (``--sim-seeds`` seeds, ``swarm.airframe`` sih_quadx,
 ``swarm.estimator`` px4), measured by the same code, for the table in docs/models.md.
 """
@@ -210,7 +210,7 @@ def summary(m: dict) -> dict:
 def sim_series(seeds: int) -> list[cs.Series]:
     import calibration_sim as csim
 
-    from swarm_sim.estimator import PX4_SIH
+    from swarm_sim.estimator_error import PX4_SIH
     from swarm_sim.quadrotor_params import airframe
 
     out = []
@@ -268,7 +268,7 @@ def main(argv=None) -> int:
     sim = measure(sim_series(args.sim_seeds)) if args.sim_seeds else None
     result = {
         "what": "PX4 SITL (SIH quadrotor x, default parameters) flown through bench/calibration_flight.py's schedule; "
-                "estimator error = EKF2 estimate - SIH ground truth; 'model' = swarm_sim.estimator.PX4_SIH's source",
+                "estimator error = EKF2 estimate - SIH ground truth; 'model' = swarm_sim.estimator_error.PX4_SIH's source",
         "flown_by": flown_by,
         "command": command,
         "date": datetime.date.today().isoformat(),

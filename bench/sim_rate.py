@@ -25,7 +25,8 @@ from mavwire import px4  # noqa: E402
 from mavwire.codec import Codec, Msg, mav  # noqa: E402
 from swarm_scenario.load import scenario_from_table  # noqa: E402
 from swarm_sim.host import build_host  # noqa: E402
-from swarm_sim.quadrotor import QuadrotorBatch, QuadrotorParams, Target  # noqa: E402
+from swarm_sim.quadrotor import Target  # noqa: E402
+from swarm_sim.quadrotor_plant import scenario_batch  # noqa: E402
 
 
 def flying_host(m: int):
@@ -58,8 +59,9 @@ def flying_host(m: int):
 
 
 def bench(m: int, slots: int) -> tuple[float, float, int]:
-    params = QuadrotorParams()
-    batch = QuadrotorBatch(params, m)
+    # the vehicles the host flies: the scenario's airframe (sih_quadx) with PX4's estimator error (swarm.estimator)
+    sc = scenario_from_table({"swarm": {"followers": m, "model": "quadrotor"}, "run": {"slot_ms": 20.0}}, "bench")
+    batch = scenario_batch(sc, range(m))
     target = Target(position=np.tile([1.0, 0.0, -2.0], (m, 1)), velocity=np.full((m, 3), np.nan),
                     acceleration=np.full((m, 3), np.nan), yaw=np.zeros(m), yaw_rate=np.full(m, np.nan))
     armed = np.ones(m, dtype=bool)

@@ -396,9 +396,9 @@ class Estimate:
 class QuadrotorBatch:
     """K multicopters under PX4-style control (module docstring); read-outs are (K, ...) arrays.
 
-    ``estimator`` (a :class:`~swarm_sim.estimator.EstimatorError`, e.g. ``PX4_SIH``): the controllers and
+    ``estimator`` (a :class:`~swarm_sim.estimator_error.EstimatorError`, e.g. ``PX4_SIH``): the controllers and
     :meth:`estimate` see the state plus that error, drawn for followers ``followers`` (default 0..K-1) of root
-    ``seed`` on the substep grid (``swarm_sim.estimator``); None: they see the true state (an ideal estimator).
+    ``seed`` on the substep grid (``swarm_sim.estimator_error``); None: they see the true state (an ideal estimator).
     """
 
     def __init__(self, params: QuadrotorParams, count: int, estimator=None, seed: int = 0, followers=None):
@@ -408,7 +408,7 @@ class QuadrotorBatch:
         self._noise = None
         self._t = 0.0  # simulation time since the batch was made [s]: the estimator error's clock
         if estimator is not None:
-            from .estimator import EstimatorNoise
+            from .estimator_error import EstimatorNoise
 
             followers = list(range(self.count)) if followers is None else list(followers)
             if len(followers) != self.count:

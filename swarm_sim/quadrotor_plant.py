@@ -2,7 +2,7 @@
 
 :func:`scenario_batch` is the one place that turns a scenario into quadrotors: ``swarm.airframe``'s parameters and,
 with ``swarm.estimator = "px4"``, PX4 EKF2's estimator error drawn per follower from ``run.seed``
-(``swarm_sim.estimator``).  ``swarm sim`` (``swarm_sim.host``) and the in-process engine both build their vehicles
+(``swarm_sim.estimator_error``).  ``swarm sim`` (``swarm_sim.host``) and the in-process engine both build their vehicles
 with it, so follower m flies the same physics and draws the same estimator error in both.
 
 ``swarm run --in-process`` with ``swarm.model = "quadrotor"`` flies that nonlinear physics
@@ -22,7 +22,7 @@ from .quadrotor_params import QuadrotorParams, airframe
 
 def scenario_batch(scenario, followers) -> QuadrotorBatch:
     """The quadrotors of ``followers`` (0-based numbers) of ``scenario``: its airframe, estimator and seed."""
-    from .estimator import PX4_SIH
+    from .estimator_error import PX4_SIH
 
     sw = scenario.swarm
     followers = list(followers)

@@ -11,7 +11,7 @@ from scipy.linalg import expm
 
 from conftest import scenario
 from net_helpers import ROOT
-from swarm_sim.estimator import PX4_SIH, AxisError, EstimatorError, EstimatorNoise
+from swarm_sim.estimator_error import PX4_SIH, AxisError, EstimatorError, EstimatorNoise
 from swarm_sim.quadrotor import Constants, QuadrotorBatch, Target, control, prepare, rotation
 from swarm_sim.quadrotor_params import QuadrotorParams, airframe
 from swarm_sim.quadrotor_plant import QuadrotorPlant, scenario_batch
@@ -192,7 +192,7 @@ def test_bad_models_and_airframes_are_refused():
 
 
 def test_px4_sih_is_the_model_of_the_calibration_file():
-    """The constants in swarm_sim/estimator.py are docs/data/px4_calibration.json's model, to the digits written."""
+    """The constants in swarm_sim/estimator_error.py are docs/data/px4_calibration.json's model, to the digits written."""
     model = json.loads((ROOT / "docs" / "data" / "px4_calibration.json").read_text())["model"]
     for name, ax in (("n", PX4_SIH.north), ("e", PX4_SIH.east), ("d", PX4_SIH.down)):
         np.testing.assert_allclose(ax.f, np.ravel(model[name]["F"]), rtol=5e-3, atol=5e-4)
