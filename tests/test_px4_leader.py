@@ -129,9 +129,13 @@ def test_in_process_flight_semantic_tracks_and_beats_silence():
     sc = formation("run.slots=300")
     semantic = engine.run(sc).summary
     idle = engine.run(dataclasses.replace(sc, leader=dataclasses.replace(sc.leader, policy="idle"))).summary
-    assert semantic["status"] == "completed"
-    # measured: 0.25 average error cost at 10 % transmissions; idle (keep-alives of the hover only): ~500
-    assert semantic["average_error_cost"] < 1.0
+    ideal = engine.run(formation("run.slots=300", 'swarm.estimator="ideal"')).summary
+    assert semantic["status"] == ideal["status"] == "completed"
+    # on an ideal estimator the policy's own tracking: measured 0.26 average error cost at 10 % transmissions
+    assert ideal["average_error_cost"] < 1.0
+    # with PX4's estimator error (the default) the leader sees it on top: measured 1.25 here; 0.77-1.75 over 20
+    # seeds of the 400-slot formation (PX4 SITL: 1.2-2.4, docs/models.md); idle (hover keep-alives only): ~500
+    assert semantic["average_error_cost"] < 3.0
     assert idle["average_error_cost"] > 100 * semantic["average_error_cost"]
     assert semantic["transmission_rate_mean"] < 0.3
 
@@ -200,9 +204,12 @@ def _check_flight(out, slots):
         assert final["landed_state"] == 1 and not final["armed"], (sysid, final)  # landed, disarmed
         assert 0.5 * slots * 0.05 < final["position"][0] < 1.5 * slots * 0.05 + 1.0  # went north with the target
         # targets are spaced like the homes, so in each vehicle's own frame (about its home) it stays at east 0:
-        # a wrong home offset would show here as +-3 m
-        assert abs(final["position"][1]) < 0.5, (sysid, final)
-    assert summary["average_error_cost"] < 3.0  # measured ~0.8 (sum of the three vehicles' squared errors)
+        # a wrong home offset would show here as +-3 m; the vehicle reports its estimate, 0.21 m (std) off the
+        # truth east, and wanders 0.3-0.4 m about its setpoint (PX4's estimator error, docs/models.md): 1.5 m
+        assert abs(final["position"][1]) < 1.5, (sysid, final)
+    # the sum of the three vehicles' squared errors, with PX4's estimator error: in process over 30 seeds 1.26 mean and
+    # 1.80 at most for 120 slots (an ideal estimator: ~0.3)
+    assert summary["average_error_cost"] < 3.0
     assert summary["transmission_rate_mean"] < 0.6  # measured 0.155
     assert v["keepalives"] > 0
     for m in (1, 2, 3):
@@ -294,7 +301,7 @@ def test_leader_through_the_channel_emulator_in_front_of_the_vehicles(tmp_path):
     try:
         leader.p.wait(timeout=150)
         assert leader.p.returncode == 0, leader.output() + link.output()
-        summary = _check_flight(out, 120)  # measured: 0.62 average error cost, 15 % transmissions
+        summary = _check_flight(out, 120)
         assert summary["vehicles"]["stale_slots"] < 10  # the emulator's CSI came in time
         link.p.wait(timeout=30)  # the leader's done ends the emulator
         text = link.output()
