@@ -272,7 +272,7 @@ class EmulatorTarget:
         self.emu = Emulator(self.sc, session, side="both")
         self.emu.open()
         self.sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sender.bind(("127.0.0.1", 0))
+        self.sender.bind(("127.0.0.1", bases[1]))  # where the leader is: the port's peer (strangers: fuzz.live)
         self.sinks = []
         for k in range(m):  # where the followers would listen: what the emulator forwards is checked
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

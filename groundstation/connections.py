@@ -9,9 +9,18 @@ Accepted forms (pymavlink style / MAVSDK style):
 
 A connection may carry several vehicles (PX4 SITL puts every instance past 9 on one port; a telemetry
 radio carries a whole swarm): the leader tells them apart by system id and addresses everything it
-sends by target system.  On a UDP listen port each vehicle is answered at the address it last spoke
-from.  Datagram connections parse each datagram on its own; stream connections keep the partial frame
-between reads.
+sends by target system.  Each vehicle's system id is bound to one connection and address (:class:`Routes`,
+:class:`mavwire.peer.PeerBinding`): the port plan's when the leader listens on loopback where PX4 SITL
+instance i's API link sends to (instance i sends from ``127.0.0.1 : sim.api_local_base + i``, as the channel
+emulator does), else where it is first heard.  A message claiming that system id on another connection or
+from another address is a conflict - counted, reported once per address, ignored - unless the claim is valid
+(its whole datagram decodes, it holds a frame of that vehicle's autopilot, signed when signing is on) and the
+bound place is not the plan's and has been silent for ``mavwire.peer.REBIND_AFTER_S``.  On a ``udpout``
+connection the remote is configured: nothing else is heard on it.  Datagram connections parse each datagram on its own; stream connections keep the partial
+frame between reads.
+
+A listen socket is bound without ``SO_REUSEADDR``: on Linux a second UDP socket of any user that sets it may
+bind the same port too, and then receives the datagrams meant for ours.
 """
 from __future__ import annotations
 
@@ -19,6 +28,7 @@ import re
 import socket
 from dataclasses import dataclass
 
+from mavwire.peer import CONFLICT, PeerBinding
 from swarm_scenario.validate import ScenarioError
 
 
@@ -75,11 +85,10 @@ class Connection:
         self.ep = ep
         self._sock: socket.socket | None = None
         self._serial = None
-        self.peers: dict[int, object] = {}  # sysid -> address it last spoke from (UDP listen)
         self.default_peer = None
+        self.strangers = 0  # udpout: datagrams from another address than the remote, dropped
         if ep.kind == "udpin":
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
             s.bind((ep.host, ep.port))
             self._sock = s
@@ -88,7 +97,7 @@ class Connection:
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
             s.bind(("0.0.0.0", 0))
             self._sock = s
-            self.default_peer = (ep.host, ep.port)
+            self.default_peer = (socket.gethostbyname(ep.host), ep.port)
         elif ep.kind == "tcp":
             self._sock = socket.create_connection((ep.host, ep.port), timeout=10.0)
         else:
@@ -101,13 +110,16 @@ class Connection:
     def fileno(self) -> int:
         return self._sock.fileno() if self._sock is not None else self._serial.fileno()
 
+    #: At most this many reads per :meth:`read`: a flood of datagrams must not keep the reader from the rest.
+    READS = 256
+
     def read(self) -> list[tuple[bytes, object]]:
-        """Everything waiting now, as (bytes, address) chunks (address None for streams)."""
+        """What is waiting now (at most ``READS`` chunks), as (bytes, address) chunks (address None for streams)."""
         out = []
         if self._serial is not None:
             data = self._serial.read(65536)
             return [(data, None)] if data else []
-        while True:
+        for _ in range(self.READS):
             try:
                 if self.ep.kind == "tcp":
                     data = self._sock.recv(65536)
@@ -116,24 +128,23 @@ class Connection:
                     out.append((data, None))
                 else:
                     data, addr = self._sock.recvfrom(65535)
+                    if self.default_peer is not None and addr != self.default_peer:
+                        self.strangers += 1  # (udpout: only the configured remote is heard)
+                        continue
                     out.append((data, addr))
             except (BlockingIOError, InterruptedError):
-                return out
+                break
+        return out
 
-    def heard(self, sysid: int, addr) -> None:
-        if addr is not None:
-            self.peers[sysid] = addr
-
-    def send(self, data: bytes, sysid: int | None = None) -> bool:
-        """Send to a vehicle (its address on a listen port; the one remote otherwise)."""
+    def send(self, data: bytes, addr=None) -> bool:
+        """Send to a vehicle: at ``addr`` on a listen port (where :class:`Routes` says it is), the remote otherwise."""
         try:
             if self._serial is not None:
                 self._serial.write(data)
             elif self.ep.kind == "tcp":
                 self._sock.sendall(data)
             else:
-                addr = self.peers.get(sysid) if sysid is not None else None
-                addr = addr or self.default_peer
+                addr = self.default_peer if self.default_peer is not None else addr
                 if addr is None:
                     return False
                 self._sock.sendto(data, addr)
@@ -146,6 +157,38 @@ class Connection:
             self._sock.close()
         if self._serial is not None:
             self._serial.close()
+
+
+class Routes:
+    """Where each vehicle is heard and answered, over all of the leader's connections: a system id is bound to one
+    (connection, address) - the port plan's, or the first valid claim - by a :class:`mavwire.peer.PeerBinding` (module
+    docstring).  Sans I/O: the leader says what it received where, and asks where to send."""
+
+    def __init__(self):
+        self.bindings: dict[int, PeerBinding] = {}
+
+    def expect(self, sysid: int, conn: int, addr, now: float) -> None:
+        """Vehicle ``sysid`` speaks on connection ``conn`` from ``addr`` (the port plan's)."""
+        self.bindings[sysid] = PeerBinding(default=(conn, addr), opened_at=now)
+
+    def claim(self, sysid: int, conn: int, addr, now: float, valid: bool) -> str:
+        """Frames of vehicle ``sysid`` on connection ``conn`` from ``addr`` (None on a stream): ADMIT, MOVED (the
+        first valid claim binds: discovery) or CONFLICT."""
+        binding = self.bindings.get(sysid)
+        if binding is None:
+            if not valid:  # an address is learnt only from a valid claim
+                return CONFLICT
+            binding = self.bindings[sysid] = PeerBinding()
+        return binding.claim((conn, addr), now, valid)
+
+    def route(self, sysid: int) -> tuple[int, object] | None:
+        """(connection, address) of vehicle ``sysid``, or None before it is heard."""
+        binding = self.bindings.get(sysid)
+        return None if binding is None else binding.address
+
+    def ignored(self, sysid: int) -> int:
+        binding = self.bindings.get(sysid)
+        return 0 if binding is None else binding.conflicts_total
 
 
 def open_all(urls: list[str]) -> list[Connection]:
@@ -165,10 +208,24 @@ def open_all(urls: list[str]) -> list[Connection]:
     return conns
 
 
+def plan_peers(scenario) -> list[tuple[str, int]] | None:
+    """Where follower k's vehicle speaks from when the leader listens on the default URLs on loopback: PX4 SITL
+    instance k's API link sends from ``sim.api_local_base + k`` (as the channel emulator's leader side does);
+    None when the leader listens on another address (the vehicles may be anywhere: discovered)."""
+    import ipaddress
+
+    try:
+        loopback = ipaddress.ip_address(socket.gethostbyname(scenario.leader.connection.bind)).is_loopback
+    except (OSError, ValueError):
+        return None
+    base = scenario.sim.api_local_base
+    return [("127.0.0.1", base + k) for k in range(scenario.swarm.followers)] if loopback else None
+
+
 def default_urls(scenario) -> list[str]:
     """Without --connect: listen where a MAVSDK client listens for each PX4 instance i (api_remote_base + i)."""
     sim, c = scenario.sim, scenario.leader.connection
     return [f"udpin://{c.bind}:{sim.api_remote_base + i}" for i in range(scenario.swarm.followers)]
 
 
-__all__ = ["Connection", "Endpoint", "default_urls", "open_all", "parse_url"]
+__all__ = ["Connection", "Endpoint", "Routes", "default_urls", "open_all", "parse_url", "plan_peers"]

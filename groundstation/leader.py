@@ -26,6 +26,7 @@ format: 8-byte big-endian microseconds, then the MAVLink frame; ``mavlogdump.py`
 """
 from __future__ import annotations
 
+import json
 import math
 import selectors
 import struct
@@ -46,7 +47,9 @@ from swarm_sim.paper_model import paper_setup
 from mavwire.codec import Codec
 from mavwire.signing import Signing, for_role
 
-from .connections import Connection, default_urls, open_all
+from mavwire.peer import CONFLICT, MOVED, address_text
+
+from .connections import Connection, Routes, default_urls, open_all, plan_peers
 from .engine import policy_context
 from . import leader_flight
 from .leader_core import KEEPALIVE_STAMP, POSITION_ONLY, LeaderCore
@@ -115,10 +118,14 @@ class LeaderProcess:
         self._stop = threading.Event()
         self._sel = selectors.DefaultSelector()
         self.urls = urls or default_urls(scenario)
+        self._plan = not urls  # the default URLs: the port plan says where each vehicle speaks from
         self.conns: list[Connection] = []
         self._decoders: list[Codec] = []
-        self._conn_of: list[Connection | None] = [None] * self.m  # where follower k was heard
+        self.routes = Routes()  # where each vehicle is heard and answered (connection, address)
         self._tlogs = [Tlog(tlog_dir / f"follower-{k + 1}.tlog") for k in range(self.m)] if tlog_dir else None
+        self._tlog_lock = threading.Lock()  # the UDP thread and the slot loop both log; close() ends both
+        self.udp_thread: threading.Thread | None = None
+        self.conflicts = [0] * self.m  # follower k: datagrams claiming it from an address it is not bound to
         self._pubs = {}
         self._subs = []
         self.decisions: list[np.ndarray] = []
@@ -143,6 +150,10 @@ class LeaderProcess:
         for i, conn in enumerate(self.conns):
             self._decoders.append(Codec(0, 0, self.signing))
             self._sel.register(conn, selectors.EVENT_READ, i)
+        plan = plan_peers(self.sc) if self._plan else None
+        if plan is not None:  # one port per follower, on loopback: each vehicle where PX4 instance k sends from
+            for k in range(self.m):
+                self.routes.expect(self.core.views[k].sysid, k, plan[k], time.monotonic())
         if self.session is None:
             return
         p = self.sc.zenoh.prefix
@@ -154,14 +165,23 @@ class LeaderProcess:
                        presence.watch(self.session, self.presence), presence.declare(self.session, p, "leader")]
 
     def close(self) -> None:
+        """Stop and join the UDP thread, then undeclare, close the connections and the tlogs (in that order:
+        nothing reads a closed socket or writes a closed tlog)."""
         self._stop.set()
+        if self.udp_thread is not None:
+            self.udp_thread.join()
+            self.udp_thread = None
         fabric.undeclare(self._subs, self._pubs.values())
+        self._subs = []
         for conn in self.conns:
             self._sel.unregister(conn)
             conn.close()
+        self.conns = []
         if self._tlogs:
-            for t in self._tlogs:
-                t.close()
+            with self._tlog_lock:
+                for t in self._tlogs:
+                    t.close()
+                self._tlogs = None
 
     # -- input ------------------------------------------------------------------------------
     def _on_csi(self, sample) -> None:
@@ -206,29 +226,68 @@ class LeaderProcess:
                 self.board.abort({"who": "leader", "reason": str(exc)})
                 continue
             for data, addr in chunks:
+                before = decoder.stats.malformed
                 msgs = decoder.decode_stream(data) if conn.ep.stream else decoder.decode(data)
+                msgs = self._admitted(key.data, decoder, msgs, addr, now, decoder.stats.malformed == before)
                 with self.lock:
                     routed = self.core.receive(msgs, now)
                 for k, got in routed.items():
-                    if not any(decoder.trusted(m) for m in got):  # (signing: an unsigned RADIO_STATUS)
-                        continue
-                    conn.heard(self.core.views[k].sysid, addr)
-                    if self._conn_of[k] is None:
-                        self._conn_of[k] = conn
-                    if self._tlogs:
-                        self._tlogs[k].write(got)
+                    with self._tlog_lock:
+                        if self._tlogs:
+                            self._tlogs[k].write(got)
         self.board.notify()
+
+    def _admitted(self, i: int, decoder: Codec, msgs: list, addr, now: float, clean: bool) -> list:
+        """The messages that came on connection ``i`` from ``addr`` from vehicles bound there (``self.routes``): the
+        others - a conflicting claim on a vehicle's system id - are counted, reported once per address, dropped.  A
+        claim is valid when the datagram is ``clean`` (every byte a frame; a stream's chunk always is) and holds a
+        frame of that vehicle's autopilot (component 1), all of its frames trusted (signing)."""
+        groups: dict[int, list] = {}
+        for msg in msgs:
+            groups.setdefault(msg.get_srcSystem(), []).append(msg)
+        out = []
+        for sysid, group in groups.items():
+            k = self.core.index.get(sysid)
+            if k is None:  # not a follower: LeaderCore counts it as foreign
+                out += group
+                continue
+            valid = (clean or addr is None) and any(m.get_srcComponent() == 1 for m in group) and \
+                all(decoder.trusted(m) for m in group)
+            was = self.routes.route(sysid)
+            verdict = self.routes.claim(sysid, i, addr, now, valid)
+            if verdict == CONFLICT:
+                self.conflicts[k] += 1
+                binding = self.routes.bindings.get(sysid)
+                if binding is None or (binding.first_conflict((i, addr)) and len(binding.conflicts) <= 10):
+                    print(f"leader: ignored a datagram claiming vehicle {sysid} from {self._where(i, addr)} ("
+                          + (f"it is heard at {self._where(*binding.address)}" if binding else "not a valid claim")
+                          + ")", file=self.out, flush=True)
+                continue
+            if verdict == MOVED and was is not None:
+                print(f"leader: vehicle {sysid} is now heard at {self._where(i, addr)} (was {self._where(*was)})",
+                      file=self.out, flush=True)
+            out += group
+        return out
+
+    def _where(self, i: int, addr) -> str:
+        return ("" if addr is None else f"{address_text(addr)} on ") + self.conns[i].ep.url
 
     def serve_udp(self) -> None:
         while not self._stop.is_set():
             self.pump(0.05)
 
+    def start_udp(self) -> None:
+        """Read the connections on a thread of their own until :meth:`close`."""
+        self.udp_thread = threading.Thread(target=self.serve_udp, name="leader-udp", daemon=True)
+        self.udp_thread.start()
+
     def send(self, k: int, data: bytes) -> None:
-        conn = self._conn_of[k]
-        if conn is None or not conn.send(data, self.core.views[k].sysid):
+        route = self.routes.route(self.core.views[k].sysid)
+        if route is None or not self.conns[route[0]].send(data, route[1]):
             return
-        if self._tlogs:
-            self._tlogs[k].write_raw(data)
+        with self._tlog_lock:
+            if self._tlogs:
+                self._tlogs[k].write_raw(data)
 
     # -- bring-up ---------------------------------------------------------------------------
     def _wait(self, predicate, timeout: float) -> bool:
@@ -263,6 +322,14 @@ class LeaderProcess:
         elif st.unsigned_rejected:
             hint += " - the followers do not sign: is [signing] enabled for them?"
         return hint
+
+    def report_claims(self) -> None:
+        """The exit line of the conflicting claims ignored, if any (and one ``claims-stats`` JSON line for swarm run)."""
+        if any(self.conflicts):
+            print("leader: datagrams claiming a vehicle from another address, ignored: " + ", ".join(
+                f"vehicle {self.core.views[k].sysid} {n}" for k, n in enumerate(self.conflicts) if n), file=self.out)
+            print("claims-stats " + json.dumps({"role": "leader", "ignored": sum(self.conflicts)}), file=self.out,
+                  flush=True)
 
     def report_signing(self) -> None:
         """The exit line of the signing counters, and one ``signing-stats`` JSON line for ``swarm run``."""
@@ -849,8 +916,7 @@ def main(args, scenario: Scenario) -> int:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
-    udp = threading.Thread(target=leader.serve_udp, daemon=True)
-    udp.start()
+    leader.start_udp()
     status, code, log, started, report = "completed", 0, None, time.perf_counter(), None
     farewell = ("done", None)  # what the other processes hear at the end: done, or abort with a reason
     failure = None  # why the run stopped early (summary.json "stopped_because", as swarm run writes it)
@@ -906,6 +972,9 @@ def main(args, scenario: Scenario) -> int:
             leader.stream.finish(result, plots=not getattr(args, "no_plots", False))
             print(f"results: {out_dir}", flush=True)
         leader.close()
+        if failure is not None:  # (swarm run's summary.json stopped_because)
+            print("stopped-because " + json.dumps(failure), file=leader.out, flush=True)
+        leader.report_claims()
         leader.report_signing()
         if session is not None:
             session.close()

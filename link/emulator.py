@@ -18,15 +18,21 @@ Two halves joined by Zenoh, so they can run on different hosts (``--side leader|
   messages pass through (``link.command_loss`` drops some).
 
 Counters per follower link: frames in / out each way, setpoints dropped by policy (delta = 0), dropped
-by the channel, malformed.
+by the channel, malformed, datagrams from another address ignored.
+
+Each port hears one peer, the port plan's: on the leader side the leader at ``link.leader_host :
+sim.api_remote_base + i``, on the follower side follower m at ``link.follower_host : link.follower_local_base +
+i`` (host names resolved when the ports open).  A datagram from any other address - a stray one, or frames that
+claim to be the leader's or a follower's - is counted, reported once per address (up to 10 a port) and dropped,
+signed run or not: no datagram ever re-points a port (before, the first datagram of anyone did, and one was
+enough to make a run lose a follower).  A leader elsewhere is configured, not discovered.
 
 With MAVLink signing (``[signing]``) the emulator sits in the trust domain, as a radio modem would: it verifies
 every frame from the leader (one replay table per follower: the leader's frames for one follower arrive in
 order, those for different followers need not) and drops what is unsigned, wrongly signed, replayed or stale;
 other messages pass through as they are (still signed by the leader); the setpoints it perturbs (and the noise
 it delivers) it re-signs with its own link id (``signing.emulator_link_id``: the followers keep a separate
-replay stream for it).  Follower telemetry is verified too before it is forwarded.  A port re-points at a new
-sender only for a datagram with a frame signed with the key, so forged traffic cannot divert the link.
+replay stream for it).  Follower telemetry is verified too before it is forwarded.
 """
 from __future__ import annotations
 
@@ -55,14 +61,16 @@ FIELDS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz")
 
 
 class UdpPort:
-    """A bound UDP socket that answers the peer it hears (default peer until then)."""
+    """A bound UDP socket that hears and answers one peer, the port plan's (a name is resolved here); what comes
+    from elsewhere is counted per address in ``ignored``."""
 
-    def __init__(self, bind: tuple[str, int], default_peer: tuple[str, int]):
+    def __init__(self, bind: tuple[str, int], peer: tuple[str, int]):
+        self.peer = (socket.gethostbyname(peer[0]), peer[1])
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
         self.sock.bind(bind)
         self.sock.setblocking(False)
-        self.peer = default_peer
+        self.ignored: Counter = Counter()
 
     def send(self, data: bytes) -> bool:
         try:
@@ -101,6 +109,7 @@ class Emulator:
         # with signing: the leader side's own check (when the halves run apart) and the follower telemetry's
         self._leader_checks = {k + 1: Codec(0, 0, self._verifier()) for k in range(self.m)} if key else {}
         self._telemetry_checks = {k + 1: Codec(0, 0, self._verifier()) for k in range(self.m)} if key else {}
+        self.udp_thread: threading.Thread | None = None
         self._slot = 0  # lockstep: the slot the radio is on (setpoints stamped for other slots are dropped)
         self.started = False
         self.realtime: RealtimeRadio | None = None
@@ -114,8 +123,7 @@ class Emulator:
         return None if self.key is None else for_role(self.sc.signing, self.key, "emulator")
 
     def _trusted(self, codec: Codec, data: bytes) -> int:
-        """With signing: how many frames of a datagram are signed with the key (they go on; a datagram without
-        one is dropped and does not re-point the port)."""
+        """With signing: how many frames of a datagram are signed with the key (a datagram without one is dropped)."""
         return sum(codec.trusted(m) for m in codec.decode(data))
 
     def signing_stats(self, m: int) -> dict[str, SigningStats]:
@@ -160,12 +168,22 @@ class Emulator:
         self._sel.register(port.sock, selectors.EVENT_READ, key)
 
     def close(self) -> None:
+        """Stop and join the UDP thread first, then undeclare and close: nothing reads a closed socket."""
         self._stop.set()
+        if self.udp_thread is not None:
+            self.udp_thread.join()
+            self.udp_thread = None
         fabric.undeclare(self._subs, self._pubs.values())
+        self._subs, self._pubs = [], {}
         for port in self._ports.values():
             self._sel.unregister(port.sock)
             port.close()
         self._ports.clear()
+
+    def start_udp(self) -> None:
+        """Read the UDP ports on a thread of their own until :meth:`close`."""
+        self.udp_thread = threading.Thread(target=self.serve_udp_forever, name="link-udp", daemon=True)
+        self.udp_thread.start()
 
     # -- UDP side ---------------------------------------------------------------------------
     def pump_udp(self, timeout: float = 0.05) -> None:
@@ -174,7 +192,7 @@ class Emulator:
             port = self._ports.get(key.data)
             if port is None:
                 continue
-            while True:
+            for _ in range(256):  # (then the next port, and the stop flag: a flood must not hold the thread)
                 try:
                     data, addr = port.sock.recvfrom(65535)
                 except (BlockingIOError, InterruptedError):
@@ -182,8 +200,9 @@ class Emulator:
                 except OSError:
                     break
                 side, m = key.data
-                if self.key is None:
-                    port.peer = addr
+                if addr != port.peer:
+                    self._ignore(port, side, m, addr)
+                    continue
                 if side == "leader":
                     self.counters[m]["leader frames in"] += 1
                     if self.side == "both":  # both halves here: hand over directly
@@ -194,15 +213,12 @@ class Emulator:
                             self._pubs[f"up/{m}"].put(data)
                         else:
                             self.counters[m]["untrusted datagrams dropped"] += 1
-                    if trusted and self.key is not None:
-                        port.peer = addr
                 else:
                     self.counters[m]["follower frames in"] += 1
                     if self.key is not None:
                         if not self._trusted(self._telemetry_checks[m], data):
                             self.counters[m]["untrusted telemetry dropped"] += 1
                             continue
-                        port.peer = addr
                     if self._drop(self.sc.link.telemetry_loss):
                         self.counters[m]["telemetry dropped"] += 1
                         continue
@@ -210,6 +226,13 @@ class Emulator:
                         self._to_leader(m, data)
                     else:
                         self._pubs[f"down/{m}"].put(data)
+
+    def _ignore(self, port: UdpPort, side: str, m: int, addr) -> None:
+        port.ignored[addr] += 1
+        self.counters[m][f"{side}-side datagrams from another address ignored"] += 1
+        if port.ignored[addr] == 1 and len(port.ignored) <= 10:
+            print(f"link: ignored a datagram to the {side}-side port of follower {m} from {addr[0]}:{addr[1]} (it "
+                  f"hears {port.peer[0]}:{port.peer[1]} only)", flush=True)
 
     def serve_udp_forever(self) -> None:
         while not self._stop.is_set():
@@ -405,6 +428,9 @@ class Emulator:
         for m in sorted(self.counters):
             c = self.counters[m]
             print(f"link {m}: " + ", ".join(f"{k} {v}" for k, v in sorted(c.items())), file=out)
+        ignored = sum(v for c in self.counters.values() for k, v in c.items() if "from another address" in k)
+        if ignored:  # (swarm run gathers it into summary.json security.claims_ignored)
+            print("claims-stats " + json.dumps({"role": "link", "ignored": ignored}), file=out)
         if self.key is not None:
             for m in range(1, self.m + 1):
                 for way, st in self.signing_stats(m).items():
@@ -535,8 +561,7 @@ def main(args, scenario: Scenario) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: (stop.set(), emu.board.abort({"who": "link", "reason": "signal"})))
-    udp = threading.Thread(target=emu.serve_udp_forever, daemon=True)
-    udp.start()
+    emu.start_udp()
     code = 0
     # after the last slot the leader may still land vehicles through us (docs/px4.md): wait for its done
     linger = 30.0 + (scenario.leader.flight.exit_timeout_s if scenario.swarm.model != "paper" else 0.0)
