@@ -185,9 +185,11 @@ def cmd_report(args) -> int:
         raise ScenarioError([("--write" if args.write else "--json", "", "only for a run's results folder "
                               "(swarm report FOLDER), not a sweep's")])
     folder = Path(args.folder)
+    from .run_report import read_json
+
     rows = read_rows(folder / "sweep.csv")
     status = folder / "status.json"
-    complete = json.loads(status.read_text())["complete"] if status.exists() else True
+    complete = bool((read_json(status) or {}).get("complete", False)) if os.path.lexists(status) else True
     if file_kind(args.sweep) == "tradeoff":
         from . import tradeoff
 
@@ -201,11 +203,12 @@ def cmd_report(args) -> int:
 def _run_report(args, folder: Path) -> int:
     """``swarm report FOLDER``: finished, running, died, failed or unknown; the summary, rebuilt if need be."""
     from . import run_report
+    from .results import finite
 
     st = run_report.inspect(folder)
     if args.json:
         print(json.dumps({"state": st.state, "slots": st.slots, "rebuilt": st.rebuilt, "notes": st.notes,
-                          "summary": st.summary}, indent=2, sort_keys=True, allow_nan=False))
+                          "summary": finite(st.summary)}, indent=2, sort_keys=True, allow_nan=False))
     else:
         print(f"{folder}: {run_report.headline(st)}")
         for note in st.notes:
@@ -216,6 +219,8 @@ def _run_report(args, folder: Path) -> int:
             _print_summary(st.summary)
     if args.write:
         print(f"summary: {run_report.write_rebuilt(st)}")
+    if st.state == "finished" and (st.summary or {}).get("status") == "failed":
+        return 1  # (the help's "exit status 1 for a failed run": finished, but not as a run should)
     return 0 if st.state in ("finished", "running") else 1
 
 
@@ -543,8 +548,29 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def die_with_parent() -> bool:
+    """A process ``swarm run`` started (``SWARM_PARENT_PID`` in its environment) gets SIGTERM when the launcher dies,
+    however it dies (``PR_SET_PDEATHSIG``, Linux): it then stops as on Ctrl-C instead of running on unobserved.
+    Returns False if the launcher is gone already.  The variable is removed, so that this process's own children
+    (``swarm sim --one-process-each``) are not tied to the launcher."""
+    parent = os.environ.pop("SWARM_PARENT_PID", None)
+    if parent is None:
+        return True
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGTERM, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: no parent-death signal
+        return True
+    return str(os.getppid()) == parent  # (it may have died before the prctl: then no signal would come)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if not die_with_parent():
+        print("error: the swarm run that started this process is gone", file=sys.stderr)
+        return EXIT_INTERRUPTED
     if args.command in ("sim", "link", "leader", "run"):
         # Several threads (sockets, Zenoh callbacks, the slot loop) hand work to each other every slot; a
         # thread woken by another waits for the GIL up to the switch interval (5 ms by default).

@@ -430,10 +430,12 @@ def read_tlog(path: str | Path) -> list[VehicleLog]:
     def bad(reason: str) -> ScenarioError:
         return ScenarioError([(str(p), "", reason)])
 
-    if not p.exists():
-        raise bad("file not found")
-    if not p.is_file():
-        raise bad("not a file")
+    from swarm_scenario.files import NotReadable, check_regular
+
+    try:
+        check_regular(p, "a tlog")
+    except NotReadable as exc:
+        raise bad(str(exc)) from None
     try:
         msgs = _messages(p)
     except Exception as exc:  # noqa: BLE001 - pymavlink raises many kinds on garbage; report, never a traceback

@@ -20,7 +20,15 @@ Port plan (instance i = m - 1): the leader listens on L + i, the emulator's lead
 (where PX4 instance i would send from), the followers send to F + i (the emulator's follower side) from
 F + 100 + i.  ``--ports scenario`` uses the scenario's ports instead (e.g. PX4's standard ones).
 
-MAVLink signing (``[signing]``): the launcher checks the key before it starts anything (a missing or bad key
+Secure by default (``run.secure``): the launcher makes a fresh signing key and Zenoh credentials for the run
+(:mod:`groundstation.secrets`), hands their paths to every child (``--set``) and opens its own session with the
+credentials, so that a process that is not part of the run can neither join its fabric nor talk MAVLink to its
+processes; the folder that holds them is removed when the run ends.  ``run.secure = false`` runs unsigned on an
+open loopback fabric.  The children die with the launcher: each sets ``PR_SET_PDEATHSIG`` (SIGTERM) at start
+(``SWARM_PARENT_PID``, :func:`groundstation.cli.die_with_parent`), so a launcher killed outright leaves no
+process running unobserved.
+
+MAVLink signing with the scenario's own key (``[signing]``): the launcher checks the key before it starts anything (a missing or bad key
 file or environment variable is an error naming the key, and no process starts); the children read the key
 themselves, from the same file or from the environment they inherit - it never crosses a command line, a log
 or the results.  Each child's exit report has ``signing-stats`` lines; ``summary.json`` gathers them under
@@ -45,6 +53,7 @@ from swarm_sim.host import free_tcp_port, free_tcp_ports, free_udp_block
 from swarm_sim.paper_model import paper_setup
 from swarm_sim.runner import terminate
 
+from . import secrets
 from .collector import Collector
 from .results import ResultsStream, default_folder
 
@@ -114,16 +123,80 @@ def _signing_summary(scenario: Scenario, children: list[Child]) -> dict:
     counters = signing_counters(children)
     rejected = {role: sum(c.get(k, 0) for k in ("unsigned_rejected", "bad_signature", "replayed", "stale"))
                 for role, c in counters.items()}
-    return {"enabled": True, "key_source": f"file {sg.key_file}" if sg.key_file else f"environment {sg.key_env}",
-            "require_signed": sg.require_signed, "rejected": rejected, "counters": counters}
+    source = (f"file {sg.key_file}" if sg.key_file else f"environment {sg.key_env}") if sg.enabled else \
+        "a key made for this run (run.secure)"
+    return {"enabled": True, "key_source": source, "require_signed": sg.require_signed, "rejected": rejected,
+            "counters": counters}
+
+
+def _security(scenario: Scenario, claims: dict[str, int]) -> dict:
+    """summary.json ``security``: how the run kept others out, and what it ignored."""
+    z, sg = scenario.zenoh, scenario.signing
+    if not scenario.run.secure:
+        return {"secure": False, "signing": "scenario key" if sg.enabled else "off",
+                "zenoh": "scenario credentials" if z.user or z.credentials_file else "open", "claims_ignored": claims}
+    return {"secure": True, "signing": "scenario key" if sg.enabled else "key made for this run",
+            "zenoh": "scenario credentials" if z.user or z.credentials_file else "credentials made for this run",
+            "claims_ignored": claims}
+
+
+def claims_counters(children: list[Child]) -> dict[str, int]:
+    """The ``claims-stats`` lines of the children's logs: {role: datagrams claiming a peer from elsewhere, ignored}."""
+    out: dict[str, int] = {}
+    for c in children:
+        try:
+            lines = c.log.read_text(errors="replace").splitlines()
+        except FileNotFoundError:
+            continue
+        for ln in lines:
+            if ln.startswith("claims-stats "):
+                try:
+                    entry = json.loads(ln[len("claims-stats "):])
+                    out[str(entry["role"])] = int(entry["ignored"])
+                except (ValueError, KeyError, TypeError):
+                    continue
+    return out
+
+
+def _exit_text(code: int) -> str:
+    if code < 0:
+        try:
+            return f"was killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    return f"exited with status {code}"
+
+
+def _leader_failure(leader: Child, died: list[Child]) -> str:
+    """Why the run stopped, when the leader exited with an error: its own reason (its log's ``stopped-because``
+    line) after whatever died before it, e.g. "sim (pid 12) was killed by SIGKILL; then the leader: every follower is
+    lost: ..." - not "the leader exited with status 3" when the leader only reported another's death."""
+    reason = None
+    try:
+        for ln in leader.log.read_text(errors="replace").splitlines():
+            if ln.startswith("stopped-because "):
+                try:
+                    reason = str(json.loads(ln[len("stopped-because "):]))
+                except ValueError:
+                    pass
+    except FileNotFoundError:
+        pass
+    own = f"the leader (pid {leader.proc.pid}) {_exit_text(leader.proc.returncode)}" + (f": {reason}" if reason else "")
+    if not died:
+        return own
+    c = died[0]
+    return f"{c.name} (pid {c.proc.pid}) {_exit_text(c.proc.returncode)}; then {own}"
 
 
 def _spawn(name: str, args: list[str], folder: Path) -> Child:
     log = folder / "logs" / f"{name}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     fh = open(log, "wb")
+    # its own session (Ctrl-C on the terminal reaches the launcher, which stops the children in order), and it dies
+    # with the launcher (cli.die_with_parent)
+    env = {**os.environ, "SWARM_PARENT_PID": str(os.getpid())}
     proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", *args], stdout=fh, stderr=subprocess.STDOUT,
-                            start_new_session=True)
+                            start_new_session=True, env=env)
     fh.close()
     return Child(name, proc, log)
 
@@ -147,7 +220,21 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
     common, per, endpoint = plan(scenario, ports, folder)
     prefix = common[0].split("=", 1)[1].strip('"')
     sc = replace(scenario, zenoh=replace(scenario.zenoh, prefix=prefix))
-    session = fabric.open_session(sc.zenoh, listen=[endpoint], connect=[])  # (restrict_keys: this run's prefix)
+    run_secrets, zc = None, sc.zenoh
+    if scenario.run.secure:
+        secrets.remove_stale()
+        run_secrets = secrets.make()
+        signing_sets, zenoh_sets = secrets.overrides(scenario, run_secrets)
+        common += signing_sets + zenoh_sets
+        if zenoh_sets:  # the collector's session presents the same credentials (sc, written to the results, not)
+            zc = replace(zc, user=secrets.USER, password_file=str(run_secrets.password_file),
+                         credentials_file=str(run_secrets.credentials_file))
+    signed = scenario.signing.enabled or scenario.run.secure
+    try:
+        session = fabric.open_session(zc, listen=[endpoint], connect=[])  # (restrict_keys: this run's prefix)
+    except BaseException:
+        secrets.remove(run_secrets)
+        raise
     ps = paper_setup(sc, streams=())
     collector = Collector(sc, session, ps.model, ps.x0, ps.r0, ps.trace_path,
                          stream=ResultsStream(folder, sc, engine="distributed"))
@@ -188,35 +275,38 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
                         folder)
         children.append(leader)
         print(f"run {scenario.run.name}: {len(children)} processes ("
-              + ", ".join(f"{c.name} pid {c.proc.pid}" for c in children) + f"), logs in {folder / 'logs'}",
-              flush=True)
+              + ", ".join(f"{c.name} pid {c.proc.pid}" for c in children) + f"), logs in {folder / 'logs'}; "
+              + ("signed, credentials made for this run" if scenario.run.secure else
+                 "unsigned, open loopback fabric (run.secure = false)"), flush=True)
         total = scenario.run.slots
         shown = -1
         # lockstep with run.lockstep_drop_followers: a dead follower process is the leader's to handle (it goes
         # on without those followers, or stops the run when none is left); the emulator's death still ends it
         drop = scenario.run.clock == "lockstep" and scenario.run.lockstep_drop_followers
         reported = set()
+        died: list[Child] = []  # children other than the leader that failed, in the order seen
         while True:
             if interrupted["flag"]:
                 status, code, failure = "interrupted", 130, "interrupted"
                 break
             dead = [c for c in children if c.proc.poll() is not None]
+            died += [c for c in dead if c not in died and c is not leader and c.proc.returncode != 0]
             if leader in dead:
                 if leader.proc.returncode != 0:
                     status, code = "failed", 3
-                    failure = f"the leader (pid {leader.proc.pid}) exited with status {leader.proc.returncode}"
+                    failure = _leader_failure(leader, died)
                 break
             bad = [c for c in dead if c.proc.returncode != 0 and not (drop and c.name.startswith("sim"))]
             if bad:  # a follower process or the emulator failed (exiting 0 after the leader's done is fine)
                 c = bad[0]
                 status, code = "failed", 3
-                failure = f"{c.name} (pid {c.proc.pid}) exited with status {c.proc.returncode}"
+                failure = f"{c.name} (pid {c.proc.pid}) {_exit_text(c.proc.returncode)}"
                 break
             for c in dead:
                 if c.name.startswith("sim") and c.proc.returncode != 0 and c.name not in reported:
                     reported.add(c.name)
-                    sys.stderr.write(f"\r{c.name} (pid {c.proc.pid}) exited with status {c.proc.returncode}; the "
-                                     "leader goes on without its followers while others are left (run.lockstep_drop_followers)\n")
+                    sys.stderr.write(f"\r{c.name} (pid {c.proc.pid}) {_exit_text(c.proc.returncode)}; the leader goes "
+                                     "on without its followers while others are left (run.lockstep_drop_followers)\n")
             if progress and collector.completed != shown:
                 shown = collector.completed
                 width = 30
@@ -242,7 +332,7 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
         while time.monotonic() < deadline and any(c.proc.poll() is None for c in children):
             time.sleep(0.05)
         terminate([c.proc for c in children])
-        signing = _signing_summary(scenario, children) if scenario.signing.enabled else None
+        signing = _signing_summary(scenario, children) if signed else None
         if failure is not None:
             print(f"run stopped: {failure}", file=sys.stderr)
             refused = {role: n for role, n in (signing or {}).get("rejected", {}).items() if n}
@@ -259,9 +349,11 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
             result.summary["stopped_because"] = failure
         if signing is not None:
             result.summary["signing"] = signing
+        result.summary["security"] = _security(scenario, claims_counters(children))
         collector.close()
         control.undeclare()
         session.close()
+        secrets.remove(run_secrets)
         collector.finish(result, plots=plots)  # (a signal now only sets the flag: the folder completes)
         for s, h in old.items():
             signal.signal(s, h)

@@ -46,6 +46,22 @@ from swarm_scenario.load import dump_toml, to_table
 from .metrics import SlotLog
 
 
+def finite(value):
+    """``value`` with every non-finite float (a diverged run's power, say) replaced by None: JSON has no NaN."""
+    if isinstance(value, float):
+        return value if value == value and value not in (float("inf"), float("-inf")) else None
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite(v) for v in value]
+    return value
+
+
+def summary_json(summary: dict) -> str:
+    """summary.json's text: strict JSON (a non-finite number is null)."""
+    return json.dumps(finite(summary), indent=2, sort_keys=True, allow_nan=False) + "\n"
+
+
 def default_folder(root: str | os.PathLike, name: str) -> Path:
     """``root/<name>-<UTC timestamp>``, made unique if it exists."""
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
@@ -119,7 +135,7 @@ def write_results(folder: str | os.PathLike, result, *, plots: bool = True) -> P
         from .plots import plot_run
 
         plot_run(result.log, result.summary, folder)
-    atomic_write(folder / "summary.json", json.dumps(result.summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
+    atomic_write(folder / "summary.json", summary_json(result.summary))
     return folder
 
 
@@ -251,8 +267,7 @@ class ResultsStream:
                 from .plots import plot_run
 
                 plot_run(result.log, result.summary, self.folder)
-            atomic_write(self.folder / "summary.json",
-                         json.dumps(result.summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
+            atomic_write(self.folder / "summary.json", summary_json(result.summary))
         with contextlib.suppress(FileNotFoundError):
             os.unlink(self.folder / "status.json")
         return self.folder

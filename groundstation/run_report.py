@@ -31,7 +31,7 @@ import numpy as np
 from swarm_scenario.validate import ScenarioError
 
 from .metrics import SlotLog
-from .results import SLOTS_HEADER, TABLES, _process_start
+from .results import SLOTS_HEADER, TABLES, _process_start, summary_json
 
 
 @dataclass
@@ -70,10 +70,32 @@ def _alive(status: dict) -> bool | None:
         return False
 
 
+def read_json(path: Path) -> dict | None:
+    """A JSON object file of a results folder, or None if it is not one; a file that is not a regular one (a named
+    pipe would block) or too large is a ScenarioError."""
+    from swarm_scenario.files import LIMITS, NotReadable, read_limited
+
+    try:
+        data = read_limited(path, LIMITS["json"], "a JSON file")
+    except NotReadable as exc:
+        raise ScenarioError([(str(path), "", str(exc))]) from None
+    try:
+        out = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        return None
+    return out if isinstance(out, dict) else None
+
+
 def _read_table(path: Path, header: list[str] | None) -> tuple[list[str], np.ndarray]:
     """The complete rows of a CSV file (a last line without its newline is dropped) as floats."""
-    if not path.exists():
+    from swarm_scenario.files import NotReadable, check_regular
+
+    if not os.path.lexists(path):
         raise ScenarioError([(str(path), "", "missing: not a results folder?")])
+    try:
+        check_regular(path, "a CSV table")
+    except NotReadable as exc:
+        raise ScenarioError([(str(path), "", str(exc))]) from None
     text = path.read_bytes().decode("utf-8", errors="replace")
     lines = text.split("\n")
     lines = lines[:-1]  # after the last newline: empty, or a row cut short
@@ -155,19 +177,22 @@ def inspect(folder: str | os.PathLike) -> FolderState:
     if not folder.is_dir():
         raise ScenarioError([(str(folder), "", "not a folder")])
     summary_path, status_path = folder / "summary.json", folder / "status.json"
-    if summary_path.exists():
-        summary = json.loads(summary_path.read_text())
-        return FolderState(folder, "finished", summary, int(summary.get("slots_completed", 0)))
+    if os.path.lexists(summary_path):
+        summary = read_json(summary_path)
+        if summary is None:
+            raise ScenarioError([(str(summary_path), "", "not a JSON object: a summary.json cut short or not a run's")])
+        try:
+            slots = int(summary.get("slots_completed", 0))
+        except (TypeError, ValueError):
+            slots = 0
+        return FolderState(folder, "finished", summary, slots)
     if not (folder / "slots.csv").exists():
         raise ScenarioError([(str(folder), "", "no summary.json, status.json or slots.csv: not a run's results "
                                                "folder (a sweep's folder needs its sweep file: swarm report SWEEP "
                                                "FOLDER)")])
     info: dict = {}
-    if status_path.exists():
-        try:
-            info = json.loads(status_path.read_text())
-        except ValueError:
-            info = {}
+    if os.path.lexists(status_path):
+        info = read_json(status_path) or {}
     if info.get("status") == "failed":
         state = "failed"
     elif info.get("status") == "running":
@@ -234,7 +259,7 @@ def write_rebuilt(st: FolderState) -> Path:
     if st.summary is None:
         raise ScenarioError([(str(st.folder), "", "no summary could be rebuilt: " + "; ".join(st.notes))])
     summary = dict(st.summary, stopped_because=headline(st))
-    atomic_write(st.folder / "summary.json", json.dumps(summary, indent=2, sort_keys=True, allow_nan=False) + "\n")
+    atomic_write(st.folder / "summary.json", summary_json(summary))
     (st.folder / "status.json").unlink(missing_ok=True)
     return st.folder / "summary.json"
 

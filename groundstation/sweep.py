@@ -116,22 +116,35 @@ def rows_csv(rows: list[dict], fields: list[str] = ROW_FIELDS) -> str:
 
 
 def read_rows(path: str | os.PathLike) -> list[dict]:
-    """Read a ``sweep.csv`` back (numbers parsed, empty cells as None)."""
+    """Read a ``sweep.csv`` back (numbers parsed, empty cells as None); ScenarioError for what is not one."""
+    from swarm_scenario.files import NotReadable, check_regular
+
+    try:
+        check_regular(path, "a sweep.csv")
+    except NotReadable as exc:
+        raise ScenarioError([(str(path), "", str(exc))]) from None
     out = []
-    with open(path, newline="") as fh:
-        for r in csv.DictReader(fh):
-            row = {}
-            for k, v in r.items():
-                if k in TEXT_FIELDS:
-                    row[k] = v
-                elif v == "":
-                    row[k] = None
-                elif v in ("True", "False"):
-                    row[k] = v == "True"
-                else:
-                    row[k] = float(v)
-            out.append(row)
+    with open(path, newline="", errors="replace") as fh:
+        for i, r in enumerate(csv.DictReader(fh)):
+            try:
+                out.append(_parse_row(r))
+            except (TypeError, ValueError) as exc:
+                raise ScenarioError([(str(path), f"line {i + 2}", f"malformed row ({exc})")]) from None
     return out
+
+
+def _parse_row(r: dict) -> dict:
+    row = {}
+    for k, v in r.items():
+        if k in TEXT_FIELDS:
+            row[k] = v
+        elif v == "" or v is None:
+            row[k] = None
+        elif v in ("True", "False"):
+            row[k] = v == "True"
+        else:
+            row[k] = float(v)
+    return row
 
 
 def execute(points: list[Point], folder: Path, jobs: int, progress: bool = True,

@@ -1,6 +1,7 @@
 """Read scenario and sweep files (TOML) into validated schema objects; write them back."""
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -8,6 +9,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Iterable
 
+from .files import LIMITS, NotReadable, read_limited
 from .schema import Scenario, SweepFile, TradeoffFile
 from .validate import ScenarioError, build
 from .signing_key import key_file_problems
@@ -68,24 +70,24 @@ def merge(base: dict, extra: dict) -> dict:
     for k, v in extra.items():
         if v is UNSET:
             out.pop(k, None)
-        elif isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = merge(out[k], v)
+        elif isinstance(v, dict):  # (into a new table too: an UNSET there removes nothing and is dropped)
+            out[k] = merge(out[k] if isinstance(out.get(k), dict) else {}, v)
         else:
             out[k] = v
     return out
 
 
 def read_toml(path: str | os.PathLike) -> dict:
-    """Parse a TOML file; syntax errors, non-UTF-8 text and empty files become :class:`ScenarioError`."""
+    """Parse a TOML file; a file that is not a regular one or is too large (``files.LIMITS``), syntax errors, non-UTF-8
+    text and empty files become :class:`ScenarioError`.  A UTF-8 byte order mark (some Windows editors write one)
+    is skipped."""
     p = Path(path)
     try:
-        data = p.read_bytes()
-    except FileNotFoundError:
-        raise ScenarioError([(str(p), "", "file not found")]) from None
-    except IsADirectoryError:
-        raise ScenarioError([(str(p), "", "is a directory, expected a TOML file")]) from None
-    except OSError as exc:
-        raise ScenarioError([(str(p), "", f"cannot be read ({exc.strerror or exc})")]) from None
+        data = read_limited(p, LIMITS["toml"], "a TOML file")
+    except NotReadable as exc:
+        raise ScenarioError([(str(p), "", str(exc))]) from None
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -131,18 +133,37 @@ def load_scenario(path: str | os.PathLike, overrides: Iterable[str] = ()) -> Sce
     """Load and validate a scenario file, with ``key=value`` overrides applied first.
 
     A sweep file is a scenario too: its base point (the file without its ``[sweep]`` section,
-    which is still validated).
+    which is still validated).  A problem with a key an override set names the override
+    (``--set swarm.followers=0: swarm.followers: must be >= 1``), not the file.
     """
     p = Path(path)
+    overrides = list(overrides)
     table = merge(read_toml(p), parse_overrides(overrides))
-    for section, cls in (("sweep", SweepFile), ("tradeoff", TradeoffFile)):
-        if section in table:
-            if section == "sweep" and "tradeoff" in table:
-                raise ScenarioError([(str(p), "tradeoff", "a file has [sweep] or [tradeoff], not both")])
-            whole = build(cls, table, str(p))
-            base = Scenario(**{f.name: getattr(whole, f.name) for f in dataclasses.fields(Scenario)})
-            return _resolve_trace(base, p)
-    return _resolve_trace(build(Scenario, table, str(p)), p)
+    with _naming_overrides(overrides):
+        for section, cls in (("sweep", SweepFile), ("tradeoff", TradeoffFile)):
+            if section in table:
+                if section == "sweep" and "tradeoff" in table:
+                    raise ScenarioError([(str(p), "tradeoff", "a file has [sweep] or [tradeoff], not both")])
+                whole = build(cls, table, str(p))
+                base = Scenario(**{f.name: getattr(whole, f.name) for f in dataclasses.fields(Scenario)})
+                return _resolve_trace(base, p)
+        return _resolve_trace(build(Scenario, table, str(p)), p)
+
+
+@contextlib.contextmanager
+def _naming_overrides(items: list[str], source: str = "--set"):
+    """Re-attribute the problems of keys that ``items`` (``key=value`` overrides) set: to ``--set key=value``."""
+    keys = {item.split("=", 1)[0].strip(): item for item in items if "=" in item}
+    try:
+        yield
+    except ScenarioError as exc:
+        def origin(file: str, key: str) -> str:
+            for k, item in keys.items():
+                if key == k or key.startswith((k + ".", k + "[")):
+                    return f"{source} {item}"
+            return file
+
+        raise ScenarioError([(origin(f, k), k, r) for f, k, r in exc.problems]) from None
 
 
 def is_sweep_file(path: str | os.PathLike) -> bool:
@@ -162,8 +183,10 @@ def load_sweep(path: str | os.PathLike, overrides: Iterable[str] = ()) -> tuple[
     table = read_toml(p)
     if "sweep" not in table:
         raise ScenarioError([(str(p), "sweep", "missing [sweep] section; run a scenario with `swarm run`")])
+    overrides = list(overrides)
     table = merge(table, parse_overrides(overrides))
-    sweep = _resolve_trace(build(SweepFile, table, str(p)), p)
+    with _naming_overrides(overrides):
+        sweep = _resolve_trace(build(SweepFile, table, str(p)), p)
     base = {k: v for k, v in table.items() if k != "sweep"}
     return sweep, base
 
@@ -176,8 +199,10 @@ def load_tradeoff(path: str | os.PathLike, overrides: Iterable[str] = ()) -> tup
         raise ScenarioError([(str(p), "tradeoff", "missing [tradeoff] section")])
     if "sweep" in table:
         raise ScenarioError([(str(p), "tradeoff", "a file has [sweep] or [tradeoff], not both")])
+    overrides = list(overrides)
     table = merge(table, parse_overrides(overrides))
-    whole = _resolve_trace(build(TradeoffFile, table, str(p)), p)
+    with _naming_overrides(overrides):
+        whole = _resolve_trace(build(TradeoffFile, table, str(p)), p)
     base = {k: v for k, v in table.items() if k != "tradeoff"}
     return whole, base
 

@@ -27,6 +27,22 @@ POLICIES = ("paper", "semantic", "periodic_pid", "triggered_pid", "triggered_lqr
             "reference")
 
 
+#: What a name (run, sweep, trade-off) may be: it becomes a folder name and part of a Zenoh key expression.
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+#: Bounds of the unbounded-looking keys, from what the math holds in float64: squares and products of these stay
+#: finite (error costs, Riccati and Lyapunov sums, theorem 1's ||A||^2); beyond them a run only overflows.
+BIG = 1e12
+BIG_GAIN = 1e6  # scales of A, B and G: ||A||^2 is formed at set-up
+SMALL = 1e-12  # least weight or scale that is divided by
+#: At most this many follower-slots in one run: its per-slot tables (delta, lost, power) take 10 bytes each.
+MAX_FOLLOWER_SLOTS = 100_000_000
+
+
+#: No slot's time_boot_ms (t * slot_ms) may reach this: uint32 milliseconds, and the leader's keep-alive setpoints
+#: carry it (mavwire.px4.KEEPALIVE_STAMP).
+TIME_BOOT_MS_END = 0xFFFFFFFF
+
+
 def dbw_to_w(dbw: float) -> float:
     """Convert decibel-watts to watts."""
     return 10.0 ** (dbw / 10.0)
@@ -41,13 +57,17 @@ def w_to_dbw(w: float) -> float:
 class RunConfig:
     """``[run]``: identity, length and clock of one run."""
 
-    name: str = field(default="run", metadata=spec("Name of the run; results folders start with it."))
+    name: str = field(default="run", metadata=spec(
+        "Name of the run: results folders start with it, and swarm run's Zenoh prefix holds it. A name, not a path:"
+        " letters, digits, '_' and '-', at most 64, starting with a letter or digit."))
     seed: int = field(default=0, metadata=spec("Root seed of every random stream (numpy SeedSequence entropy).", ge=0))
     slots: int = field(default=1000, metadata=spec("Number of control slots to run.", unit="slots", ge=1, le=100_000_000))
-    slot_ms: float = field(default=20.0, metadata=spec("Length of a slot in real-time mode.", unit="ms", gt=0.0, le=60_000.0))
+    slot_ms: float = field(default=20.0, metadata=spec(
+        "Length of a slot in real-time mode; in every distributed run, slot t's setpoints carry t * slot_ms as"
+        " MAVLink's time_boot_ms (whole milliseconds, so at least 1 ms).", unit="ms", ge=1.0, le=60_000.0))
     divergence_factor: float = field(default=1e60, metadata=spec(
         "A run is stopped as diverged when its error cost exceeds this factor times max(initial cost, 1),"
-        " or becomes non-finite.", gt=1.0))
+        " or becomes non-finite.", gt=1.0, le=1e100))
     wire_float32: bool = field(default=True, metadata=spec(
         "Round what crosses MAVLink to float32, as the wire does: the leader's view of the state, the setpoint"
         " fields and the received control vector (so the in-process engine and the distributed run agree)."))
@@ -85,6 +105,20 @@ class RunConfig:
     flush_fsync: bool = field(default=False, metadata=spec(
         "Results folder: also fsync every block (survives a power loss or a kernel crash, not only the death of"
         " the process; slower on real disks)."))
+    def _check(self):
+        if not NAME.fullmatch(self.name):
+            yield "name", f"{self.name!r} is not a name (letters, digits, '_' and '-', at most 64, starting with a" \
+                          " letter or digit): results folders and the Zenoh prefix are made from it"
+        if self.slots * self.slot_ms >= TIME_BOOT_MS_END:
+            yield "slot_ms", f"slots x slot_ms = {self.slots * self.slot_ms:g} ms does not fit MAVLink's time_boot_ms" \
+                             " (uint32 milliseconds, 49.7 days): make the run shorter or its slots shorter"
+
+    secure: bool = field(default=True, metadata=spec(
+        "swarm run: sign every MAVLink frame with a key made for this run and admit only Zenoh sessions that"
+        " present credentials made for this run, both handed to its processes alone (a [signing] key or [zenoh]"
+        " credentials of the scenario are used instead when set). false: unsigned MAVLink and an open loopback"
+        " fabric, an explicit choice (e.g. a process that cannot sign); the leader and the emulator still bind"
+        " each peer to the address it was first heard at (docs/reliability.md, 'Intruders on one machine')."))
 
 
 @dataclass(frozen=True)
@@ -96,28 +130,31 @@ class SwarmConfig:
         "Physics of the followers: 'paper' (the linear model of eq. 2) or 'quadrotor' (a multicopter under"
         " PX4-style cascaded control, docs/models.md).", choices=("paper", "quadrotor")))
     a_scale: float | None = field(default=None, metadata=spec(
-        "Multiply every N(0,1) block of A by this factor (default 1: the paper's A).", gt=0.0))
+        "Multiply every N(0,1) block of A by this factor (default 1: the paper's A).", gt=0.0, le=BIG_GAIN))
     a_spectral_radius: float | None = field(default=None, metadata=spec(
-        "Rescale A so that its spectral radius is exactly this value (exclusive with a_scale).", gt=0.0))
-    b_scale: float = field(default=1.0, metadata=spec("Multiply every N(0,1) block B_m by this factor.", gt=0.0))
-    plant_noise_var: float = field(default=1e-5, metadata=spec("Variance of each entry of the plant noise w_m(t).", ge=0.0))
+        "Rescale A so that its spectral radius is exactly this value (exclusive with a_scale).", gt=0.0, le=BIG_GAIN))
+    b_scale: float = field(default=1.0, metadata=spec("Multiply every N(0,1) block B_m by this factor.", ge=SMALL,
+                                                      le=BIG_GAIN))
+    plant_noise_var: float = field(default=1e-5, metadata=spec("Variance of each entry of the plant noise w_m(t).",
+                                                               ge=0.0, le=BIG))
     x0: float | tuple[float, ...] = field(default=1.0, metadata=spec(
         "Paper model: initial state x_m(0) of every follower, one value for all 9 entries or 9 values (flying"
-        " followers start hovering at their targets' height over their homes).", length=STATE_DIM))
+        " followers start hovering at their targets' height over their homes).", length=STATE_DIM, ge=-BIG, le=BIG))
     r0: float | tuple[float, ...] = field(default=100.0, metadata=spec(
         "Paper model: initial target r_m(0) of every follower, one value for all 9 entries or 9 values (flying"
-        " followers: formation_origin_m and formation_velocity_mps).", length=STATE_DIM))
-    target_gain: float = field(default=1.0, metadata=spec("Target transition G = target_gain * I (the paper: 1).", gt=0.0))
+        " followers: formation_origin_m and formation_velocity_mps).", length=STATE_DIM, ge=-BIG, le=BIG))
+    target_gain: float = field(default=1.0, metadata=spec("Target transition G = target_gain * I (the paper: 1).",
+                                                          gt=0.0, le=BIG_GAIN))
     matrices: str | None = field(default=None, metadata=spec(
         "Path of an .npz with the model's blocks a_self, a_next, b (each (M, 9, 9)) instead of random draws,"
         " e.g. written by `swarm identify`; relative to the scenario file."))
     formation_origin_m: tuple[float, ...] = field(default=(0.0, 0.0, -2.5), metadata=spec(
         "Flying followers: where the formation's reference point is at slot 0, NED in the shared frame about"
         " sim.home_* (follower m's target is this plus its home's offset, sim.spacing_m * (m - 1) east).",
-        unit="m", length=3))
+        unit="m", length=3, ge=-1e5, le=1e5))
     formation_velocity_mps: tuple[float, ...] = field(default=(0.0, 0.0, 0.0), metadata=spec(
         "Flying followers: constant NED velocity of the formation target (r(t+1) moves the target positions by"
-        " slot_ms times this; the target's velocity entries carry it).", unit="m/s", length=3))
+        " slot_ms times this; the target's velocity entries carry it).", unit="m/s", length=3, ge=-100.0, le=100.0))
 
     def _check(self):
         if self.a_scale is not None and self.a_spectral_radius is not None:
@@ -163,7 +200,8 @@ class SnrOutageLoss:
 
     kind: str = field(default="snr_outage", metadata=spec("Loss model.", choices=("snr_outage",)))
     threshold_db: float = field(default=0.0, metadata=spec(
-        "Outage threshold on ||H z||^2 / (N_r * noise_var), the mean received SNR per antenna.", unit="dB"))
+        "Outage threshold on ||H z||^2 / (N_r * noise_var), the mean received SNR per antenna.", unit="dB",
+        ge=-300.0, le=300.0))
 
 
 LossConfig = Union[NoLoss, BernoulliLoss, GilbertElliottLoss, SnrOutageLoss]
@@ -174,7 +212,8 @@ class ChannelConfig:
     """``[channel]``: the MIMO fading link leader -> follower (eq. 3) and how the leader learns it."""
 
     n_t: int = field(default=12, metadata=spec("Leader transmit antennas N_t.", ge=1, le=1024))
-    noise_var: float = field(default=1.0, metadata=spec("Variance of each entry of the receiver noise v_m(t).", ge=0.0))
+    noise_var: float = field(default=1.0, metadata=spec("Variance of each entry of the receiver noise v_m(t).", ge=0.0,
+                                                        le=BIG))
     noise_only_when_received: bool = field(default=False, metadata=spec(
         "false: v_m(t) is added in every slot, as eq. (3) is printed; true: only when a frame is received"
         " (followers that fly hold their setpoint and get noise only with a frame, whatever this says)."))
@@ -210,14 +249,14 @@ class PowerConfig:
         "Per-slot peak power cap (unset: none).", unit="dBW", ge=-100.0, le=200.0))
     queue_v: float = field(default=1.0, metadata=spec(
         "Lyapunov trade-off V of the semantic policy's virtual power queue: price = Q / V.", unit="W^2 per cost unit",
-        gt=0.0))
+        ge=SMALL, le=BIG))
     queue_warm_start: bool = field(default=True, metadata=spec(
         "Start the virtual queue at the backlog whose price meets the average budget in the first slot"
         " (a place-holder backlog, as in Neely's drift-plus-penalty); false starts it empty."))
     bucket_slots: float = field(default=10.0, metadata=spec(
         "Burst allowance with an average budget: no slot may spend more than this many slots of it (the"
         " semantic policy's implicit peak cap, and the depth of the token bucket holding other policies).",
-        unit="slots", ge=1.0))
+        unit="slots", ge=1.0, le=1e9))
 
     def _check(self):
         if (self.average_dbw is not None and self.peak_dbw is not None and self.peak_dbw < self.average_dbw):
@@ -252,7 +291,7 @@ class SemanticPolicyConfig:
         " station sends; robust to the model's error); 'free': all nine fields.", choices=("position", "free")))
     reference_weight: float = field(default=10.0, metadata=spec(
         "Followers that hold their setpoint: weight of ||s - s_ref||^2, the new setpoint's distance from the"
-        " target's next state, which keeps setpoints where the linear model holds (0: none).", ge=0.0))
+        " target's next state, which keeps setpoints where the linear model holds (0: none).", ge=0.0, le=BIG))
     trigger: str = field(default="gain", metadata=spec(
         "'gain': serve follower m iff the expected reduction beats P_on (plus the noise a reception brings);"
         " 'always': serve every follower in every slot with the same input (the always-transmit reference).",
@@ -277,7 +316,7 @@ class RiccatiPolicyConfig:
     design_price: float | None = field(default=None, metadata=spec(
         "Price per watt the Riccati equation is solved for (unset: the price at which the channel-averaged closed"
         " loop spends the average budget, or gamma without one). The virtual queue still prices every slot.",
-        unit="per W", ge=0.0))
+        unit="per W", ge=0.0, le=BIG))
 
 
 @dataclass(frozen=True)
@@ -287,7 +326,7 @@ class CsiLqrConfig:
 
     input_weight: float = field(default=1.0, metadata=spec(
         "LQR input weight R = input_weight * I on the received vector s (state weight Q = I, the tracking metric).",
-        gt=0.0))
+        ge=SMALL, le=BIG))
     feedforward: bool = field(default=True, metadata=spec(
         "Use the exact affine LQR law s = -(R + B^T P B)^{-1} B^T (P c + g S r) (c = A x - G r), which holds the"
         " target; false: the plain gain s = -K e."))
@@ -304,15 +343,16 @@ class BaselineConfig:
     poles: tuple[float, ...] = field(default=(0.5, 0.4, 0.3), metadata=spec(
         "Closed-loop poles of the nominal PID loop per error coordinate (|p| < 1).", length=3, gt=-1.0, lt=1.0))
     period: int | None = field(default=None, metadata=spec(
-        "Baseline 1 transmission period T in slots (unset: ceil(M/2) as printed).", unit="slots", ge=1))
+        "Baseline 1 transmission period T in slots (unset: ceil(M/2) as printed).", unit="slots", ge=1,
+        le=100_000_000))
     sigma: float | tuple[float, ...] | None = field(default=None, metadata=spec(
         "Trigger constants sigma_m of baselines 2-3: one for all, or one per follower (unset: sigma_m = m).",
-        ge=0.0))
+        ge=0.0, le=BIG))
     trigger_rule: str = field(default="printed", metadata=spec(
         "'printed': transmit iff ||e - e_l||^2 <= sigma ||e||^2 as printed; 'conventional': iff >.",
         choices=("printed", "conventional")))
-    lqr_q: float = field(default=1.0, metadata=spec("Baseline 3 state weight Q = lqr_q * I.", gt=0.0))
-    lqr_r: float = field(default=1.0, metadata=spec("Baseline 3 input weight R = lqr_r * I.", gt=0.0))
+    lqr_q: float = field(default=1.0, metadata=spec("Baseline 3 state weight Q = lqr_q * I.", ge=SMALL, le=BIG))
+    lqr_r: float = field(default=1.0, metadata=spec("Baseline 3 input weight R = lqr_r * I.", ge=SMALL, le=BIG))
     feedforward: bool = field(default=False, metadata=spec(
         "Baseline 3: add the nominal steady-state feed-forward -(B_s)^+ (A - G) r (not in the paper)."))
 
@@ -378,8 +418,10 @@ class LeaderConfig:
     """``[leader]``: which policy decides delta_m(t) and u_m(t), and its parameters."""
 
     policy: str = field(default="semantic", metadata=spec("Policy the leader runs.", choices=POLICIES))
-    p_on: float = field(default=1.0, metadata=spec("Activation cost P_on of a transmission (Problem 1).", ge=0.0))
-    gamma: float = field(default=0.0, metadata=spec("Communication price gamma per unit transmit power.", ge=0.0))
+    p_on: float = field(default=1.0, metadata=spec("Activation cost P_on of a transmission (Problem 1).", ge=0.0,
+                                                   le=BIG))
+    gamma: float = field(default=0.0, metadata=spec("Communication price gamma per unit transmit power.", ge=0.0,
+                                                    le=BIG))
     power: PowerConfig = field(default_factory=PowerConfig, metadata=spec("Power budget ([leader.power])."))
     paper: PaperPolicyConfig = field(default_factory=PaperPolicyConfig, metadata=spec("[leader.paper]"))
     semantic: SemanticPolicyConfig = field(default_factory=SemanticPolicyConfig, metadata=spec("[leader.semantic]"))
@@ -718,6 +760,16 @@ class Scenario:
         if isinstance(b.sigma, tuple) and len(b.sigma) != self.swarm.followers:
             yield ("leader.baselines.sigma",
                    f"has {len(b.sigma)} entries but swarm.followers = {self.swarm.followers}")
+        cells = self.run.slots * self.swarm.followers
+        if cells > MAX_FOLLOWER_SLOTS:
+            yield "run.slots", f"x swarm.followers = {cells} follower-slots, more than the {MAX_FOLLOWER_SLOTS} a run's" \
+                               " per-slot tables hold (10 bytes each): split the run"
+        if self.leader.policy == "paper" and self.leader.paper.form == "dense" and self.swarm.followers > 200:
+            yield "leader.paper.form", f"'dense' builds 9M x 9M matrices (O(M^4)); with M = {self.swarm.followers} use" \
+                                       " 'reduced' (the same values, O(M)), or at most 200 followers"
+        if self.run.clock == "realtime" and self.run.slot_ms < self.sim.realtime_tick_ms:
+            yield "run.slot_ms", f"is {self.run.slot_ms:g} ms, shorter than the simulators' tick sim.realtime_tick_ms =" \
+                                 f" {self.sim.realtime_tick_ms:g} ms: in real time no slot could be stepped on time"
 
 
 #: Sweep axes are dotted scenario keys; these are the numeric ones a sweep may vary.
@@ -736,7 +788,8 @@ INTEGER_KEYS = frozenset({"swarm.followers", "channel.n_t", "leader.baselines.pe
 class SweepConfig:
     """``[sweep]``: vary one scenario key over values, for several policies and seeds."""
 
-    name: str = field(default="sweep", metadata=spec("Name of the sweep (figure file names)."))
+    name: str = field(default="sweep", metadata=spec(
+        "Name of the sweep (output folder and figure file names): letters, digits, '_' and '-', at most 64."))
     parameter: str = field(default="swarm.followers", metadata=spec("Dotted scenario key on the x axis.",
                                                                      choices=SWEEPABLE))
     values: tuple[float, ...] = field(default=(2.0, 4.0), metadata=spec("Values of the parameter."))
@@ -748,6 +801,9 @@ class SweepConfig:
     logx: bool = field(default=False, metadata=spec("Logarithmic x axis."))
 
     def _check(self):
+        if not NAME.fullmatch(self.name):
+            yield "name", f"{self.name!r} is not a name (letters, digits, '_' and '-', at most 64): folders and" \
+                          " figures are named after it"
         if len(set(self.values)) != len(self.values):
             yield "values", "contains duplicates"
         if len(set(self.policies)) != len(self.policies):
@@ -805,12 +861,14 @@ class TradeoffConfig:
     """``[tradeoff]``: transmission rate against average error, one front per series, seed-paired."""
 
     series: tuple[SeriesConfig, ...] = field(metadata=spec("The fronts ([[tradeoff.series]])."))
-    name: str = field(default="tradeoff", metadata=spec("Name of the trade-off sweep (figure file names)."))
+    name: str = field(default="tradeoff", metadata=spec(
+        "Name of the trade-off sweep (output folder and figure file names): letters, digits, '_' and '-', at most"
+        " 64."))
     seeds: int = field(default=5, metadata=spec("Number of seeds per point: run.seed, run.seed + 1, ...", ge=1,
                                                 le=10_000))
     title: str = field(default="", metadata=spec("Figure title."))
     target_error_ratio: float = field(default=1.1, metadata=spec(
-        "Target: a front within this factor of its reference's (always-transmit) error ...", gt=1.0))
+        "Target: a front within this factor of its reference's (always-transmit) error ...", gt=1.0, le=1e6))
     target_rate: float = field(default=0.3, metadata=spec(
         "... using at most this transmission rate (fraction of follower-slots).", gt=0.0, le=1.0))
     compare: str | None = field(default=None, metadata=spec(
@@ -818,6 +876,9 @@ class TradeoffConfig:
         " single-point series: with every other point as run)."))
 
     def _check(self):
+        if not NAME.fullmatch(self.name):
+            yield "name", f"{self.name!r} is not a name (letters, digits, '_' and '-', at most 64): folders and" \
+                          " figures are named after it"
         labels = [s.label for s in self.series]
         seen = set()
         for i, label in enumerate(labels):

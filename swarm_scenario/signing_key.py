@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import re
-from pathlib import Path
 
 KEY_LEN = 32
 _HEX = re.compile(rb"[0-9a-fA-F]{64}")
@@ -31,14 +30,12 @@ def _parse(data: bytes) -> tuple[bytes | None, str | None]:
 
 
 def _read_file(path: str) -> tuple[bytes | None, str | None]:
+    from .files import LIMITS, NotReadable, read_limited
+
     try:
-        data = Path(path).read_bytes()
-    except FileNotFoundError:
-        return None, "file not found"
-    except IsADirectoryError:
-        return None, "is a directory, expected a key file"
-    except OSError as exc:
-        return None, f"cannot be read ({exc.strerror or exc})"
+        data = read_limited(path, LIMITS["key"], "a key file")
+    except NotReadable as exc:
+        return None, str(exc)
     return _parse(data)
 
 

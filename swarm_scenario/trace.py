@@ -13,13 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .files import atomic_open
+from .files import NotReadable, atomic_open, open_npz
 from .draws import SLOT_STREAMS, ArrayDraws, ModelDraws, slot_shape
 from .schema import STATE_DIM
 from .validate import ScenarioError
 
 FORMAT = "swarm-trace"
-_ZIP_MAGIC = b"PK\x03\x04"  # an .npz is a zip archive (an empty archive starts PK\x05\x06: no arrays either)
 VERSION = 1
 
 
@@ -73,18 +72,10 @@ def read_trace(path: str | os.PathLike) -> Trace:
         return ScenarioError([(p, key, reason)])
 
     try:
-        with open(p, "rb") as fh:
-            head = fh.read(6)
-        npz = np.load(p, allow_pickle=False) if head.startswith(_ZIP_MAGIC) else None
-    except FileNotFoundError:
-        raise bad("", "trace file not found") from None
-    except IsADirectoryError:
-        raise bad("", "is a directory, expected a trace file (.npz)") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise bad("", f"not a readable .npz trace ({type(exc).__name__}: {exc})") from None
-    if not isinstance(npz, np.lib.npyio.NpzFile):
-        raise bad("", "not a .npz trace: " + ("the file is empty" if not head else "a single .npy array, not an .npz"
-                                              if head.startswith(b"\x93NUMPY") else "not a zip archive"))
+        npz = open_npz(p, ".npz trace")
+    except NotReadable as exc:
+        reason = str(exc)
+        raise bad("", "trace file not found" if reason == "file not found" else reason) from None
     with npz:
         try:
             names = set(npz.files)

@@ -6,11 +6,14 @@ reported as ``file: zenoh.<key>: <path>: reason`` and never as a TLS handshake t
 from __future__ import annotations
 
 import re
-from pathlib import Path
+
+from .files import LIMITS, NotReadable, read_limited
 
 #: The ``[zenoh]`` keys that name files, and what each must hold.
 FILE_KEYS = ("tls_root_ca", "tls_cert", "tls_key", "password_file", "credentials_file")
 
+_LIMIT = {"tls_root_ca": "pem", "tls_cert": "pem", "tls_key": "pem", "password_file": "password",
+          "credentials_file": "credentials"}
 _CERT = re.compile(rb"-----BEGIN CERTIFICATE-----")
 _KEY = re.compile(rb"-----BEGIN (?:[A-Z]+ )?PRIVATE KEY-----")
 
@@ -44,13 +47,9 @@ def zenoh_file_problems(zenoh, source: str) -> list[tuple[str, str, str]]:
         if path is None:
             continue
         try:
-            data = Path(path).read_bytes()
-        except FileNotFoundError:
-            reason = "file not found"
-        except IsADirectoryError:
-            reason = "is a directory, expected a file"
-        except OSError as exc:
-            reason = f"cannot be read ({exc.strerror or exc})"
+            data = read_limited(path, LIMITS[_LIMIT[key]], "a file")
+        except NotReadable as exc:
+            reason = str(exc)
         else:
             reason = _content_problem(key, data)
         if reason is not None:
@@ -59,5 +58,5 @@ def zenoh_file_problems(zenoh, source: str) -> list[tuple[str, str, str]]:
 
 
 def read_password(path: str) -> str:
-    """The password a ``password_file`` holds: its first line, without the line break."""
-    return Path(path).read_text(encoding="utf-8").splitlines()[0]
+    """The password a ``password_file`` holds: its first line, without the line break (checked at load)."""
+    return read_limited(path, LIMITS["password"], "a password file").decode("utf-8").splitlines()[0]

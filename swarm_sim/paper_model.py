@@ -227,7 +227,7 @@ def paper_setup(scenario, source: str = "scenario", streams=None) -> PaperSetup:
     sw, ch = scenario.swarm, scenario.channel
     if scenario.replay.trace is not None:
         trace = read_trace(scenario.replay.trace)
-        check_compatible(trace, sw.followers, ch.n_t, scenario.run.slots, source)
+        check_compatible(trace, sw.followers, ch.n_t, scenario.run.slots, trace.path)  # (--replay: name the trace)
         draws = trace.draws()
         md = draws.model()
         x0, r0 = np.array(md.x0), np.array(md.r0)
@@ -255,11 +255,13 @@ def load_matrices(sw: SwarmConfig, source: str = "scenario") -> PaperModel:
     def bad(reason: str):
         return ScenarioError([(source, "swarm.matrices", f"{sw.matrices}: {reason}")])
 
+    from swarm_scenario.files import NotReadable, open_npz
+
     try:
-        with np.load(sw.matrices, allow_pickle=False) as z:
+        with open_npz(sw.matrices, ".npz of model matrices") as z:  # (a text file: "not a zip archive")
             arrays = {k: z[k] for k in ("a_self", "a_next", "b") if k in z.files}
-    except FileNotFoundError:
-        raise bad("file not found") from None
+    except NotReadable as exc:
+        raise bad(str(exc)) from None
     except Exception as exc:  # noqa: BLE001 - any unreadable file is reported, never a traceback
         raise bad(f"not a readable .npz ({type(exc).__name__}: {exc})") from None
     for k in ("a_self", "a_next", "b"):

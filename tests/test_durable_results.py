@@ -77,7 +77,7 @@ def assert_consistent(folder: Path, summary: dict) -> None:
 
 
 SKIP = {"wall_time_s", "policy_design_s", "slots_per_second", "status", "engine", "rebuilt_from_csv",
-        "virtual_queue_final", "processes", "stopped_because"}
+        "virtual_queue_final", "processes", "stopped_because", "security", "signing"}  # (the launcher's own)
 
 
 def assert_summary_close(rebuilt, reference, path="summary", skip=SKIP) -> None:
