@@ -12,6 +12,8 @@ from pathlib import Path
 from swarm_scenario.validate import ScenarioError
 
 EXIT_BAD_INPUT = 2
+EXIT_FAILED = 3
+EXIT_DIVERGED = 4
 EXIT_INTERRUPTED = 130
 
 
@@ -27,7 +29,13 @@ def _overrides(args) -> list[str]:
     return out
 
 
-def _print_summary(s: dict, out=sys.stdout) -> None:
+def _num(v, fmt: str = ".4g") -> str:
+    """A summary number (summary.json has null where a diverged run left NaN)."""
+    return "n/a" if v is None else format(v, fmt)
+
+
+def _print_summary(s: dict, out=None) -> None:
+    out = out or sys.stdout
     print(f"scenario {s['scenario']}  policy {s['policy']}  seed {s['seed']}  M {s['followers']}  N_t {s['n_t']}",
           file=out)
     if s["status"] == "diverged":
@@ -40,9 +48,9 @@ def _print_summary(s: dict, out=sys.stdout) -> None:
         print(f"  {s['status']}: {s['slots_completed']} slots, average error cost "
               + (f"{avg:.6g}" if avg is not None else "n/a"), file=out)
     p = s["power"]
-    print(f"  transmission rate {s['transmission_rate_mean']:.3f}, average power {p['average_w']:.4g} W"
+    print(f"  transmission rate {_num(s['transmission_rate_mean'], '.3f')}, average power {_num(p['average_w'])} W"
           + (f" ({p['average_dbw']:.2f} dBW)" if p["average_dbw"] is not None else "")
-          + f", peak {p['peak_w']:.4g} W", file=out)
+          + f", peak {_num(p['peak_w'])} W", file=out)
     t3 = s["theorem3"]
     if t3["value_max"] is not None:
         print(f"  Theorem 3 value in [{t3['value_min']:.3g}, {t3['value_max']:.3g}] vs 1/alpha = "
@@ -75,7 +83,8 @@ def cmd_run(args) -> int:
         if not args.no_plots:
             print(f"plots:   {folder / 'error_cost.png'}, {folder / 'delta.png'}, {folder / 'power.png'}")
         print(f"tlogs:   {folder / 'tlogs'}")
-        return code
+        _warn(summary)
+        return EXIT_DIVERGED if code == 0 and summary["status"] == "diverged" else code
     folder = Path(args.out) if args.out else default_folder(args.results_root, scenario.run.name)
     stream = ResultsStream(folder, scenario, engine="in-process")
     stop = threading.Event()
@@ -107,7 +116,23 @@ def cmd_run(args) -> int:
         print(f"plots:   {folder / 'error_cost.png'}, {folder / 'delta.png'}, {folder / 'power.png'}")
     if args.record_trace is not None:
         print(f"trace:   {args.record_trace}")
-    return EXIT_INTERRUPTED if result.summary["status"] == "interrupted" else 0
+    _warn(result.summary)
+    return {"interrupted": EXIT_INTERRUPTED, "diverged": EXIT_DIVERGED}.get(result.summary["status"], 0)
+
+
+def _warn(s: dict, out=None) -> None:
+    """What the console summary must not let pass quietly: a diverged run, real-time slots that missed their
+    deadline (stderr)."""
+    out = out or sys.stderr
+    if s.get("status") == "diverged":
+        d = s.get("divergence") or {}
+        print(f"warning: the run diverged at slot {d.get('at_slot')} (error cost above {_num(d.get('threshold'), '.3g')}):"
+              f" it stopped there (exit status {EXIT_DIVERGED})", file=out)
+    timing = s.get("timing") or {}
+    missed, n = int(timing.get("deadline_misses") or 0), int(s.get("slots_completed") or 0)
+    if missed:
+        print(f"warning: {missed} of {n} slots missed their deadline (the leader's decision went out after the slot"
+              " ended)" + ("; run.slot_ms is too short for this machine" if missed * 10 > n else ""), file=out)
 
 
 def _progress_printer(total: int):
@@ -216,7 +241,10 @@ def _run_report(args, folder: Path) -> int:
         if st.summary is not None:
             if st.rebuilt:
                 print("  summary rebuilt from the rows on disk (power to the 9 digits of power.csv):")
-            _print_summary(st.summary)
+            try:
+                _print_summary(st.summary)
+            except (KeyError, TypeError, ValueError) as exc:
+                print(f"  note: summary.json is not a whole run summary ({type(exc).__name__}: {exc})")
     if args.write:
         print(f"summary: {run_report.write_rebuilt(st)}")
     if st.state == "finished" and (st.summary or {}).get("status") == "failed":
@@ -335,7 +363,10 @@ def cmd_check(args) -> int:
 
 
 def _check_file(f: str) -> str:
-    """Validate one scenario, sweep or trace (.npz) file, and the files a scenario refers to; say what it is."""
+    """Validate one scenario, sweep or trace (.npz) file as ``swarm run`` and ``swarm sim`` would before they start:
+    the files it names (for every point of a sweep), the port plan, the signing key, the policy's design (of a
+    scenario, and of a sweep's base point, which ``swarm run`` runs: designing every point of a sweep takes
+    minutes); say what it is, with a note for what only some commands refuse."""
     from swarm_scenario.load import file_kind, load_scenario
     from swarm_scenario.trace import read_trace
 
@@ -346,15 +377,65 @@ def _check_file(f: str) -> str:
         t = read_trace(f)
         return f"trace of {t.followers} followers, N_t = {t.n_t}, {t.slots} slots"
     kind = file_kind(f)
+    scenario = load_scenario(f)  # a sweep or trade-off file's base point
+    _check_points([scenario], f, design=True)
     if kind == "tradeoff":
         _, pts = tradeoff.build_points(f)
+        _check_points([p.scenario for p in pts], f)
         return f"trade-off, {len(pts)} runs"
-    scenario = load_scenario(f)  # a sweep file's base point
-    _check_references(scenario, f)
     if kind == "sweep":
         _, pts = build_points(f)
+        _check_points([p.scenario for p in pts], f)
         return f"sweep, {len(pts)} runs"
-    return "scenario"
+    _check_processes(scenario, f)
+    notes = []
+    protocols = scenario.zenoh.protocols
+    if protocols is not None and "tcp" not in protocols:
+        notes.append("swarm run joins its processes over tcp on loopback: start them one by one (docs/deploy.md)")
+    return "scenario" + "".join(f"; note: {n}" for n in notes)
+
+
+def _check_points(scenarios: list, source: str, design: bool = False) -> None:
+    """What every run of these scenarios checks when it starts: the trace and model files, and (``design``) the
+    policy's design (a Riccati equation without a stabilising solution, a baseline's poles)."""
+    from swarm_sim.paper_model import paper_setup
+
+    from .engine import policy_context
+    from .policies import BaselineDesignError, RiccatiDesignError, make_policy
+
+    problems, seen = [], set()
+    for sc in scenarios:
+        refs = (sc.replay.trace, sc.swarm.matrices, sc.swarm.followers, sc.channel.n_t, sc.run.slots)
+        if not design and refs in seen:
+            continue
+        seen.add(refs)
+        try:
+            _check_references(sc, source)
+            if design:
+                ps = paper_setup(sc, source, streams=())
+                make_policy(policy_context(sc, ps.model, r0=ps.r0))
+        except ScenarioError as exc:
+            problems += exc.problems
+        except (BaselineDesignError, RiccatiDesignError) as exc:
+            problems.append((source, "leader.policy", f"{sc.leader.policy} (seed {sc.run.seed}): {exc}"))
+    if problems:
+        raise ScenarioError(list(dict.fromkeys(problems)))
+
+
+def _check_processes(scenario, source: str) -> None:
+    """What the processes of a distributed run check before they bind anything: the followers' port plan (``swarm
+    sim``, ``swarm run --ports scenario``), and a signing key that must be in the environment."""
+    from swarm_scenario.signing_key import load_key
+    from swarm_sim.runner import check_ports
+
+    problems = []
+    for check in (lambda: check_ports(scenario, source), lambda: load_key(scenario.signing, source)):
+        try:
+            check()
+        except ScenarioError as exc:
+            problems += exc.problems
+    if problems:
+        raise ScenarioError(problems)
 
 
 def _check_references(scenario, source: str) -> None:
@@ -402,7 +483,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run a scenario (TOML): followers (swarm sim), channel emulator (swarm link) and "
                                    "leader (swarm leader) as separate processes on loopback, or with --in-process the "
                                    "in-process engine; write per-slot CSVs, summary.json and plots into a results "
-                                   "folder.")
+                                   "folder. Distributed runs are signed with a key made for the run and join Zenoh "
+                                   "with credentials made for it (run.secure). Exit status: 0 completed, 2 bad input, "
+                                   "3 failed, 4 diverged, 130 interrupted.")
     r.add_argument("scenario", help="scenario file (TOML)")
     scenario_flags(r)
     r.add_argument("--in-process", action="store_true", help="run the in-process engine instead of processes")
@@ -588,6 +671,10 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except (BaselineDesignError, RiccatiDesignError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (OverflowError, FloatingPointError) as exc:  # (the schema's bounds should make this unreachable)
+        print(f"error: a quantity derived from the scenario overflowed ({type(exc).__name__}: {exc}); a value is "
+              "beyond what the math holds", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

@@ -167,6 +167,14 @@ def _exit_text(code: int) -> str:
     return f"exited with status {code}"
 
 
+def _failure(died: list[Child], leader: Child) -> str:
+    """Why the run stopped: the first child that died, then the leader's own reason if it has exited with one."""
+    parts = [f"{died[0].name} (pid {died[0].proc.pid}) {_exit_text(died[0].proc.returncode)}"] if died else []
+    if leader.proc.poll() not in (None, 0):
+        parts.append(_leader_failure(leader, []))
+    return "; then ".join(parts) or "a process of the run failed"
+
+
 def _leader_failure(leader: Child, died: list[Child]) -> str:
     """Why the run stopped, when the leader exited with an error: its own reason (its log's ``stopped-because``
     line) after whatever died before it, e.g. "sim (pid 12) was killed by SIGKILL; then the leader: every follower is
@@ -298,9 +306,11 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
                 break
             bad = [c for c in dead if c.proc.returncode != 0 and not (drop and c.name.startswith("sim"))]
             if bad:  # a follower process or the emulator failed (exiting 0 after the leader's done is fine)
-                c = bad[0]
+                wait_until = time.monotonic() + 2.0  # the leader usually says why in a moment: wait for its reason
+                while leader.proc.poll() is None and time.monotonic() < wait_until:
+                    time.sleep(0.05)
                 status, code = "failed", 3
-                failure = f"{c.name} (pid {c.proc.pid}) {_exit_text(c.proc.returncode)}"
+                failure = _failure(died, leader)
                 break
             for c in dead:
                 if c.name.startswith("sim") and c.proc.returncode != 0 and c.name not in reported:

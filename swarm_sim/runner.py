@@ -1,7 +1,8 @@
 """``swarm sim``: run SITL followers, several in this process or one process each.
 
-Processes this module starts, it stops: on Ctrl-C, SIGTERM, or when one child fails, every child
-gets SIGTERM, then SIGKILL after a grace period, by PID.
+Processes this module starts, it stops: on Ctrl-C or SIGTERM every child gets SIGTERM, then SIGKILL after a
+grace period, by PID; they also die with it (``PR_SET_PDEATHSIG``).  A child that dies takes only its own
+follower with it: the others go on, and the exit status is 1 if any failed.
 """
 from __future__ import annotations
 
@@ -144,6 +145,7 @@ def run_one_process_each(scenario_path: str, overrides: list[str], followers: li
 
     old = {s: signal.signal(s, stop_all) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
+        env = {**os.environ, "SWARM_PARENT_PID": str(os.getpid())}  # (they die with this supervisor)
         for m in followers:
             cmd = [sys.executable, "-m", "groundstation.cli", "sim", scenario_path, "--followers", str(m)]
             for o in overrides:
@@ -152,23 +154,21 @@ def run_one_process_each(scenario_path: str, overrides: list[str], followers: li
             cmd += ["--set", f'{key}=["{rendezvous}"]']
             if duration is not None:
                 cmd += ["--duration", str(duration)]
-            children[m] = subprocess.Popen(cmd, start_new_session=True)
+            children[m] = subprocess.Popen(cmd, start_new_session=True, env=env)
         print(f"started {len(children)} follower processes: "
               + ", ".join(f"{m}: pid {p.pid}" for m, p in children.items()), flush=True)
-        failed = None
-        while not stopping:
+        # one vehicle's process dying is that vehicle's failure, as with PX4 SITL instances: the others fly on
+        ended: dict[int, int] = {}
+        while not stopping and len(ended) < len(children):
             for m, p in children.items():
                 code = p.poll()
-                if code is not None and (code != 0 or duration is None):
-                    failed = (m, code)
-                    break
-            if failed or all(p.poll() is not None for p in children.values()):
-                break
+                if code is not None and m not in ended:
+                    ended[m] = code
+                    if code != 0:
+                        print(f"follower {m} (pid {p.pid}) exited with status {code}; the other followers go on",
+                              file=sys.stderr, flush=True)
             time.sleep(0.1)
-        if failed:
-            print(f"follower {failed[0]} (pid {children[failed[0]].pid}) exited with status {failed[1]}; "
-                  "stopping the others", file=sys.stderr)
-        return 1 if failed and failed[1] != 0 else 0
+        return 1 if any(code != 0 for code in ended.values()) else 0
     finally:
         terminate(list(children.values()))
         for s, h in old.items():
