@@ -10,7 +10,13 @@ from . import HEADER, TARGETS, run
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m fuzz", description=__doc__)
+    args = sys.argv[1:] if argv is None else list(argv)
+    if "--live" in args:  # a whole run's UDP ports (fuzz.live)
+        from .live import main as live
+
+        return live(args)
+    p = argparse.ArgumentParser(prog="python -m fuzz", description=__doc__ + " --live: a whole unsigned run's UDP "
+                                "ports (python -m fuzz --live --help).")
     p.add_argument("--inputs", type=int, default=100_000, help="inputs per target (default 100000)")
     p.add_argument("--seed", type=int, default=0, help="seed of every input stream (default 0)")
     p.add_argument("--targets", default=",".join(TARGETS), help="comma-separated targets (default: all): "

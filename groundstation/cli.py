@@ -302,6 +302,31 @@ def cmd_router(args) -> int:
     return 0
 
 
+def cmd_secrets(args) -> int:
+    """``swarm secrets DIR``: a fresh signing key and Zenoh credentials for one run of processes started by hand."""
+    from . import secrets
+
+    try:
+        made = secrets.make(args.folder)
+    except (FileExistsError, OSError) as exc:
+        raise ScenarioError([(args.folder, "", str(exc))]) from None
+    sc = None
+    if args.scenario is not None:
+        from swarm_scenario.load import load_scenario
+
+        sc = load_scenario(args.scenario)
+    else:
+        from swarm_scenario.schema import Scenario
+
+        sc = Scenario()
+    signing, zenoh = secrets.overrides(sc, made)
+    print(f"secrets: {made.folder} (signing.key, zenoh.pw, credentials.txt; mode 0600 in a 0700 folder)")
+    print("give every process of the run these options (the paths cross command lines, the secrets do not):")
+    print(" ".join(f"--set '{o}'" for o in signing + zenoh))
+    print(f"remove the folder when the run is over: rm -r {made.folder}")
+    return 0
+
+
 def cmd_compare(args) -> int:
     import time
 
@@ -571,6 +596,14 @@ def build_parser() -> argparse.ArgumentParser:
                                                       "zenoh.prefix) from this scenario's [zenoh] section")
     ro.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a key of --scenario")
     ro.set_defaults(func=cmd_router)
+    se = sub.add_parser("secrets", help="make a signing key and Zenoh credentials for one run started by hand",
+                        description="Write a fresh MAVLink signing key, a Zenoh password and a credentials file (mode "
+                                    "0600) into a new folder and print the --set options that give them to each "
+                                    "process of a run started one by one (docs/deploy.md). swarm run does this "
+                                    "itself (run.secure).")
+    se.add_argument("folder", help="a new or empty folder for the secrets")
+    se.add_argument("--scenario", help="the run's scenario: keeps its own [signing] key or [zenoh] credentials")
+    se.set_defaults(func=cmd_secrets)
     cp = sub.add_parser("compare", help="compare a policy with rivals at equal measured average power on every point "
                                         "of a sweep",
                         description="For every point and seed of a sweep file, run the reference and the rivals, "

@@ -168,32 +168,25 @@ def _exit_text(code: int) -> str:
 
 
 def _failure(died: list[Child], leader: Child) -> str:
-    """Why the run stopped: the first child that died, then the leader's own reason if it has exited with one."""
-    parts = [f"{died[0].name} (pid {died[0].proc.pid}) {_exit_text(died[0].proc.returncode)}"] if died else []
+    """Why the run stopped: the first child that died, then the leader's own reason (its log's ``stopped-because``
+    line) if it has exited with an error - e.g. "sim (pid 12) was killed by SIGKILL; then the leader (pid 14) exited
+    with status 3: every follower is lost: ...", not "the leader exited with status 3" when the leader only
+    reported another's death."""
+    parts = [f"{c.name} (pid {c.proc.pid}) {_exit_text(c.proc.returncode)}" for c in died[:1]]
     if leader.proc.poll() not in (None, 0):
-        parts.append(_leader_failure(leader, []))
+        reason = None
+        try:
+            for ln in leader.log.read_text(errors="replace").splitlines():
+                if ln.startswith("stopped-because "):
+                    try:
+                        reason = str(json.loads(ln[len("stopped-because "):]))
+                    except ValueError:
+                        pass
+        except FileNotFoundError:
+            pass
+        parts.append(f"the leader (pid {leader.proc.pid}) {_exit_text(leader.proc.returncode)}"
+                     + (f": {reason}" if reason else ""))
     return "; then ".join(parts) or "a process of the run failed"
-
-
-def _leader_failure(leader: Child, died: list[Child]) -> str:
-    """Why the run stopped, when the leader exited with an error: its own reason (its log's ``stopped-because``
-    line) after whatever died before it, e.g. "sim (pid 12) was killed by SIGKILL; then the leader: every follower is
-    lost: ..." - not "the leader exited with status 3" when the leader only reported another's death."""
-    reason = None
-    try:
-        for ln in leader.log.read_text(errors="replace").splitlines():
-            if ln.startswith("stopped-because "):
-                try:
-                    reason = str(json.loads(ln[len("stopped-because "):]))
-                except ValueError:
-                    pass
-    except FileNotFoundError:
-        pass
-    own = f"the leader (pid {leader.proc.pid}) {_exit_text(leader.proc.returncode)}" + (f": {reason}" if reason else "")
-    if not died:
-        return own
-    c = died[0]
-    return f"{c.name} (pid {c.proc.pid}) {_exit_text(c.proc.returncode)}; then {own}"
 
 
 def _spawn(name: str, args: list[str], folder: Path) -> Child:
@@ -238,15 +231,18 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
             zc = replace(zc, user=secrets.USER, password_file=str(run_secrets.password_file),
                          credentials_file=str(run_secrets.credentials_file))
     signed = scenario.signing.enabled or scenario.run.secure
+    session = None
     try:
         session = fabric.open_session(zc, listen=[endpoint], connect=[])  # (restrict_keys: this run's prefix)
+        ps = paper_setup(sc, streams=())
+        collector = Collector(sc, session, ps.model, ps.x0, ps.r0, ps.trace_path,
+                              stream=ResultsStream(folder, sc, engine="distributed"))
+        control = fabric.reliable_publisher(session, f"{prefix}/control")
     except BaseException:
+        if session is not None:
+            session.close()
         secrets.remove(run_secrets)
         raise
-    ps = paper_setup(sc, streams=())
-    collector = Collector(sc, session, ps.model, ps.x0, ps.r0, ps.trace_path,
-                         stream=ResultsStream(folder, sc, engine="distributed"))
-    control = fabric.reliable_publisher(session, f"{prefix}/control")
 
     # Every child listens on a port of its own and connects to the collector and to every child started before
     # it: all links between the processes are asked for, and retried until they come up (a link left to Zenoh's
@@ -284,7 +280,7 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
         children.append(leader)
         print(f"run {scenario.run.name}: {len(children)} processes ("
               + ", ".join(f"{c.name} pid {c.proc.pid}" for c in children) + f"), logs in {folder / 'logs'}; "
-              + ("signed, credentials made for this run" if scenario.run.secure else
+              + ("secure (run.secure)" if scenario.run.secure else
                  "unsigned, open loopback fabric (run.secure = false)"), flush=True)
         total = scenario.run.slots
         shown = -1
@@ -302,7 +298,7 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
             if leader in dead:
                 if leader.proc.returncode != 0:
                     status, code = "failed", 3
-                    failure = _leader_failure(leader, died)
+                    failure = _failure(died, leader)
                 break
             bad = [c for c in dead if c.proc.returncode != 0 and not (drop and c.name.startswith("sim"))]
             if bad:  # a follower process or the emulator failed (exiting 0 after the leader's done is fine)

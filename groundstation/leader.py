@@ -1,8 +1,9 @@
 """``swarm leader``: the ground station as its own process (UDP to the followers, Zenoh for CSI and the clock).
 
 For follower m (PX4 instance i = m - 1) the leader listens where a MAVSDK client would, on
-``sim.api_remote_base + i``, and answers the peer it hears (a follower, or the channel emulator's
-leader side: it cannot tell them apart).  It
+``sim.api_remote_base + i``, and answers the vehicle where it speaks from (a follower, or the channel emulator's
+leader side: it cannot tell them apart), bound to that address: another address claiming the vehicle is counted,
+logged and ignored (:mod:`groundstation.connections`).  It
 
 1. discovers every follower by its heartbeat (``leader.connection.discovery_timeout_s``);
 2. brings each into OFFBOARD the way PX4 requires: streams setpoints, sends DO_SET_MODE and arm,

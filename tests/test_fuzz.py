@@ -27,6 +27,20 @@ def session():
         yield s
 
 
+def test_a_short_live_fuzz_of_an_unsigned_run_changes_no_row(tmp_path):
+    """``python -m fuzz --live`` in small: 2,000 inputs at each of the 6 UDP ports of an unsigned M = 2 run (the
+    emulator's two sides, the leader's); the run completes with the unattacked run's tables byte for byte, and
+    ignored what came from the fuzzer."""
+    from fuzz.live import run_live
+
+    rep = run_live(inputs=2000, seed=1, followers=2, slots=3000, max_rate=3000.0, workdir=str(tmp_path),
+                   progress=lambda *_: None)
+    assert rep.ok, "\n".join(rep.lines())
+    # (every datagram at the emulator came from an address it does not hear; a loaded kernel may drop a few)
+    assert rep.valid_frames > 1000 and rep.ignored.get("link", 0) >= 0.95 * 4 * 2000, rep.ignored
+    assert rep.ignored.get("leader", 0) > 1000, rep.ignored
+
+
 @pytest.mark.parametrize("name", fuzz.TARGETS)
 def test_short_fuzz_run(name, session):
     target = fuzz.make_target(name, session)

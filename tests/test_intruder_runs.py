@@ -157,6 +157,9 @@ def test_stray_and_spoofed_datagrams_at_every_port_change_nothing(tmp_path, secu
     else:
         assert claims.get("leader", 0) > 0, claims
     assert summary["security"]["secure"] is secure
+    print(f"measured ({'secure' if secure else 'unsigned'}): {sent[0]} datagrams at 12 ports during "
+          f"{summary['slots_completed']} slots; ignored {claims}; signing rejected "
+          f"{(summary.get('signing') or {}).get('rejected', {}).get('leader', 0)} at the leader")
 
 
 def _rogue(endpoints: list[str], credentials: tuple[str, str] | None = None):
@@ -211,10 +214,14 @@ def test_a_rogue_zenoh_peer_without_the_runs_credentials_sees_nothing_and_stops_
             time.sleep(2.0)
             assert p.alive() and slots_done(p) > before, p.output()
         assert seen == 0 and peers == [], (seen, peers)
+        print(f"measured: without credentials {seen} samples in 3 s, {len(peers)} peers, the run went on "
+              f"({before} -> {slots_done(p)} slots after 5 aborts)")
         user = set_value(leader_args, "zenoh.user")
         password = Path(set_value(leader_args, "zenoh.password_file")).read_text().splitlines()[0]
         with _rogue(endpoints, (user, password)) as insider:
-            assert _watch(insider, 3.0) > 0
+            inside = _watch(insider, 3.0)
+            print(f"measured: with the run's credentials {inside} samples in 3 s")
+            assert inside > 0
             insider.put(f"{prefix}/control", json.dumps({"kind": "abort", "who": "intruder", "reason": "insider"}))
             assert p.p.wait(timeout=60) != 0
     finally:
@@ -231,7 +238,9 @@ def test_an_open_run_is_open_to_any_local_peer(tmp_path):
         endpoints, prefix, _ = _endpoints(child_pids(p))
         wait_for(p, r"\] [1-9]\d*/100000 slots")
         with _rogue(endpoints) as rogue:
-            assert _watch(rogue, 3.0) > 0
+            seen = _watch(rogue, 3.0)
+            print(f"measured: an open run, a plain peer: {seen} samples in 3 s")
+            assert seen > 0
             rogue.put(f"{prefix}/control", json.dumps({"kind": "abort", "who": "intruder", "reason": "intruder"}))
             assert p.p.wait(timeout=60) != 0
     finally:
@@ -267,3 +276,51 @@ def test_a_launcher_killed_outright_takes_its_children_with_it_and_report_says_i
 
     assert secrets.remove_stale(key_file.parent.parent) >= 1 and not key_file.exists()
     print(f"children gone {gone:.2f} s after the launcher's kill -9")
+
+
+def test_processes_started_by_hand_with_swarm_secrets_complete_and_keep_a_rogue_out(tmp_path):
+    """The recipe of docs/deploy.md for processes started one by one: ``swarm secrets DIR`` makes the run's key and
+    credentials, every process gets its --set options; the run completes signed (the in-process result bit for
+    bit), and a plain peer on the leader's endpoint sees nothing of it."""
+    import shlex
+    import subprocess
+    import sys
+
+    from net_helpers import sim_ports
+    from swarm_sim.host import free_tcp_port
+
+    out = subprocess.run([sys.executable, "-m", "groundstation.cli", "secrets", str(tmp_path / "secrets")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    sets = shlex.split(out.stdout.splitlines()[2])
+    lead, foll = sim_ports(4), sim_ports(4)
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    table = merge(RUN, {"run": {"slots": 200}, "zenoh": {"prefix": f"test/byhand-{os.getpid()}"},
+                        "sim": {"api_remote_base": lead["api_remote_base"], "api_local_base": lead["api_local_base"],
+                                "gcs_link": False},
+                        "link": {"follower_remote_base": foll["api_remote_base"],
+                                 "follower_local_base": foll["api_local_base"]}})
+    path = tmp_path / "run.toml"
+    path.write_text(toml_table(table))
+    peer = ["--set", f'zenoh.connect=["{ep}"]', "--set", 'zenoh.listen=["tcp/127.0.0.1:0"]']
+    procs = {"leader": Proc(swarm("leader", str(path), "--out", str(tmp_path / "out"), "--no-plots", *sets,
+                                  "--set", f'zenoh.listen=["{ep}"]'), tmp_path / "leader.log"),
+             "link": Proc(swarm("link", str(path), *sets, *peer), tmp_path / "link.log"),
+             "sim": Proc(swarm("sim", str(path), "--distributed", "--quiet", *sets,
+                               "--set", f"sim.api_remote_base={foll['api_remote_base']}",
+                               "--set", f"sim.api_local_base={foll['api_local_base']}", *peer), tmp_path / "sim.log")}
+    try:
+        with _rogue([ep]) as rogue:
+            seen = _watch(rogue, 3.0)
+        for name, p in procs.items():
+            assert p.p.wait(timeout=180) == 0, f"{name}:\n{p.output()}"
+    finally:
+        for p in procs.values():
+            p.stop()
+    assert seen == 0
+    summary, cost, delta = read_out(tmp_path / "out")
+    engine = run_engine(scenario({"run": {"slots": 200}}, base=RUN))
+    np.testing.assert_array_equal(cost, engine.log.cost)
+    np.testing.assert_array_equal(delta, engine.log.delta)
+    said = (tmp_path / "leader.log").read_text()
+    assert "leader signing: signed out" in said and "rejected: unsigned 0" in said, said
