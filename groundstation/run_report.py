@@ -116,8 +116,9 @@ def _read_table(path: Path, header: list[str] | None) -> tuple[list[str], np.nda
     return head, rows
 
 
-def read_log(folder: Path, slots_requested: int, divergence_factor: float) -> SlotLog:
-    """The slots the three CSVs all hold, as a SlotLog (see the module docstring for what is exact)."""
+def read_log(folder: Path, slots_requested: int | None, divergence_factor: float) -> SlotLog:
+    """The slots the three CSVs all hold, as a SlotLog (see the module docstring for what is exact); without
+    ``slots_requested`` (no scenario.toml, no status.json to say it) the log is as long as the rows."""
     _, slots = _read_table(folder / "slots.csv", SLOTS_HEADER)
     dhead, delta = _read_table(folder / "delta.csv", None)
     phead, power = _read_table(folder / "power.csv", None)
@@ -126,6 +127,8 @@ def read_log(folder: Path, slots_requested: int, divergence_factor: float) -> Sl
         raise ScenarioError([(str(folder / "delta.csv"), "", "headers of delta.csv and power.csv do not match")])
     if len(slots) == 0:
         raise ScenarioError([(str(folder / "slots.csv"), "", "no row 0 (the initial state)")])
+    if slots_requested is None:  # (not 10^8: a SlotLog that long takes gigabytes)
+        slots_requested = max(1, min(len(slots) - 1, len(delta), len(power)))
     n = min(len(slots) - 1, len(delta), len(power), slots_requested)
     for name, table, first in (("slots.csv", slots[: n + 1], 0), ("delta.csv", delta[:n], 0),
                                ("power.csv", power[:n], 0)):
@@ -210,7 +213,7 @@ def inspect(folder: str | os.PathLike) -> FolderState:
         slots_requested, divergence = sc.run.slots, sc.run.divergence_factor
     except (ScenarioError, OSError) as exc:
         notes.append(f"scenario.toml unreadable ({exc}); no summary rebuilt")
-    log = read_log(folder, slots_requested or 100_000_000, divergence)
+    log = read_log(folder, slots_requested, divergence)
     out = FolderState(folder, state, None, log.completed, info or None, notes=notes)
     if not notes:
         try:

@@ -36,6 +36,8 @@ BIG_GAIN = 1e6  # scales of A, B and G: ||A||^2 is formed at set-up
 SMALL = 1e-12  # least weight or scale that is divided by
 #: At most this many follower-slots in one run: its per-slot tables (delta, lost, power) take 10 bytes each.
 MAX_FOLLOWER_SLOTS = 100_000_000
+#: At most this many numbers in one slot's CSI estimate (M x 9 x N_t float64, published on Zenoh each slot).
+MAX_CSI_ENTRIES = 9_000_000
 
 
 #: No slot's time_boot_ms (t * slot_ms) may reach this: uint32 milliseconds, and the leader's keep-alive setpoints
@@ -764,6 +766,9 @@ class Scenario:
         if cells > MAX_FOLLOWER_SLOTS:
             yield "run.slots", f"x swarm.followers = {cells} follower-slots, more than the {MAX_FOLLOWER_SLOTS} a run's" \
                                " per-slot tables hold (10 bytes each): split the run"
+        if self.swarm.followers * self.channel.n_t > MAX_CSI_ENTRIES // 9:
+            yield "channel.n_t", f"x swarm.followers = {self.swarm.followers * self.channel.n_t}: one slot's CSI (M x 9 x" \
+                                 f" N_t numbers) would hold more than {MAX_CSI_ENTRIES} (72 MB a slot, on Zenoh too)"
         if self.leader.policy == "paper" and self.leader.paper.form == "dense" and self.swarm.followers > 200:
             yield "leader.paper.form", f"'dense' builds 9M x 9M matrices (O(M^4)); with M = {self.swarm.followers} use" \
                                        " 'reduced' (the same values, O(M)), or at most 200 followers"

@@ -27,6 +27,19 @@ def swarm(*args: str, timeout: float = 60.0, cwd: Path = ROOT) -> subprocess.Com
                           text=True, timeout=timeout, env=env)
 
 
+def main(*args: str) -> subprocess.CompletedProcess:
+    """``swarm ARGS`` in this process (for what cannot hang), as a CompletedProcess."""
+    import contextlib
+    import io
+
+    from groundstation.cli import main as cli
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli(list(args))
+    return subprocess.CompletedProcess(list(args), code, out.getvalue(), err.getvalue())
+
+
 def assert_refused(out: subprocess.CompletedProcess, path, reason: str) -> None:
     assert out.returncode == 2, out.stdout + out.stderr
     assert "Traceback" not in out.stderr, out.stderr
@@ -62,14 +75,14 @@ def test_a_named_pipe_is_refused_at_once_by_every_command(fifo, command, tmp_pat
 def test_a_device_given_as_a_scenario_is_not_read(device, tmp_path):
     """/dev/zero and /dev/urandom were read without limit (15.5 GB) and ended in a MemoryError traceback."""
     for args in (["check", device], ["run", device, "--in-process", "--out", str(tmp_path / "out")]):
-        assert_refused(swarm(*args, timeout=30), device, "is a character device, not a regular file")
+        assert_refused(main(*args), device, "is a character device, not a regular file")
 
 
 def test_a_file_too_large_for_a_scenario_is_refused_before_it_is_read(tmp_path):
     big = tmp_path / "big.toml"
     with open(big, "wb") as fh:  # sparse: 9 MB that take no room
         fh.truncate(9 << 20)
-    assert_refused(swarm("check", str(big)), big, "more than the 8388608 bytes a TOML file may have")
+    assert_refused(main("check", str(big)), big, "more than the 8388608 bytes a TOML file may have")
 
 
 def test_a_directory_is_refused_for_every_file_a_scenario_names(tmp_path):
@@ -80,7 +93,7 @@ def test_a_directory_is_refused_for_every_file_a_scenario_names(tmp_path):
                        ('[signing]\nenabled = true\nkey_file = "d"\n', "signing.key_file"),
                        ('[zenoh]\ntls_root_ca = "d"\n', "zenoh.tls_root_ca")):
         path.write_text(table)
-        out = swarm("check", str(path))
+        out = main("check", str(path))
         assert_refused(out, path, key)
         assert "is a directory" in out.stderr, out.stderr
 
@@ -102,9 +115,9 @@ def test_a_byte_order_mark_is_not_an_invalid_statement(tmp_path):
     """Some Windows editors start UTF-8 files with EF BB BF; tomllib calls that an invalid statement."""
     path = tmp_path / "bom.toml"
     path.write_bytes(b"\xef\xbb\xbf[run]\nslots = 5\nname = \"bom\"\n")
-    out = swarm("check", str(path))
+    out = main("check", str(path))
     assert out.returncode == 0 and "ok (scenario)" in out.stdout, out.stderr
-    out = swarm("run", str(path), "--in-process", "--no-plots", "--quiet", "--out", str(tmp_path / "out"))
+    out = main("run", str(path), "--in-process", "--no-plots", "--quiet", "--out", str(tmp_path / "out"))
     assert out.returncode == 0, out.stderr
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["slots_completed"] == 5
 
@@ -116,9 +129,11 @@ def test_run_name_is_a_name_not_a_path(tmp_path, name):
     work.mkdir()
     path = work / "s.toml"
     path.write_text(f"[run]\nslots = 3\nname = {json.dumps(name)}\n")
-    assert_refused(swarm("check", str(path), cwd=work), path, "run.name: ")
+    assert_refused(main("check", str(path)), path, "run.name: ")
     before = set(tmp_path.rglob("*"))
-    assert_refused(swarm("run", str(path), "--in-process", "--no-plots", cwd=work), path, "is not a name")
+    for engine in ("--in-process", "--no-plots"):  # (both engines)
+        assert_refused(main("run", str(path), engine, "--results-root", str(work / "results")), path,
+                       "is not a name")
     assert set(tmp_path.rglob("*")) == before  # nothing written anywhere
     assert not Path("/tmp/evil").exists() or name != "/tmp/evil"
 
@@ -161,11 +176,11 @@ def test_report_on_a_folder_whose_files_are_not_files(tmp_path, what):
 def test_a_set_value_is_named_as_the_option_and_a_replayed_trace_as_the_trace(tmp_path):
     path = tmp_path / "s.toml"
     path.write_text("[run]\nslots = 20\n")
-    out = swarm("run", str(path), "--in-process", "--set", "swarm.followers=0", "--out", str(tmp_path / "o"))
+    out = main("run", str(path), "--in-process", "--set", "swarm.followers=0", "--out", str(tmp_path / "o"))
     assert_refused(out, "--set swarm.followers=0", "swarm.followers: must be >= 1")
     trace = tmp_path / "t.npz"
-    assert swarm("trace", "record", str(path), str(trace)).returncode == 0
-    out = swarm("run", str(path), "--in-process", "--replay", str(trace), "--slots", "40", "--out", str(tmp_path / "o"))
+    assert main("trace", "record", str(path), str(trace)).returncode == 0
+    out = main("run", str(path), "--in-process", "--replay", str(trace), "--slots", "40", "--out", str(tmp_path / "o"))
     assert_refused(out, trace, "run.slots: is 40 but trace")
 
 
@@ -176,6 +191,6 @@ def test_a_text_file_as_a_trace_or_matrices_gets_no_pickle_advice(tmp_path):
         section, name = key.split(".")
         path = tmp_path / "s.toml"
         path.write_text(f'[{section}]\n{name} = "m.txt"\n' + ("followers = 1\n" if section == "swarm" else ""))
-        out = swarm("check", str(path))
+        out = main("check", str(path))
         assert_refused(out, path, "not a zip archive")
         assert "pickle" not in out.stderr

@@ -33,8 +33,8 @@ def test_a_short_live_fuzz_of_an_unsigned_run_changes_no_row(tmp_path):
     ignored what came from the fuzzer."""
     from fuzz.live import run_live
 
-    rep = run_live(inputs=2000, seed=1, followers=2, slots=3000, max_rate=3000.0, workdir=str(tmp_path),
-                   progress=lambda *_: None)
+    rep = run_live(inputs=2000, seed=1, followers=2, slots=4000, finish_at=0.5, max_rate=4000.0,
+                   workdir=str(tmp_path), progress=lambda *_: None)
     assert rep.ok, "\n".join(rep.lines())
     # (every datagram at the emulator came from an address it does not hear; a loaded kernel may drop a few)
     assert rep.valid_frames > 1000 and rep.ignored.get("link", 0) >= 0.95 * 4 * 2000, rep.ignored

@@ -88,8 +88,12 @@ class Bench:
             table["signing"] = {"enabled": True, "key_env": "SWARM_TEST_UNUSED"}
         self.sc = scenario(merge(table, extra or {}))
         self.emu = Emulator(self.sc, session, side="both", key=key)
-        self.emu.open()
-        self.leader, self.follower, self.stranger = _udp(b[1]), _udp(b[3]), _udp()
+        try:
+            self.emu.open()
+            self.leader, self.follower, self.stranger = _udp(b[1]), _udp(b[3]), _udp()
+        except OSError:
+            self.emu.close()
+            raise
         self.leader_side, self.follower_side = ("127.0.0.1", b[0]), ("127.0.0.1", b[2])
         self.gcs, self.vehicle = Codec(*LEADER), Codec(1, 1)
 
@@ -113,10 +117,20 @@ class Bench:
                                               "mavlink_version": 3}))
 
 
+def retry_ports(make, tries: int = 5):
+    """``make()``, again on new ports if one was taken between probing and binding (other tests, other processes)."""
+    for attempt in range(tries):
+        try:
+            return make()
+        except OSError:
+            if attempt == tries - 1:
+                raise
+
+
 @pytest.fixture
 def bench():
     with isolated_session() as session:
-        b = Bench(session)
+        b = retry_ports(lambda: Bench(session))
         try:
             yield b
         finally:
@@ -176,12 +190,12 @@ def test_a_leader_elsewhere_is_configured_not_discovered():
     with isolated_session() as session:
         elsewhere = _udp()
         try:
-            b = Bench(session)
+            b = retry_ports(lambda: Bench(session))
             elsewhere.sendto(b.arm(), b.leader_side)
             b.pump()
             assert _received(b.follower) == []
             b.close()
-            b = Bench(session, extra={"link": {"leader_host": "localhost"}})
+            b = retry_ports(lambda: Bench(session, extra={"link": {"leader_host": "localhost"}}))
             b.leader.sendto(b.arm(), b.leader_side)
             b.pump()
             assert len(_received(b.follower)) == 1
@@ -195,7 +209,7 @@ def test_with_signing_a_stranger_needs_the_key_and_still_cannot_take_a_confirmed
 
     key = bytes(range(1, 33))
     with isolated_session() as session:
-        b = Bench(session, key=key)
+        b = retry_ports(lambda: Bench(session, key=key))
         try:
             signed_gcs = Codec(*LEADER, Signing(key, 1))
             signed_vehicle = Codec(1, 1, Signing(key, 0))
@@ -225,9 +239,13 @@ class LeaderBench:
         self.lines: list[str] = []
         out = _Lines(self.lines)
         self.leader = LeaderProcess(self.sc, None, None, out=out)
-        self.leader.open()
-        self.port = ("127.0.0.1", b)
-        self.vehicle, self.stranger = _udp(b + 100), _udp()  # vehicle 1 where PX4 instance 0 sends from
+        try:
+            self.leader.open()
+            self.port = ("127.0.0.1", b)
+            self.vehicle, self.stranger = _udp(b + 100), _udp()  # vehicle 1 where PX4 instance 0 sends from
+        except OSError:
+            self.leader.close()
+            raise
 
     def pump(self, n: int = 3) -> None:
         for _ in range(n):
@@ -259,7 +277,7 @@ def heartbeat(sysid: int, custom_mode: int, armed: bool = False) -> bytes:
 
 @pytest.fixture
 def lbench():
-    b = LeaderBench()
+    b = retry_ports(LeaderBench)
     try:
         yield b
     finally:
@@ -292,7 +310,7 @@ def test_a_spoofed_heartbeat_neither_steers_the_leader_nor_reaches_its_view(lben
 def test_a_heartbeat_claiming_another_vehicle_on_a_vehicles_port_is_ignored():
     """Found by the run under attack: "I am vehicle 2" on vehicle 1's port was a first claim of that connection and
     reached vehicle 2's view.  A vehicle is bound across all of the leader's connections."""
-    b = LeaderBench(followers=2)
+    b = retry_ports(lambda: LeaderBench(followers=2))
     try:
         b.vehicle.sendto(heartbeat(1, 0), b.port)
         b.stranger.sendto(heartbeat(2, 0), b.port)  # on vehicle 1's port, from a stranger
@@ -413,7 +431,7 @@ def test_the_emulator_stops_its_udp_thread_before_it_closes_the_ports():
     try:
         with isolated_session() as session:
             for _ in range(10):
-                b = Bench(session)
+                b = retry_ports(lambda: Bench(session))
                 stop = threading.Event()
                 flood = threading.Thread(target=_flood, args=(stop, b.follower, b.follower_side))
                 flood.start()

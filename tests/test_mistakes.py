@@ -11,14 +11,10 @@ import json
 import os
 import re
 import signal
-import subprocess
-import sys
 import time
 
-import pytest
-
 from conftest import SMALL
-from net_helpers import ROOT, Proc, pid_alive, sim_ports, swarm, toml_table
+from net_helpers import Proc, pid_alive, sim_ports, swarm, toml_table
 from swarm_scenario.load import merge
 
 
