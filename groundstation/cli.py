@@ -12,7 +12,6 @@ from pathlib import Path
 from swarm_scenario.validate import ScenarioError
 
 EXIT_BAD_INPUT = 2
-EXIT_FAILED = 3
 EXIT_DIVERGED = 4
 EXIT_INTERRUPTED = 130
 
@@ -304,21 +303,16 @@ def cmd_router(args) -> int:
 
 def cmd_secrets(args) -> int:
     """``swarm secrets DIR``: a fresh signing key and Zenoh credentials for one run of processes started by hand."""
+    from swarm_scenario.load import load_scenario
+    from swarm_scenario.schema import Scenario
+
     from . import secrets
 
+    sc = load_scenario(args.scenario) if args.scenario is not None else Scenario()  # (before anything is written)
     try:
         made = secrets.make(args.folder)
-    except (FileExistsError, OSError) as exc:
+    except OSError as exc:
         raise ScenarioError([(args.folder, "", str(exc))]) from None
-    sc = None
-    if args.scenario is not None:
-        from swarm_scenario.load import load_scenario
-
-        sc = load_scenario(args.scenario)
-    else:
-        from swarm_scenario.schema import Scenario
-
-        sc = Scenario()
     signing, zenoh = secrets.overrides(sc, made)
     print(f"secrets: {made.folder} (signing.key, zenoh.pw, credentials.txt; mode 0600 in a 0700 folder)")
     print("give every process of the run these options (the paths cross command lines, the secrets do not):")
