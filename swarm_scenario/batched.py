@@ -2,10 +2,40 @@
 
 Stacks of matrices have shape (K, n, p); stacks of vectors (K, n).  ``matmul`` on stacks is
 several times faster than the equivalent ``einsum`` for these sizes, so everything goes through here.
+
+Accurate solves (:func:`ridge_solve`, :func:`pinv_apply`).  The per-slot problems are tiny (9 x N_t)
+and many, so a QR or SVD per matrix costs several times a batched solve of the Gram matrix.  The Gram
+matrix squares the condition number, though: solved directly its error grows as cond(F)^2 eps.  So:
+
+1. rows whose Gram matrix is provably well conditioned, ``kappa_2(G) <= 1 + ||F||_F^2 / lam <=``
+   :data:`KAPPA_DIRECT` (ridge with a price), are solved directly (error about ``kappa eps``, below 1e-12);
+2. the others get ``G^-1`` (one batched ``inv``), its exact 1-norm condition number, and iterative
+   refinement of the *augmented* system (Bjorck): for a wide F, ``[I F^T; F -lam I][u; y] = [0; -c]``;
+   for a tall or square F, ``[I -F; F^T lam I][rho; u] = [c; 0]``, ``rho = c + F u``.  Residuals are
+   computed in long double (80-bit on x86-64, eps 1.1e-19), corrections with ``G^-1``.  Each step shrinks
+   the error by about ``kappa_1(G) eps``; the limiting accuracy is about ``eps + cond(F) eps_long``,
+   i.e. 1e-12 at cond(F) = 1e7.  Steps stop once the predicted remaining error
+   ``min(1, kappa eps) ||du||`` is below double precision, or when they stop shrinking.
+3. Where ``kappa_1(G) eps >= 1/2`` (cond(F) above about 1e8) or ``G`` is singular, refinement cannot
+   converge: those rows fall back to the SVD (``numpy.linalg.pinv`` for lam = 0: the minimum-norm
+   least-squares solution of a rank-deficient F).
+
+Where ``long double`` is just double (MSVC, macOS on arm64) the refinement still removes the
+squaring (error about cond(F) eps, as QR), but not more.  ``docs/performance.md`` has the accuracy
+measured against exact rational results and the cost.
 """
 from __future__ import annotations
 
 import numpy as np
+
+#: Rows whose Gram matrix has ``kappa_2 <=`` this (proved by ``1 + ||F||_F^2 / lam``) are solved directly.
+KAPPA_DIRECT = 1e4
+#: Rows with a condition bound up to this take exactly one refinement step (it shrinks the error by kappa eps).
+KAPPA_ONE_STEP = 1e8
+#: At most this many refinement steps (at cond(F) = 1e7 it takes 3-4).
+MAX_REFINEMENT_STEPS = 12
+_EPS = np.finfo(float).eps
+_LD = np.longdouble
 
 
 def bmv(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
@@ -24,24 +54,199 @@ def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def pinv_apply(mat: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """``mat[k]^+ @ rhs[k]`` for a stack ``mat`` (K, n, p) and ``rhs`` (K, n) or (K, n, r).
+    """``mat[k]^+ @ rhs[k]`` for a stack ``mat`` (K, n, p) and ``rhs`` (K, n) or (K, n, r) -> (K, p) or (K, p, r).
 
-    Uses the normal equations of the smaller Gram matrix (exact for full-rank ``mat``, far
-    cheaper than an SVD per matrix); stacks containing a rank-deficient matrix fall back to
-    ``numpy.linalg.pinv``.  Returns (K, p) or (K, p, r).
+    Minimum-norm least squares; accurate to about 1e-12 relative up to cond = 1e7 (module docstring).
     """
-    vector = rhs.ndim == 2
-    b = rhs[..., None] if vector else rhs
-    k, n, p = mat.shape
-    try:
-        if n == p:
-            out = np.linalg.solve(mat, b)
-        elif p < n:  # tall: (M^T M)^-1 M^T y
-            mt = np.swapaxes(mat, 1, 2)
-            out = np.linalg.solve(mt @ mat, mt @ b)
-        else:  # wide: M^T (M M^T)^-1 y
-            mt = np.swapaxes(mat, 1, 2)
-            out = mt @ np.linalg.solve(mat @ mt, b)
-    except np.linalg.LinAlgError:
-        out = np.linalg.pinv(mat) @ b
+    return ridge_solve(mat, -rhs, 0.0)
+
+
+def ridge_solve(f: np.ndarray, c: np.ndarray, lam) -> np.ndarray:
+    """``argmin_u ||c + F u||^2 + lam ||u||^2`` per row: ``f`` (K, n, p), ``c`` (K, n) or (K, n, r), ``lam`` (K,) >= 0.
+
+    Returns (K, p) (or (K, p, r)): ``-(F^T F + lam I)^-1 F^T c``; for lam = 0 and a rank-deficient F the
+    minimum-norm least-squares solution.  Accuracy and method: module docstring.
+    """
+    vector = c.ndim == 2
+    cc = c[..., None] if vector else c
+    k, n, p = f.shape
+    lam = np.asarray(lam, dtype=float)
+    if lam.ndim == 0:
+        lam = np.full(k, float(lam))
+    if k == 0:
+        out = np.zeros((0, p, cc.shape[2]))
+    elif n == p and not lam.any():
+        out = _square(f, cc)
+    else:
+        out = _gram(f, cc, lam, p > n)
     return out[..., 0] if vector else out
+
+
+def _gram(f, c, lam, wide):
+    """The regularised normal equations, ``G = F F^T + lam I`` (wide F) or ``F^T F + lam I``."""
+    ft = np.swapaxes(f, 1, 2)
+    gram = f @ ft if wide else ft @ f
+    k, d = gram.shape[:2]
+    diag = gram.reshape(k, -1)[:, ::d + 1]  # a view of the diagonals
+    frob2 = diag.sum(axis=1)  # tr(F F^T) = ||F||_F^2
+    i = slice(None)
+    if lam.any():
+        diag += lam[:, None]
+        # kappa_2(G) <= (sigma_1^2 + lam) / lam <= 1 + ||F||_F^2 / lam (never for lam = 0)
+        direct = lam + frob2 <= KAPPA_DIRECT * lam
+        if direct.all():
+            return -(ft @ np.linalg.solve(gram, c)) if wide else -np.linalg.solve(gram, ft @ c)
+        if direct.any():
+            out = np.empty((k, f.shape[2], c.shape[2]))
+            j = np.nonzero(direct)[0]
+            out[j] = -(ft[j] @ np.linalg.solve(gram[j], c[j])) if wide else -np.linalg.solve(gram[j], ft[j] @ c[j])
+            i = np.nonzero(~direct)[0]
+            f, ft, gram, c, lam, frob2 = f[i], ft[i], gram[i], c[i], lam[i], frob2[i]
+    ginv, ok = _inverse(gram)
+    # kappa_2(G) <= tr(G) tr(G^-1) for symmetric positive definite G (at most d^2 times too large)
+    kappa = (frob2 + d * lam) * ginv.reshape(len(ginv), -1)[:, ::d + 1].sum(axis=1)
+    u = _refine(_GramSystem(f, ft, ginv, c, lam, wide), kappa, ok, lambda j: _svd_solve(f[j], c[j], lam[j]))
+    if isinstance(i, slice):
+        return u
+    out[i] = u
+    return out
+
+
+def _square(f, c):
+    """Square F without price: ``u = -F^-1 c``, refined on ``F u = -c`` itself (its kappa, not kappa^2)."""
+    return SquareSolver(f).solve(-c)
+
+
+class SquareSolver:
+    """``a[k]^-1 y[k]`` for a fixed stack of square matrices ``a`` (K, n, n), accurate to about 1e-12 relative up
+    to cond = 1e7 (module docstring); the inverses and condition bounds are computed once, here.
+
+    For a matrix that stays the same over many right-hand sides (``B_m`` of the swarm model, once per run).
+    """
+
+    def __init__(self, a: np.ndarray):
+        self.a = a
+        self.inv, self.ok = _inverse(a)
+        #: ``||a||_F ||a^-1||_F >= kappa_2(a)`` per matrix
+        self.kappa = np.sqrt(np.einsum("kij,kij->k", a, a) * np.einsum("kij,kij->k", self.inv, self.inv))
+
+    def solve(self, y: np.ndarray) -> np.ndarray:
+        """``a^-1 y`` for ``y`` (K, n) or (K, n, r)."""
+        vector = y.ndim == 2
+        yy = y[..., None] if vector else y
+        a = self.a
+        out = _refine(_SquareSystem(a, self.inv, -yy), self.kappa, self.ok, lambda j: np.linalg.pinv(a[j]) @ yy[j])
+        return out[..., 0] if vector else out
+
+
+def _inverse(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The inverses of a stack (NaN for a singular matrix) and which are finite."""
+    try:
+        inv = np.linalg.inv(a)
+    except np.linalg.LinAlgError:  # a singular matrix in the stack: invert one by one
+        inv = np.full_like(a, np.nan)
+        for j in range(len(a)):
+            try:
+                inv[j] = np.linalg.inv(a[j])
+            except np.linalg.LinAlgError:
+                pass
+    return inv, np.isfinite(inv).all(axis=(1, 2))
+
+
+def _svd_solve(f, c, lam):
+    """One row by the SVD: ``-V diag(s / (s^2 + lam)) U^T c`` (the pseudo-inverse's cut-off for lam = 0)."""
+    if lam <= 0:
+        return -(np.linalg.pinv(f) @ c)
+    u, s, vt = np.linalg.svd(f, full_matrices=False)
+    return -(vt.T @ ((s / (s * s + lam))[:, None] * (u.T @ c)))
+
+
+class _GramSystem:
+    """The augmented system of the ridge problem, solved with ``G^-1`` (module docstring).
+
+    Wide F: unknowns (u, y), ``u + F^T y = 0``, ``F u - lam y = -c``.  Tall or square F: unknowns
+    (rho, u), ``rho - F u = c``, ``F^T rho + lam u = 0``.
+    """
+
+    def __init__(self, f, ft, ginv, c, lam, wide):
+        self.f, self.ft, self.ginv, self.c, self.lam, self.wide = f, ft, ginv, c, lam, wide
+
+    def solve(self):
+        if self.wide:
+            aux = self.ginv @ self.c
+            return -(self.ft @ aux), aux
+        u = -(self.ginv @ (self.ft @ self.c))
+        return u, self.c + self.f @ u
+
+    def take(self, j):
+        return _GramSystem(self.f[j], self.ft[j], self.ginv[j], self.c[j], self.lam[j], self.wide)
+
+    def step(self, u, aux):
+        """One correction (du, d_aux) from long-double residuals."""
+        f, ft = self.f, self.ft
+        fl, ul, al, cl = f.astype(_LD), u.astype(_LD), aux.astype(_LD), self.c.astype(_LD)
+        laml = self.lam.astype(_LD)[:, None, None]
+        if self.wide:
+            r1 = (-(ul + np.swapaxes(fl, 1, 2) @ al)).astype(float)
+            r2 = (laml * al - cl - fl @ ul).astype(float)
+            d_aux = self.ginv @ (f @ r1 - r2)
+            return r1 - ft @ d_aux, d_aux
+        r1 = (cl - al + fl @ ul).astype(float)
+        r2 = (-(np.swapaxes(fl, 1, 2) @ al + laml * ul)).astype(float)
+        du = self.ginv @ (r2 - ft @ r1)
+        return du, r1 + f @ du
+
+
+class _SquareSystem:
+    """``F u = -c`` for square F, solved with ``F^-1``."""
+
+    def __init__(self, f, finv, c):
+        self.f, self.finv, self.c = f, finv, c
+
+    def solve(self):
+        return -(self.finv @ self.c), None
+
+    def take(self, j):
+        return _SquareSystem(self.f[j], self.finv[j], self.c[j])
+
+    def step(self, u, aux):
+        r = (-self.c.astype(_LD) - self.f.astype(_LD) @ u.astype(_LD)).astype(float)
+        return self.finv @ r, None
+
+
+def _refine(system, kappa, ok, fallback):
+    """Solve, then refine the rows whose condition bound ``kappa`` is above :data:`KAPPA_DIRECT`.
+
+    Each step shrinks the error by about ``kappa eps``: rows with ``kappa <=`` :data:`KAPPA_ONE_STEP` take
+    one step; worse ones go on while the predicted remaining error ``kappa eps ||du||`` is above double
+    precision and the steps still shrink.  Rows that are singular or too ill-conditioned to converge
+    (``kappa eps >= 1/2``) come from ``fallback(j)``.
+    """
+    ok = ok & (kappa * _EPS < 0.5)
+    u, aux = system.solve()
+    need = ok & (kappa > KAPPA_DIRECT)
+    if need.any():
+        rows = np.nonzero(need)[0]
+        sub = system.take(rows) if len(rows) < len(u) else system
+        su, saux = u[rows], None if aux is None else aux[rows]
+        kap = kappa[rows]
+        last = np.full(len(rows), np.inf)
+        for _ in range(MAX_REFINEMENT_STEPS):
+            du, d_aux = sub.step(su, saux)
+            su = su + du
+            saux = None if saux is None else saux + d_aux
+            u[rows] = su
+            if not (kap > KAPPA_ONE_STEP).any():
+                break
+            step = np.max(np.abs(du), axis=(1, 2))
+            more = (kap > KAPPA_ONE_STEP) & (kap * _EPS * step > _EPS * np.max(np.abs(su), axis=(1, 2))) \
+                & (step < 0.5 * last)
+            if not more.any():
+                break
+            j = np.nonzero(more)[0]
+            rows, last, kap, su = rows[j], step[j], kap[j], su[j]
+            saux = None if saux is None else saux[j]
+            sub = sub.take(j)
+    for j in np.nonzero(~ok)[0]:
+        u[j] = fallback(j)
+    return u

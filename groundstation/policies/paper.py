@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm_scenario.batched import bmtv, bmv, pinv_apply, rowdot
+from swarm_scenario.batched import SquareSolver, bmtv, bmv, pinv_apply, rowdot
 
 from .base import Decision, Observation, PolicyContext, error
 
@@ -61,6 +61,8 @@ class PaperPolicy:
         self.pi_blocks = self.pi.reshape(model.followers, -1)
         self.p_on = ctx.leader.p_on
         self.gamma = ctx.leader.gamma
+        #: accurate solves with the B_m when the reduced form may use them (see :meth:`reduced_terms`), else None
+        self.b_solver = SquareSolver(model.b) if ctx.n_t >= model.b.shape[1] else None
 
     def decide(self, obs: Observation) -> Decision:
         if self.form == "dense":
@@ -68,17 +70,28 @@ class PaperPolicy:
         return self.decide_reduced(obs)
 
     def reduced_terms(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``q_m = e^T S_m^+ e`` (M,), ``Tr(Pi Sigma S_m^+ Sigma Pi)`` (M,) and ``F_m^+ [Pi e]_m`` (M, N_t)."""
+        """``q_m = e^T S_m^+ e`` (M,), ``Tr(Pi Sigma S_m^+ Sigma Pi)`` (M,) and ``F_m^+ [Pi e]_m`` (M, N_t).
+
+        For N_t >= 9 (Hhat_m of full row rank) ``F_m^+ = Hhat_m^+ B_m^{-1}`` exactly: applied in that order,
+        the solve with B_m (whose condition number reaches thousands on the seeds of docs/results.md) uses an
+        inverse computed once per run, and the pseudo-inverse is of the random Hhat_m alone, whose conditioning
+        is that of a Gaussian matrix: both accurate (:mod:`swarm_scenario.batched`) at little more than the
+        cost of the Gram matrix of F.
+        """
         m_count = self.ctx.followers
         e = error(obs)
         f = self.ctx.model.b @ obs.hhat  # B_m Hhat_m (M, 9, N_t)
         pe = self.pi_blocks * e
-        both = pinv_apply(f, np.stack([pe, e], axis=-1))  # F^+ [Pi e]_m and F^+ e_m
+        rhs = np.stack([pe, e], axis=-1)
+        both = pinv_apply(obs.hhat, self.b_solver.solve(rhs)) if self.b_solver is not None else pinv_apply(f, rhs)
         fpe, fe = both[..., 0], both[..., 1]
         e_sq = rowdot(e, e)
         total = e_sq.sum()
         in_block_residual = e - bmv(f, fe)
-        outside = (total - e_sq) + rowdot(in_block_residual, in_block_residual)
+        # the other blocks' share of ||e||^2, summed directly (total - e_sq would cancel where one block dominates)
+        before = np.concatenate([[0.0], np.cumsum(e_sq)[:-1]])
+        after = np.concatenate([np.cumsum(e_sq[::-1])[::-1][1:], [0.0]])
+        outside = before + after + rowdot(in_block_residual, in_block_residual)
         q = np.full(m_count, 1.0 / m_count)
         inside = ~(outside > OUTSIDE_RTOL * total)
         if np.any(inside) and self.gamma > 0.0:

@@ -15,8 +15,9 @@ per watt, transmitting z costs in expectation
 against :math:`\|c_m\|^2` for silence.  The best z is the ridge solution
 :math:`z^* = -(F^T F + \lambda I)^{-1} F^T c` with
 :math:`\lambda = \sigma_e^2\|B_m\|_F^2 + \text{price}/p_d`, and :math:`\delta_m = 1` iff the gain
-:math:`p_d(\|c\|^2 - \|c + F z^*\|^2 - \lambda\|z^*\|^2)` exceeds
-:math:`P_{on} + [\ldots]\, p_d\sigma_v^2\|B_m\|_F^2`.
+:math:`p_d(\|c\|^2 - \|c + F z^*\|^2 - \lambda\|z^*\|^2) = p_d(\|F z^*\|^2 + \lambda\|z^*\|^2)` exceeds
+:math:`P_{on} + [\ldots]\, p_d\sigma_v^2\|B_m\|_F^2` (the difference on the left cancels for large
+:math:`\|c\|`; the sum on the right does not: :func:`ridge_gain`).
 
 Power: the price is :math:`\gamma + Q/V`, Q a virtual queue of the long-run average budget (per
 follower or one for the total), warm-started at the backlog whose price meets the budget in the first
@@ -30,51 +31,50 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarm_scenario.batched import bmtv, bmv, rowdot
+from swarm_scenario.batched import bmtv, bmv, ridge_solve, rowdot
 
 from .base import Budget, Decision, Observation, PolicyContext, predicted_error
 
 #: Eigenvalues of F F^T below this (relative to the largest) count as zero.
 _EIG_RTOL = 1e-13
+#: Closed forms in the eigenbasis are trusted where their error bound ``eps s_max / (s_min + nu)`` is below this;
+#: elsewhere :meth:`EigenRidge.nu_for_cap` polishes ``nu`` with the accurate solve.
+_CLOSED_FORM_TOL = 1e-13
 
 
-def ridge_solve(f: np.ndarray, c: np.ndarray, lam: np.ndarray) -> np.ndarray:
-    """``argmin_u ||c + F u||^2 + lam ||u||^2`` per row: ``f`` (K, 9, N), ``c`` (K, 9), ``lam`` (K,) >= 0.
+def ridge_gain(fu: np.ndarray, power: np.ndarray, lam: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    r"""What transmitting saves, :math:`\|c\|^2 - \|c + F u\|^2 - \lambda\|u\|^2`, at the ridge solution u of price nu.
 
-    Returns (K, N); for lam = 0 and rank-deficient F, the minimum-norm least-squares solution.
+    Written as it is, the difference cancels: once :math:`\|c\|^2` is above about 1e35 it evaluates to
+    exactly :math:`-\lambda\|u\|^2` although the gain is many orders of magnitude above that.  Expanded,
+    :math:`\|c\|^2` drops out exactly: :math:`-(2 c^T F u + \|F u\|^2 + \lambda\|u\|^2)`, and at the
+    solution of price :math:`\nu \ge \lambda` (:math:`F^T(c + F u) + \nu u = 0`, so
+    :math:`c^T F u = -\|F u\|^2 - \nu\|u\|^2`) it is the sum of two non-negative terms,
+
+    .. math::  \|F u\|^2 + (2\nu - \lambda)\|u\|^2
+
+    accurate to the accuracy of u.  ``fu`` = F u (K, 9), ``power`` = ||u||^2, ``lam`` and ``nu`` (K,).
     """
-    k, n_r, n = f.shape
-    lam = np.broadcast_to(np.asarray(lam, dtype=float), (k,))
-    try:
-        if n <= n_r:
-            ft = np.swapaxes(f, 1, 2)
-            gram = ft @ f + lam[:, None, None] * np.eye(n)
-            return -np.linalg.solve(gram, (ft @ c[..., None]))[..., 0]
-        gram = f @ np.swapaxes(f, 1, 2) + lam[:, None, None] * np.eye(n_r)
-        y = np.linalg.solve(gram, c[..., None])
-        return -(np.swapaxes(f, 1, 2) @ y)[..., 0]
-    except np.linalg.LinAlgError:
-        out = np.empty((k, n))
-        for i in range(k):
-            if lam[i] > 0:
-                out[i] = -np.linalg.solve(f[i].T @ f[i] + lam[i] * np.eye(n), f[i].T @ c[i])
-            else:
-                out[i] = -np.linalg.pinv(f[i]) @ c[i]
-        return out
+    return rowdot(fu, fu) + (2.0 * nu - lam) * power
 
 
 class EigenRidge:
     """Ridge solutions for any extra price, in the eigenbasis of ``F F^T`` (one ``eigh`` per row).
 
-    For ``nu`` (K,): ``u(nu) = -F^T (F F^T + nu I)^+ c``, with closed forms of ``||u||^2`` and
-    ``||c + F u||^2``.
+    For ``nu`` (K,): ``u(nu) = -F^T (F F^T + nu I)^+ c``.  The closed forms of ``||u||^2`` and
+    ``||c + F u||^2`` (sums of non-negative terms: no cancellation) serve the searches for a price;
+    :meth:`u` itself is the accurate solve.  The eigenvalues of the Gram matrix have absolute errors of
+    about ``eps s_max``, so the closed forms lose accuracy where ``nu`` and ``s_min`` are both far below
+    ``s_max``: :meth:`nu_for_cap` polishes its root there with the accurate solve.
     """
 
     def __init__(self, f: np.ndarray, c: np.ndarray):
-        self.f = f
+        self.f, self.c = f, c
         s, q = np.linalg.eigh(f @ np.swapaxes(f, 1, 2))
-        s = np.where(s > _EIG_RTOL * np.max(s, axis=1, keepdims=True), s, 0.0)
+        self.s_max = np.max(s, axis=1)
+        s = np.where(s > _EIG_RTOL * self.s_max[:, None], s, 0.0)
         self.s, self.q = s, q
+        self.s_min = np.min(np.where(s > 0, s, np.inf), axis=1)
         self.chat = bmtv(q, c)  # Q^T c
         self.chat2 = self.chat ** 2
 
@@ -91,30 +91,46 @@ class EigenRidge:
         keep = np.where(self.s > 0, nu[:, None] * w, 1.0)
         return np.sum(keep * keep * self.chat2, axis=1)
 
+    def lagrangian_gain(self, nu: np.ndarray) -> np.ndarray:
+        """``||c||^2 - ||c + F u(nu)||^2 - nu ||u(nu)||^2 = sum_i s_i chat_i^2 / (s_i + nu)`` (no cancellation)."""
+        return np.sum(self.s * self.chat2 * self._ratio(nu), axis=1)
+
     def u(self, nu: np.ndarray) -> np.ndarray:
-        y = bmv(self.q, self._ratio(nu) * self.chat)  # (F F^T + nu)^+ c
-        return -bmtv(self.f, y)
+        """``u(nu)`` by the accurate solve (:func:`ridge_solve`)."""
+        return ridge_solve(self.f, self.c, nu)
 
     def nu_for_cap(self, nu0: np.ndarray, cap: np.ndarray, max_iter: int = 100) -> np.ndarray:
         """Smallest ``nu >= nu0`` with ``||u(nu)||^2 <= cap`` (Newton on ``1/||u||``, monotone from below)."""
-        nu = np.array(nu0, dtype=float)
+        nu0 = np.asarray(nu0, dtype=float)
+        nu = nu0.copy()
         cap = np.broadcast_to(cap, nu.shape)
         active = self.power(nu) > cap
+        bound = active.copy()
         target = 1.0 / np.sqrt(np.where(cap > 0, cap, 1.0))
         for _ in range(max_iter):
             if not np.any(active):
                 break
-            w = self._ratio(nu)
-            p = np.sum(self.s * self.chat2 * w * w, axis=1)
-            dp = np.sum(self.s * self.chat2 * w * w * w, axis=1)  # = -(1/2) d p / d nu
-            norm = np.sqrt(p)
-            phi = 1.0 / norm - target
-            dphi = dp / (norm ** 3)
-            step = np.where(active, -phi / dphi, 0.0)
+            step = np.where(active, self._newton_step(nu, self.power(nu), target), 0.0)
             nu = nu + step
             active = active & (np.abs(step) > 1e-15 * np.maximum(nu, 1e-300))
+        loose = bound & (cap > 0) & (np.finfo(float).eps * self.s_max / (self.s_min + nu) > _CLOSED_FORM_TOL)
+        for _ in range(3):  # where the closed form is not accurate enough: Newton on the accurate power
+            if not np.any(loose):
+                break
+            i = np.nonzero(loose)[0]
+            u = ridge_solve(self.f[i], self.c[i], nu[i])
+            step = self._newton_step(nu, rowdot(u, u), target, i)
+            nu[i] = np.maximum(nu[i] + step, nu0[i])
+            loose[i] = np.abs(step) > 1e-14 * nu[i]
         zero_cap = cap <= 0
         return np.where(zero_cap, np.inf, nu)
+
+    def _newton_step(self, nu, p, target, i=slice(None)):
+        """Newton's step on ``phi(nu) = 1/||u(nu)|| - 1/sqrt(cap)`` at power p (derivative from the closed form)."""
+        w = self._ratio(nu)[i]
+        dp = np.sum(self.s[i] * self.chat2[i] * w * w * w, axis=1)  # = -(1/2) d p / d nu
+        norm = np.sqrt(p)
+        return -(1.0 / norm - target[i]) / (dp / (norm ** 3))
 
 
 class SemanticPolicy:
@@ -171,17 +187,19 @@ class SemanticPolicy:
         lam = self.err_var * self.err_weight + self.price() / self.p_d
         u = ridge_solve(f, c, lam)
         power = rowdot(u, u)
+        nu = lam  # the price at which u is the ridge solution
         cap = self.peak_cap
         if cap is not None and self.budget.scope == "per_follower":
             over = power > cap
             if np.any(over):
                 er = EigenRidge(f[over], c[over])
-                nu = er.nu_for_cap(lam[over], np.full(int(over.sum()), cap))
-                u[over] = np.where(np.isfinite(nu)[:, None], er.u(np.where(np.isfinite(nu), nu, 0.0)), 0.0)
+                nu_over = er.nu_for_cap(lam[over], np.full(int(over.sum()), cap))
+                finite = np.isfinite(nu_over)
+                u[over] = np.where(finite[:, None], er.u(np.where(finite, nu_over, lam[over])), 0.0)
+                nu = lam.copy()
+                nu[over] = np.where(finite, nu_over, lam[over])
                 power = rowdot(u, u)
-        resid = c + bmv(f, u)
-        c2 = rowdot(c, c)
-        gain = self.p_d * (c2 - rowdot(resid, resid) - lam * power)
+        gain = self.p_d * ridge_gain(bmv(f, u), power, lam, nu)
         delta = self._serve(gain)
         if cap is not None and self.budget.scope == "total" and np.sum(np.where(delta, power, 0.0)) > cap:
             delta, u, _ = self._total_cap(f, c, lam, cap)
@@ -207,12 +225,11 @@ class SemanticPolicy:
 
         Returns (delta, u, mu)."""
         er = EigenRidge(f, c)
-        c2 = np.sum(er.chat2, axis=1)
 
         def evaluate(mu: float):
             nu = lam + mu / self.p_d
             p = er.power(nu)
-            gain = self.p_d * (c2 - er.residual(nu) - nu * p)
+            gain = self.p_d * er.lagrangian_gain(nu)  # the gain at the price with the multiplier (no cancellation)
             d = self._serve(gain)
             return d, float(np.sum(np.where(d, p, 0.0))), nu
 

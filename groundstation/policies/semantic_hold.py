@@ -77,6 +77,31 @@ def keepalive_slots(ctx: PolicyContext) -> int:
     return max(1, int(np.floor(silence / ctx.slot_s + 1e-9)))
 
 
+def silence_saving(f, m_stack, held, s_ref, hinv, kappa, rho, lam, ad) -> np.ndarray:
+    r"""``J_0 - J(u*)`` of :class:`HoldSemanticPolicy` without the price of a transmission, in a form that does not
+    cancel; all per follower, (M, ...).
+
+    ``J_0 = ||f||^2 + rho ||h - s_ref||^2`` and ``J(u*) = ||b + A d*||^2`` (the stacked least-squares problem
+    of :meth:`HoldSemanticPolicy.decide`, ``b = [c + kappa M s_ref; sqrt(rho)(kappa - 1) s_ref;
+    sqrt(lam) Hhat^+ s_ref]``, ``c = f - M h``) are both of the size of ``||f||^2``; their difference, taken as
+    it is, loses everything once ``||f||^2`` is about 1e16 times the cost of a transmission.  Expanded, with
+    ``w = M (h - kappa s_ref)``:
+
+    .. math::
+
+        J_0 - \|b\|^2 = 2 f^T w - \|w\|^2 + \rho\,(h - \kappa s_{ref})^T(h + (\kappa - 2) s_{ref})
+                         - \lambda \|\hat H^+ s_{ref}\|^2,
+        \qquad \|b\|^2 - \|b + A d^*\|^2 = \|A d^*\|^2
+
+    (the second because ``A^T (b + A d*) = 0``).  ``f`` (M, 9H), ``m_stack`` (M, 9H, 9), ``held``, ``s_ref``
+    (M, 9), ``hinv`` (M, N_t, 9), ``lam`` (M,), ``ad`` = A d* (M, rows).
+    """
+    w = bmv(m_stack, held - kappa * s_ref)
+    ref = bmv(hinv, s_ref)
+    return (2.0 * rowdot(f, w) - rowdot(w, w) + rho * rowdot(held - kappa * s_ref, held + (kappa - 2.0) * s_ref)
+            - lam * rowdot(ref, ref) + rowdot(ad, ad))
+
+
 class HoldSemanticPolicy:
     """Drift-plus-penalty over the hold horizon for followers that hold their setpoint (module docstring)."""
 
@@ -144,10 +169,7 @@ class HoldSemanticPolicy:
         b_aug = np.concatenate([c + kappa * bmv(self.m_stack, s_ref), sq_rho * (kappa - 1.0) * s_ref,
                                 sq_lam[:, :, 0] * bmv(hinv, s_ref)], axis=1)
         d = ridge_solve(a_aug, b_aug, np.zeros(len(held)))
-        resid = b_aug + bmv(a_aug, d)
-        dev = held - s_ref
-        j_silence = rowdot(f, f) + self.rho * rowdot(dev, dev)
-        gain = self.p_d * (j_silence - rowdot(resid, resid))
+        gain = self.p_d * silence_saving(f, self.m_stack, held, s_ref, hinv, kappa, self.rho, lam, bmv(a_aug, d))
         delta = gain > self.tx_cost
         s_new = s_ref + d @ e.T
         u = np.where(delta[:, None], bmv(hinv, s_new), 0.0)
