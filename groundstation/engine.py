@@ -5,10 +5,11 @@ Per slot t (DESIGN.md section 4, collapsed into one process):
 1. draws of slot t (fading H, pilot noise, channel noise, plant noise, loss uniforms);
 2. CSI: ``Hhat = H`` or the pilot LS estimate;
 3. the leader's policy decides ``delta`` and ``u`` from ``x(t), r(t), Hhat``;
-4. the wire carries ``s = Hhat u``; the radio radiates ``z = Hhat^+ s`` (power ``||z||^2``);
-   with ``run.wire_float32`` what crosses MAVLink is rounded to float32 as it is on the wire: the
-   state the leader reads, ``s``, and the received ``uhat``;
-5. the loss model may drop a transmission; the receiver outputs ``H z + v`` (or noise / zero);
+4. the radio radiates the leader's transmit vector u (power ``||u||^2``; the paper's eq. 3: the
+   distributed leader sends u beside its setpoint ``s = Hhat u``, in double precision); with
+   ``run.wire_float32`` what crosses MAVLink in float32 fields is rounded as it is on the wire: the
+   state the leader reads and the received ``uhat``;
+5. the loss model may drop a transmission; the receiver outputs ``H u + v`` (or noise / zero);
 6. the followers step eq. (2); the target steps ``r <- G r``; metrics are recorded.
 
 Followers that fly (``swarm.model = "quadrotor"``) hold their last received setpoint (zero-order hold)
@@ -28,7 +29,6 @@ from typing import Callable
 import numpy as np
 
 from link import csi as csi_mod
-from link import radio
 from link.loss import LossProcess
 from link.slot_radio import SlotRadio
 from swarm_scenario.draws import RecordingDraws
@@ -139,7 +139,7 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
             d = setup.draws.slot(t)
             hhat = slot_radio.begin(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
             decision = policy.decide(Observation(t, wire(x), r, hhat))
-            out = slot_radio.deliver(wire(radio.wire_setpoint(hhat, decision.u)), decision.delta)
+            out = slot_radio.deliver_u(decision.u, decision.delta)
             uhat = wire(out.uhat)
             if held is not None:  # zero-order hold: a follower that got nothing flies the last setpoint
                 held = np.where(out.sent[:, None], uhat, held)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from link import radio
-from mavwire import px4
+from mavwire import px4, txvector
 from mavwire.codec import Codec, Msg, mav
 from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import PaperModel
@@ -142,6 +142,13 @@ class LeaderCore:
             "coordinate_frame": mav.MAV_FRAME_LOCAL_NED, "type_mask": type_mask,
             **{n: float(v) for n, v in zip(names, fields)}, "yaw": 0.0, "yaw_rate": 0.0}))
 
+    def tx_vector(self, k: int, u: np.ndarray, stamp_ms: int) -> bytes:
+        """The transmit vector ``u`` (N_t,) beside follower k's setpoint, for the channel emulator to radiate
+        (:mod:`mavwire.txvector`); nothing on a direct link (``channel.medium = "direct"``: no emulator)."""
+        if self.sc.channel.medium == "direct":
+            return b""
+        return self.codecs[k].encode_many(txvector.messages(u, stamp_ms, self.views[k].sysid))
+
     def heartbeat(self, k: int) -> bytes:
         return self.codecs[k].encode(Msg("HEARTBEAT", {
             "type": mav.MAV_TYPE_GCS, "autopilot": mav.MAV_AUTOPILOT_INVALID, "base_mode": 0, "custom_mode": 0,
@@ -167,13 +174,23 @@ class LeaderCore:
         self.slot = t + 1
 
     def decide(self, t: int, hhat: np.ndarray) -> tuple[Decision, dict[int, bytes]]:
-        """The policy's decision for slot t and the setpoint datagram of each follower with delta = 1."""
+        """The policy's decision for slot t and the datagram of each follower with delta = 1: its setpoint
+        ``s = Hhat u`` and, beside it, u (:meth:`tx_vector`).  Both in the vehicle's own frame: where vehicles
+        have home offsets (flying), the setpoint's position is shifted by the offset, and u by
+        ``Hhat^+ [offset; 0]`` (so that still ``Hhat u = s``; N_t >= 9 for flying followers); the returned
+        decision's u is that radiated vector (on a direct link, with no radio, the policy's own)."""
         decision = self.policy.decide(self.observation(t, hhat))
         s = radio.wire_setpoint(hhat, decision.u)
         s[:, :3] -= self.offsets  # back to each vehicle's local frame
+        if self.offsets.any() and self.sc.channel.medium != "direct":
+            shift = np.zeros((self.m, 9))
+            shift[:, :3] = self.offsets
+            u = np.where(decision.delta[:, None], decision.u - radio.precode(hhat, shift), 0.0)
+            decision = Decision(decision.delta, u)
         stamp = int(round(t * self.sc.run.slot_ms))
         mask = ALL_NINE if self.sc.swarm.model == "paper" else NINE_AND_YAW
-        frames = {k: self.setpoint(k, s[k], stamp, mask) for k in range(self.m) if decision.delta[k]}
+        frames = {k: self.setpoint(k, s[k], stamp, mask) + self.tx_vector(k, decision.u[k], stamp)
+                  for k in range(self.m) if decision.delta[k]}
         self.last_wire = s
         self.r = self.model.target_step(self.r)
         self.slot = t + 1

@@ -7,7 +7,7 @@ Layout::
                     deadline_missed (one row per slot; row 0 is the initial state, before any
                     slot; the last two only in distributed real-time runs)
     delta.csv       slot, then delta of each follower (0/1), one row per slot
-    power.csv       slot, then each follower's radiated power ||z_m||^2 in W
+    power.csv       slot, then each follower's radiated power ||u_m||^2 in W
     status.json     only while the run is going: {"status": "running", "slots_completed": N (rows on
                     disk when it was written), pid, host, ...}, or "failed" with an error if the
                     process gave up

@@ -13,9 +13,11 @@ Two halves joined by Zenoh, so they can run on different hosts (``--side leader|
   ``P/up/<m>`` go to the follower, with the channel applied to SET_POSITION_TARGET_LOCAL_NED once the run
   has started: per slot the side draws H_m(t) and the pilot noise, publishes the CSI estimate on
   ``P/csi``, waits for the leader's slot report (which followers it served), and radiates the slot's
-  setpoints through :class:`~link.slot_radio.SlotRadio` (zero-forcing from the CSI estimate, receiver
-  noise, the loss model); the follower receives the setpoint fields replaced by ``H z + v``.  Other
-  messages pass through (``link.command_loss`` drops some).
+  transmit vectors through :class:`~link.slot_radio.SlotRadio` (the leader's u_m, which comes beside its
+  setpoint in TUNNEL messages, :mod:`mavwire.txvector`; receiver noise, the loss model); the follower
+  receives the setpoint fields replaced by ``H u + v`` (eq. 3).  A setpoint without its transmit vector (a
+  ground station that is not ours) is radiated zero-forced, ``Hhat^+ s``, and counted.  The transmit vectors
+  are consumed here, never forwarded.  Other messages pass through (``link.command_loss`` drops some).
 
 Counters per follower link: frames in / out each way, setpoints dropped by policy (delta = 0), dropped
 by the channel, malformed.
@@ -37,10 +39,11 @@ import sys
 import threading
 import time
 from collections import Counter, defaultdict
+from typing import NamedTuple
 
 import numpy as np
 
-from mavwire import px4
+from mavwire import px4, txvector
 from mavwire.codec import Codec, Msg, mav
 from mavwire.signing import Signing, SigningStats, for_role
 from swarm_scenario.schema import Scenario
@@ -52,6 +55,13 @@ from .slot_radio import SlotRadio
 
 SETPOINT = "SET_POSITION_TARGET_LOCAL_NED"
 FIELDS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz")
+
+
+class Pending(NamedTuple):
+    """A setpoint waiting for its slot (lockstep) and the transmit vector that came beside it (None: none did)."""
+
+    msg: object
+    u: np.ndarray | None
 
 
 class UdpPort:
@@ -106,7 +116,8 @@ class Emulator:
         self.realtime: RealtimeRadio | None = None
         self.phases = Phases()  # lockstep: where each slot's time goes
         self.run_slots = scenario.run.slots
-        self._pending: dict[tuple[int, int], object] = {}  # (slot, m) -> the leader's setpoint message
+        #: lockstep: (slot, m) -> the leader's setpoint message and the transmit vector beside it (or None)
+        self._pending: dict[tuple[int, int], Pending] = {}
         self._lost: dict[int, int | None] = {}  # lockstep: follower m the leader lost -> the slot it rejoins at
         self._lock = threading.Lock()
 
@@ -236,10 +247,14 @@ class Emulator:
             self.counters[m]["malformed"] += decoder.stats.malformed - before
         passthrough = b""
         trusted = sum(decoder.trusted(msg) for msg in msgs)
+        vectors = self._tx_vectors(m, decoder, msgs)
         for msg in msgs:
+            if txvector.is_tx_vector(msg):  # the radio's (consumed here), never the follower's
+                continue
             if msg.get_type() == SETPOINT and self.started:
+                u = vectors.get(msg.time_boot_ms)
                 if self.realtime is not None:
-                    self.realtime.frame(m, msg)
+                    self.realtime.frame(m, msg, u)
                     continue
                 slot = int(round(msg.time_boot_ms / self.sc.run.slot_ms))
                 if self._taking_back(m, slot, msg.time_boot_ms):  # (lockstep: a lost follower being taken back)
@@ -248,7 +263,7 @@ class Emulator:
                     continue
                 with self._lock:
                     if self._slot <= slot <= self._slot + 1:
-                        self._pending[(slot, m)] = msg
+                        self._pending[(slot, m)] = Pending(msg, u)
                     else:  # a stale or far-future stamp: never the leader's setpoint for this slot
                         self.counters[m]["setpoints for another slot dropped"] += 1
                         continue
@@ -261,6 +276,22 @@ class Emulator:
         if passthrough and port.send(passthrough):
             self.counters[m]["follower frames out"] += 1
         return trusted
+
+    def _tx_vectors(self, m: int, decoder: Codec, msgs: list) -> dict[int, np.ndarray]:
+        """The transmit vectors beside the setpoints of one datagram from the leader, {time_boot_ms: u}
+        (:mod:`mavwire.txvector`): only those every part of which is trusted (with signing: signed with the key);
+        an inconsistent one is counted and left out (its setpoint is then zero-forced)."""
+        parts = [msg for msg in msgs if txvector.is_tx_vector(msg)]
+        if not parts:
+            return {}
+        if not all(decoder.trusted(msg) for msg in parts):
+            self.counters[m]["untrusted transmit vectors dropped"] += 1
+            return {}
+        try:
+            return txvector.vector(parts, self.sc.channel.n_t)
+        except txvector.TxVectorError:
+            self.counters[m]["malformed transmit vectors"] += 1
+            return {}
 
     def _on_control(self, sample) -> None:
         try:
@@ -360,12 +391,9 @@ class Emulator:
                                       str(m + 1) for m in need if (t, m + 1) not in self._pending), t,
                                   gone=lambda: self.presence.why_gone("leader"))
             ph.mark("wait setpoints")
-            s = np.zeros((m_count, 9))
             with self._lock:
                 frames = {m: self._pending.pop((t, m + 1)) for m in need}
-            for m, msg in frames.items():
-                s[m] = [getattr(msg, f) for f in FIELDS]
-            out = radio.deliver(s, delta)
+            out = radio.deliver_u(self._radiated(radio, frames, delta), delta)
             sent = [("clock/link", fabric.encode_flags(t, out.sent))]
             self._pubs["clock/link"].put(sent[0][1])  # before the frames: see the leader
             for m in range(m_count):
@@ -374,14 +402,31 @@ class Emulator:
                     c["dropped by policy"] += 1
                 elif out.lost[m]:
                     c["dropped by channel"] += 1
-                if out.sent[m] and self._ports[("follower", m + 1)].send(self._frame(m + 1, t, out.uhat[m],
-                                                                                   frames.get(m))):
+                original = frames[m].msg if m in frames else None
+                if out.sent[m] and self._ports[("follower", m + 1)].send(self._frame(m + 1, t, out.uhat[m], original)):
                     c["follower frames out"] += 1
             sent.append(("radio", fabric.encode_radio(t, out.power, out.lost)))
             self._pubs["radio"].put(sent[-1][1])
             ph.mark("radiate + forward")
             ph.slot_done()
             self.board.prune(t - 2)
+
+    def _radiated(self, radio: SlotRadio, frames: dict, delta: np.ndarray) -> np.ndarray:
+        """Lockstep: the vector each served follower radiates this slot (M, N_t): the leader's transmit vector
+        (eq. 3), or, for a setpoint that came without one, the zero-forcing reconstruction of its fields."""
+        u = np.zeros((self.m, self.sc.channel.n_t))
+        bare = {m: p.msg for m, p in frames.items() if p.u is None}
+        for m, p in frames.items():
+            if p.u is not None:
+                u[m] = p.u
+        if bare:
+            s = np.zeros((self.m, 9))
+            for m, msg in bare.items():
+                s[m] = [getattr(msg, f) for f in FIELDS]
+                self.counters[m + 1]["setpoints zero-forced (no transmit vector)"] += 1
+            rows = list(bare)
+            u[rows] = radio.zero_forced(s)[rows]
+        return np.where(np.asarray(delta, dtype=bool)[:, None], u, 0.0)
 
     def run_realtime(self) -> None:
         """Follower side, real time: slots of wall clock from the leader's start time ``t0``."""
@@ -434,29 +479,33 @@ class RealtimeRadio:
         self.sent = np.zeros(emu.m, dtype=bool)
         self.late = 0
 
-    def frame(self, m: int, msg) -> None:
+    def frame(self, m: int, msg, u: np.ndarray | None = None) -> None:
+        """Setpoint ``msg`` for follower m, with the transmit vector ``u`` that came beside it (or None)."""
         emu = self.emu
         with self.lock:
             if self.slot < 0:  # before the first slot, as before the run: passed through
                 emu.counters[m]["setpoints before the first slot passed through"] += 1
                 data = bytes(msg.get_msgbuf())
             else:
-                data = self._radiate(m, msg)
+                data = self._radiate(m, msg, u)
             # under the lock: signed timestamps leave in order
             sent = data is not None and emu._ports[("follower", m)].send(data)
         if sent:
             emu.counters[m]["follower frames out"] += 1
 
-    def _radiate(self, m: int, msg) -> bytes | None:
-        """Setpoint ``msg`` for follower m through this slot's channel: the frame the follower receives, or
-        None if the channel lost it (the caller holds the lock)."""
+    def _radiate(self, m: int, msg, u: np.ndarray | None) -> bytes | None:
+        """Setpoint ``msg`` for follower m through this slot's channel (its transmit vector ``u`` radiated, or
+        without one its fields zero-forced): the frame the follower receives, or None if the channel lost it
+        (the caller holds the lock)."""
         emu = self.emu
         stamp_slot = int(round(msg.time_boot_ms / emu.sc.run.slot_ms))
         if stamp_slot < self.slot:
             self.late += 1
             emu.counters[m]["late setpoints (next slot)"] += 1
         s_m = np.array([getattr(msg, f) for f in FIELDS], dtype=float)
-        uhat, power, lost = self.radio.deliver_one(m - 1, s_m)
+        if u is None:
+            emu.counters[m]["setpoints zero-forced (no transmit vector)"] += 1
+        uhat, power, lost = self.radio.deliver_one(m - 1, s_m, u)
         self.power[m - 1] += power
         if lost:
             self.lost[m - 1] = True

@@ -1,13 +1,15 @@
-"""The emulator's radio: zero-forcing precoding from the CSI estimate (DESIGN.md section 3).
+"""The radio's pure pieces (DESIGN.md section 3, "The MIMO symbol").
 
-On the wire the leader puts ``s_m = Hhat_m u_m`` (9 values: the setpoint fields).  The radio
-radiates ``z_m = Hhat_m^+ s_m`` and follower m receives::
+The leader radiates its transmit vector ``u_m`` (N_t) and follower m receives (the paper's eq. 3)::
 
-    uhat_m = H_m z_m + v_m                       (delivered)
+    uhat_m = H_m u_m + v_m                       (delivered)
     uhat_m = v_m  or  0                          (not delivered; noise as printed, or only when received)
 
-With perfect CSI ``H H^+ H = H`` gives ``uhat = H u + v``: the paper's eq. (3), for N_t above
-or below 9.  The transmit power of follower m is ``||z_m||^2``.
+with transmit power ``||u_m||^2``.  On the wire the leader puts ``s_m = Hhat_m u_m`` (9 values: the
+setpoint fields, what it predicts the follower receives) and ``u_m`` beside it (:mod:`mavwire.txvector`).
+A setpoint without its transmit vector can only be radiated as the zero-forcing reconstruction
+``z_m = Hhat_m^+ s_m`` (:func:`precode`): with perfect CSI or N_t <= 9 that is u_m again, but with pilot
+CSI and N_t > 9 it is u_m projected onto the row space of Hhat_m.
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ def wire_setpoint(hhat: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def precode(hhat: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """The radiated vector ``z = Hhat^+ s`` -> (M, N_t)."""
+    """The zero-forcing vector ``z = Hhat^+ s`` -> (M, N_t): what delivers s (as far as the CSI is right)."""
     return pinv_apply(hhat, s)
 
 

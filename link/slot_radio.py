@@ -1,11 +1,14 @@
-"""The radio of one slot for all followers: CSI, zero-forcing, loss, receiver noise (pure).
+"""The radio of one slot for all followers: CSI, the radiated vector, loss, receiver noise (pure).
 
 The in-process engine and the channel emulator both run a slot through this class, in this order:
 
 1. :meth:`SlotRadio.begin` with the slot's draws: the pilot estimate Hhat (what the leader gets);
-2. :meth:`SlotRadio.deliver` with the nine setpoint fields the leader put on the wire for each
-   follower (zero where delta = 0): radiated ``z = Hhat^+ s``, its power, the loss model's verdict,
-   and what each receiver outputs, ``H z + v`` (or ``v`` / nothing).
+2. :meth:`SlotRadio.deliver_u` with the leader's transmit vector u_m of each follower (zero where
+   delta = 0; the emulator gets it beside the setpoint, :mod:`mavwire.txvector`): the paper's eq. (3),
+   radiated ``z = u``, its power ``||u||^2``, the loss model's verdict, and what each receiver outputs,
+   ``H u + v`` (or ``v`` / nothing).  A setpoint that came without its transmit vector (a ground station
+   that is not ours) is radiated as its zero-forcing reconstruction :meth:`SlotRadio.zero_forced`,
+   ``Hhat^+ s``, which equals u only with perfect CSI or N_t <= 9 (``docs/protocol.md``).
 
 Because both paths use it, a distributed run and the in-process engine make the same radio decisions.
 """
@@ -29,7 +32,7 @@ class Delivery:
     uhat: np.ndarray  # (M, 9) receiver outputs (zero where nothing was received and noise comes only with frames)
     received: np.ndarray  # a frame was sent and not lost
     sent: np.ndarray  # the receiver output something: received, or noise in every slot as printed
-    power: np.ndarray  # ||z_m||^2, W (radiated also when the frame is lost)
+    power: np.ndarray  # ||u_m||^2, W (radiated also when the frame is lost)
     lost: np.ndarray  # sent with delta = 1 but dropped by the loss model
 
 
@@ -63,15 +66,16 @@ class SlotRadio:
         self.loss.advance(loss_uniform)
         return hhat
 
-    def deliver_one(self, m: int, s_m: np.ndarray) -> tuple[np.ndarray | None, float, bool]:
-        """Real time: radiate one follower's setpoint fields now, in the current slot.
+    def deliver_one(self, m: int, s_m: np.ndarray, u_m: np.ndarray | None = None) -> tuple[np.ndarray | None, float, bool]:
+        """Real time: radiate one follower's transmit vector ``u_m`` now, in the current slot (without one, the
+        zero-forcing reconstruction of its setpoint fields ``s_m``).
 
         Returns (receiver output or None if lost, radiated power, lost).
         """
         if self._slot is None:
             raise RuntimeError("deliver_one() before begin_realtime()")
         fading, hhat, channel_noise, uniforms = self._slot
-        z = radio.precode(hhat[m:m + 1], s_m[None, :])
+        z = radio.precode(hhat[m:m + 1], s_m[None, :]) if u_m is None else np.asarray(u_m, dtype=float)[None, :]
         power = float(radio.transmit_power(z)[0])
         snr = radio.received_snr(fading[m:m + 1], z, self.cfg.noise_var) if isinstance(self.cfg.loss, SnrOutageLoss) \
             else None
@@ -87,15 +91,21 @@ class SlotRadio:
     def end_realtime(self) -> None:
         self._slot = None
 
-    def deliver(self, s: np.ndarray, delta: np.ndarray) -> Delivery:
-        """Radiate the wire setpoints ``s`` (M, 9) of the followers with ``delta`` (M,) for this slot."""
+    def zero_forced(self, s: np.ndarray) -> np.ndarray:
+        """``Hhat^+ s`` (M, N_t) for this slot's CSI: the radiated vector for setpoint fields ``s`` (M, 9) that came
+        without their transmit vector."""
         if self._slot is None:
-            raise RuntimeError("deliver() before begin()")
+            raise RuntimeError("zero_forced() before begin()")
+        return radio.precode(self._slot[1], s)
+
+    def deliver_u(self, u: np.ndarray, delta: np.ndarray) -> Delivery:
+        """Radiate the transmit vectors ``u`` (M, N_t) of the followers with ``delta`` (M,) for this slot: eq. (3)."""
+        if self._slot is None:
+            raise RuntimeError("deliver_u() before begin()")
         fading, hhat, channel_noise, uniforms = self._slot
         self._slot = None
         delta = np.asarray(delta, dtype=bool)
-        z = radio.precode(hhat, s)
-        z[~delta] = 0.0
+        z = np.where(delta[:, None], u, 0.0)
         power = radio.transmit_power(z)
         snr = radio.received_snr(fading, z, self.cfg.noise_var) if isinstance(self.cfg.loss, SnrOutageLoss) else None
         lost = (self.loss.step(uniforms, snr) & delta) if not self.direct else np.zeros_like(delta)

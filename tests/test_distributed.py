@@ -79,6 +79,11 @@ def test_distributed_lockstep_equals_the_in_process_engine(tmp_path, policy):
     np.testing.assert_array_equal(cost, engine.log.cost)  # bit for bit: the engine models the float32 wire
     assert summary["average_error_cost"] == engine.summary["average_error_cost"]
     assert summary["power"]["average_w"] == pytest.approx(engine.summary["power"]["average_w"], rel=1e-12)
+    # eq. (3) across processes: the emulator radiates the leader's u (TUNNEL beside the setpoint) and charges
+    # ||u||^2, as the engine does; triggered_lqr is CSI-blind, N_t = 12 > 9 with pilot CSI: the zero-forcing
+    # reconstruction Hhat^+ Hhat u would differ from u at O(1) (tests/test_radio_eq3.py)
+    power = np.loadtxt(tmp_path / "out" / "power.csv", delimiter=",", skiprows=1, ndmin=2)[:, 1:]
+    np.testing.assert_allclose(power, engine.log.power, rtol=1e-8, atol=0)  # (power.csv: 9 significant digits)
     assert not any(pid_alive(pid) for pid in child_pids(summary)), "a child process outlived the run"
     tlogs = sorted((tmp_path / "out" / "tlogs").glob("*.tlog"))
     assert len(tlogs) == 4
