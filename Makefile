@@ -26,15 +26,17 @@ sweeps: $(STAMP)
 	for f in configs/paper/*.toml; do $(BIN)/swarm sweep $$f --out results/sweeps/$$(basename $$f .toml) --quiet || exit 1; done
 
 # Issue 7 (docs/results.md, "Beyond the paper"): the trade-off fronts and the ablation (tradeoff), and the
-# comparisons at equal measured power on every point of the feasible Figs. 2-4 (compare); one job each.
+# comparisons at equal measured power on every point of Figs. 2-4 of both feasible families, the open-loop-unstable
+# one (fig*_unstable) and the stable one (fig*_feasible) (compare); one job each.
 RIVALS := semantic,csi_lqr,paper,periodic_pid,triggered_pid,triggered_lqr
 tradeoff: $(STAMP)
 	for f in configs/tradeoff/*.toml configs/ablation/*.toml; do \
 	  $(BIN)/swarm sweep $$f --jobs 1 --out results/$$(basename $$(dirname $$f))/$$(basename $$f .toml) --quiet || exit 1; done
 
 compare: $(STAMP)
-	for f in fig2 fig3 fig4; do $(BIN)/swarm compare configs/paper/$${f}_feasible.toml --reference semantic_riccati \
-	  --rivals $(RIVALS) --slots 4000 --jobs 1 --out results/compare/$${f}_feasible --quiet || exit 1; done
+	for f in fig2_unstable fig3_unstable fig4_unstable fig2_feasible fig3_feasible fig4_feasible; do \
+	  $(BIN)/swarm compare configs/paper/$$f.toml --reference semantic_riccati \
+	  --rivals $(RIVALS) --slots 4000 --jobs 1 --out results/compare/$$f --quiet || exit 1; done
 
 # Regenerate the key table of docs/scenarios.md from the schema (everything after "## Keys").
 docs: $(STAMP)

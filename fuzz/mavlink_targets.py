@@ -85,6 +85,21 @@ def gcs_seeds(target: int) -> list[bytes]:
     return [codec.encode(m) for m in msgs] + [codec.encode_many(msgs[:4]), codec.encode_many(msgs[3:9])]
 
 
+def tx_vector_seeds(target: int, n_t: int) -> list[bytes]:
+    """What our leader sends through the emulator: a setpoint with its transmit vector beside it (TUNNEL,
+    :mod:`mavwire.txvector`), for slots 0 and 1 (20 ms slots)."""
+    from mavwire import txvector
+
+    codec = Codec(*GCS)
+    sp = _gcs_messages(target)[0]
+    out = []
+    for stamp in (0, 20):
+        msg = Msg(SETPOINT, {**sp.fields, "time_boot_ms": stamp})
+        u = np.linspace(-1.0, 1.0, n_t) * (1 + stamp)
+        out.append(codec.encode(msg) + codec.encode_many(txvector.messages(u, stamp, target)))
+    return out
+
+
 def _violates(m, model: str) -> bool:
     """The rule of docs/protocol.md, written independently of the vehicle: a used field non-finite, or (quadrotor)
     beyond its bound."""
@@ -280,7 +295,8 @@ class EmulatorTarget:
             s.setblocking(False)
             self.sinks.append(s)
         self.to_emulator = ("127.0.0.1", bases[0])  # follower 1's leader-side port
-        self.inputs = MavlinkInputs(gcs_seeds(1) + gcs_seeds(2), VEHICLE_TYPES, (1, 2), (GCS, (1, 1)))
+        self.inputs = MavlinkInputs(gcs_seeds(1) + gcs_seeds(2) + tx_vector_seeds(1, self.sc.channel.n_t),
+                                    VEHICLE_TYPES, (1, 2), (GCS, (1, 1)))
         self.fed = 0
         self.mode_every = 1000  # inputs per mode (0: keep the mode set with set_mode)
 

@@ -46,7 +46,16 @@ def _print_summary(s: dict, out=sys.stdout) -> None:
     t3 = s["theorem3"]
     if t3["value_max"] is not None:
         print(f"  Theorem 3 value in [{t3['value_min']:.3g}, {t3['value_max']:.3g}] vs 1/alpha = "
-              f"{t3['inverse_alpha']:.3g}: condition held in {t3['slots_condition_held']} slots", file=out)
+              f"{t3['inverse_alpha']:.3g}: condition held in {t3['slots_condition_held']} slots"
+              + (" (it cannot for M >= 2: docs/paper-notes.md)" if s["followers"] >= 2 else ""), file=out)
+
+
+def _print_references(scenario, summary: dict) -> None:
+    """``run.references``: always-transmit and idle on the same draws, beside the run (:mod:`.references`)."""
+    if scenario.run.references and summary["status"] in ("completed", "diverged"):
+        from .references import print_references, run_references
+
+        print_references(summary, run_references(scenario))
 
 
 def cmd_run(args) -> int:
@@ -71,6 +80,7 @@ def cmd_run(args) -> int:
                                        ports=args.ports, progress=not args.quiet, plots=not args.no_plots)
         summary = json.loads((folder / "summary.json").read_text())
         _print_summary(summary)
+        _print_references(scenario, summary)
         print(f"results: {folder}")
         if not args.no_plots:
             print(f"plots:   {folder / 'error_cost.png'}, {folder / 'delta.png'}, {folder / 'power.png'}")
@@ -102,6 +112,7 @@ def cmd_run(args) -> int:
     if args.record_trace is not None:
         save_trace(result, args.record_trace)
     _print_summary(result.summary)
+    _print_references(scenario, result.summary)
     print(f"results: {folder}")
     if not args.no_plots:
         print(f"plots:   {folder / 'error_cost.png'}, {folder / 'delta.png'}, {folder / 'power.png'}")

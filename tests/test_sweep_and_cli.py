@@ -117,6 +117,28 @@ def test_run_from_the_shell_prints_where_results_are(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert f"results: {out}" in proc.stdout and "error_cost.png" in proc.stdout
     assert json.loads((out / "summary.json").read_text())["slots_completed"] == 50
+    # run.references: always-transmit and idle on the same draws, beside the run
+    lines = proc.stdout.splitlines()
+    at = lines.index("  on the same draws (references in process):")
+    assert lines[at + 2].strip().startswith("this run (semantic)")
+    assert lines[at + 3].strip().startswith("always transmit (semantic)") and " 1.000 " in lines[at + 3]
+    assert lines[at + 4].strip().startswith("idle (never transmit)")
+
+
+def test_references_run_on_the_same_draws_and_always_is_for_semantic_policies():
+    from groundstation.engine import run
+    from groundstation.references import reference_scenario, run_references
+    from swarm_scenario.load import load_scenario
+    from swarm_scenario.validate import ScenarioError
+
+    sc = load_scenario(ROOT / "configs" / "quickstart.toml", ["run.slots=300"])
+    refs = dict(run_references(sc))
+    always = run(reference_scenario(sc, "always")).summary
+    assert refs["always transmit (semantic)"]["average_error_cost"] == always["average_error_cost"]
+    assert always["transmission_rate_mean"] == 1.0
+    assert refs["idle (never transmit)"]["power"]["average_w"] == 0.0
+    with pytest.raises(ScenarioError, match="run.references"):
+        load_scenario(ROOT / "configs" / "quickstart.toml", ["leader.policy=paper"])
 
 
 def test_trace_commands(tmp_path, capsys):
