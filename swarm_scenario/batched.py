@@ -9,16 +9,18 @@ matrix squares the condition number, though: solved directly its error grows as 
 
 1. rows whose Gram matrix is provably well conditioned, ``kappa_2(G) <= 1 + ||F||_F^2 / lam <=``
    :data:`KAPPA_DIRECT` (ridge with a price), are solved directly (error about ``kappa eps``, below 1e-12);
-2. the others get ``G^-1`` (one batched ``inv``), its exact 1-norm condition number, and iterative
+2. the others get ``G^-1`` (one batched ``inv``), a condition bound (``tr G tr G^-1``), and iterative
    refinement of the *augmented* system (Bjorck): for a wide F, ``[I F^T; F -lam I][u; y] = [0; -c]``;
    for a tall or square F, ``[I -F; F^T lam I][rho; u] = [c; 0]``, ``rho = c + F u``.  Residuals are
    computed in long double (80-bit on x86-64, eps 1.1e-19), corrections with ``G^-1``.  Each step shrinks
-   the error by about ``kappa_1(G) eps``; the limiting accuracy is about ``eps + cond(F) eps_long``,
+   the error by about ``kappa eps``; the limiting accuracy is about ``eps + cond(F) eps_long``,
    i.e. 1e-12 at cond(F) = 1e7.  Steps stop once the predicted remaining error
    ``min(1, kappa eps) ||du||`` is below double precision, or when they stop shrinking.
-3. Where ``kappa_1(G) eps >= 1/2`` (cond(F) above about 1e8) or ``G`` is singular, refinement cannot
+3. Where ``kappa eps >= 1/2`` (cond(F) above about 1e8) or ``G`` is singular, refinement cannot
    converge: those rows fall back to the SVD (``numpy.linalg.pinv`` for lam = 0: the minimum-norm
    least-squares solution of a rank-deficient F).
+
+A square F without price is solved on F itself (:class:`SquareSolver`: its condition number, not its square).
 
 Where ``long double`` is just double (MSVC, macOS on arm64) the refinement still removes the
 squaring (error about cond(F) eps, as QR), but not more.  ``docs/performance.md`` has the accuracy
@@ -119,23 +121,49 @@ def _square(f, c):
 
 class SquareSolver:
     """``a[k]^-1 y[k]`` for a fixed stack of square matrices ``a`` (K, n, n), accurate to about 1e-12 relative up
-    to cond = 1e7 (module docstring); the inverses and condition bounds are computed once, here.
+    to cond = 1e7; the work is done once, here, for a matrix that stays the same over many right-hand sides
+    (``B_m`` of the swarm model, once per run).
 
-    For a matrix that stays the same over many right-hand sides (``B_m`` of the swarm model, once per run).
+    The inverse (``numpy.linalg.inv``) has a relative error of about ``kappa eps``; where the bound
+    ``kappa = ||a||_F ||a^-1||_F`` exceeds :data:`KAPPA_DIRECT` it is refined in long double by Newton's
+    iteration ``X <- X + X (I - a X)`` (each step squares the error, down to about ``kappa eps_long``) and
+    :meth:`solve` applies it in long double.  Matrices too ill-conditioned for that (``kappa eps >= 1/2``)
+    or singular use the pseudo-inverse.
     """
 
     def __init__(self, a: np.ndarray):
         self.a = a
-        self.inv, self.ok = _inverse(a)
+        self.inv, ok = _inverse(a)
         #: ``||a||_F ||a^-1||_F >= kappa_2(a)`` per matrix
         self.kappa = np.sqrt(np.einsum("kij,kij->k", a, a) * np.einsum("kij,kij->k", self.inv, self.inv))
+        self.ok = ok & (self.kappa * _EPS < 0.5)
+        self.refined = np.nonzero(self.ok & (self.kappa > KAPPA_DIRECT))[0]
+        self.inv_ld = None
+        if len(self.refined):
+            al = a[self.refined].astype(_LD)
+            x = self.inv[self.refined].astype(_LD)
+            eye = np.eye(a.shape[1], dtype=_LD)
+            last = np.inf
+            for _ in range(4):  # the residual squares each step until rounding (kappa eps_long) stops it
+                r = eye - al @ x
+                size = float(np.max(np.abs(r)))
+                if size > 0.1 * last:
+                    break
+                x = x + x @ r
+                last = size
+            self.inv_ld = x
+        self.bad = np.nonzero(~self.ok)[0]
 
     def solve(self, y: np.ndarray) -> np.ndarray:
         """``a^-1 y`` for ``y`` (K, n) or (K, n, r)."""
         vector = y.ndim == 2
         yy = y[..., None] if vector else y
-        a = self.a
-        out = _refine(_SquareSystem(a, self.inv, -yy), self.kappa, self.ok, lambda j: np.linalg.pinv(a[j]) @ yy[j])
+        out = self.inv @ yy
+        if self.inv_ld is not None:
+            i = self.refined
+            out[i] = (self.inv_ld @ yy[i].astype(_LD)).astype(float)
+        for j in self.bad:
+            out[j] = np.linalg.pinv(self.a[j]) @ yy[j]
         return out[..., 0] if vector else out
 
 
@@ -195,23 +223,6 @@ class _GramSystem:
         r2 = (-(np.swapaxes(fl, 1, 2) @ al + laml * ul)).astype(float)
         du = self.ginv @ (r2 - ft @ r1)
         return du, r1 + f @ du
-
-
-class _SquareSystem:
-    """``F u = -c`` for square F, solved with ``F^-1``."""
-
-    def __init__(self, f, finv, c):
-        self.f, self.finv, self.c = f, finv, c
-
-    def solve(self):
-        return -(self.finv @ self.c), None
-
-    def take(self, j):
-        return _SquareSystem(self.f[j], self.finv[j], self.c[j])
-
-    def step(self, u, aux):
-        r = (-self.c.astype(_LD) - self.f.astype(_LD) @ u.astype(_LD)).astype(float)
-        return self.finv @ r, None
 
 
 def _refine(system, kappa, ok, fallback):

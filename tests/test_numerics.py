@@ -258,3 +258,37 @@ def test_hold_saving_does_not_cancel():
         written_out = float(np.dot(f[k], f[k]) + rho * np.dot(held[k] - s_ref[k], held[k] - s_ref[k])
                             - np.sum((b + a @ d) ** 2))
         assert abs(written_out / true - 1.0) > 1e-3  # the plain difference is wrong here: the test can fail
+
+
+class Recording:
+    def __init__(self, inner):
+        self.inner, self.name, self.obs = inner, inner.name, []
+
+    def decide(self, obs):
+        self.obs.append(obs)
+        return self.inner.decide(obs)
+
+
+@pytest.mark.parametrize("gamma", [0.0, 1.0])
+def test_theorem_2_reduced_form_is_exact_on_printed_scenario_states(gamma):
+    """Theorem 2 on the states of a printed-scenario run (diverging at +13 dB/slot: ||e|| from 1e3 to 1e20 in
+    15 slots), against the exact formula ``u_m = -(1/M) (B_m Hhat_m)^+ [Pi e]_m`` in rationals (q_m = 1/M exactly
+    for M >= 2).  The dense 9M x 9M oracle is not the reference here: it is 6e-7 off at gamma = 1 on these
+    states (docs/policies.md)."""
+    from groundstation.engine import run
+    from swarm_scenario.load import load_scenario
+
+    sc = load_scenario("configs/paper/fig2_printed.toml", ["swarm.followers=3", "run.slots=16", "leader.policy=paper",
+                                                           "run.seed=1", f"leader.gamma={gamma}"])
+    setup = prepare(sc)
+    policy = PaperPolicy(setup.ctx)
+    rec = Recording(policy)
+    run(sc, setup=setup, policy=rec)
+    for t in (1, 8, 15):
+        obs = rec.obs[t]
+        pe = policy.pi_blocks * (obs.x - obs.r)
+        ref = np.array([exact.to_float(exact.ridge(exact.matmul(exact.rational(setup.model.b[m]),
+                                                                exact.rational(obs.hhat[m])),
+                                                   exact.rational(pe[m]), 0.0)) / 3 for m in range(3)])
+        u = policy.decide_reduced(obs).u
+        assert np.linalg.norm(u - ref) < SOLVE_RTOL * np.linalg.norm(ref), t
