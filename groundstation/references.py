@@ -2,8 +2,8 @@
 
 The references run in process (the in-process engine draws exactly what a distributed run draws, and
 replays the same trace), after the run itself: ``always`` is the run's semantic policy with
-``leader.semantic.trigger = "always"`` (the same input to every follower in every slot), ``idle`` never
-transmits.
+``leader.semantic.trigger = "always"`` (the same input to every follower in every slot; skipped for a
+policy that has no such form), ``idle`` never transmits.
 """
 from __future__ import annotations
 
@@ -13,6 +13,8 @@ import sys
 from swarm_scenario.schema import Scenario
 
 LABELS = {"always": "always transmit", "idle": "idle (never transmit)"}
+#: The policies with an always-transmit form (``leader.semantic.trigger``); for the others 'always' is skipped.
+ALWAYS = ("semantic", "semantic_riccati")
 
 
 def reference_scenario(scenario: Scenario, kind: str) -> Scenario:
@@ -33,6 +35,8 @@ def run_references(scenario: Scenario) -> list[tuple[str, dict]]:
 
     out = []
     for kind in scenario.run.references or ():
+        if kind == "always" and scenario.leader.policy not in ALWAYS:
+            continue  # (the trigger = 'always' reference is the semantic policies')
         label = LABELS[kind] + (f" ({scenario.leader.policy})" if kind == "always" else "")
         out.append((label, run(reference_scenario(scenario, kind)).summary))
     return out

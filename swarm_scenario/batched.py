@@ -14,8 +14,8 @@ matrix squares the condition number, though: solved directly its error grows as 
    for a tall or square F, ``[I -F; F^T lam I][rho; u] = [c; 0]``, ``rho = c + F u``.  Residuals are
    computed in long double (80-bit on x86-64, eps 1.1e-19), corrections with ``G^-1``.  Each step shrinks
    the error by about ``kappa eps``; the limiting accuracy is about ``eps + cond(F) eps_long``,
-   i.e. 1e-12 at cond(F) = 1e7.  Steps stop once the predicted remaining error
-   ``min(1, kappa eps) ||du||`` is below double precision, or when they stop shrinking.
+   i.e. 1e-12 at cond(F) = 1e7.  Bounds up to 1e8 take one step; above, steps go on until the predicted
+   remaining error ``kappa eps ||du||`` is below double precision, or they stop shrinking.
 3. Where ``kappa eps >= 1/2`` (cond(F) above about 1e8) or ``G`` is singular, refinement cannot
    converge: those rows fall back to the SVD (``numpy.linalg.pinv`` for lam = 0: the minimum-norm
    least-squares solution of a rank-deficient F).
@@ -115,7 +115,7 @@ def _gram(f, c, lam, wide):
 
 
 def _square(f, c):
-    """Square F without price: ``u = -F^-1 c``, refined on ``F u = -c`` itself (its kappa, not kappa^2)."""
+    """Square F without price: ``u = -F^-1 c`` with an inverse refined in long double (cond(F), not its square)."""
     return SquareSolver(f).solve(-c)
 
 
@@ -225,38 +225,31 @@ class _GramSystem:
         return du, r1 + f @ du
 
 
-def _refine(system, kappa, ok, fallback):
+def _refine(system: _GramSystem, kappa: np.ndarray, ok: np.ndarray, fallback) -> np.ndarray:
     """Solve, then refine the rows whose condition bound ``kappa`` is above :data:`KAPPA_DIRECT`.
 
     Each step shrinks the error by about ``kappa eps``: rows with ``kappa <=`` :data:`KAPPA_ONE_STEP` take
     one step; worse ones go on while the predicted remaining error ``kappa eps ||du||`` is above double
     precision and the steps still shrink.  Rows that are singular or too ill-conditioned to converge
-    (``kappa eps >= 1/2``) come from ``fallback(j)``.
+    (``kappa eps >= 1/2``, or a bound below 1: an inverse that is rounding noise) come from ``fallback(j)``.
     """
-    ok = ok & (kappa * _EPS < 0.5)
+    ok = ok & (kappa >= 1.0) & (kappa * _EPS < 0.5)
     u, aux = system.solve()
-    need = ok & (kappa > KAPPA_DIRECT)
-    if need.any():
-        rows = np.nonzero(need)[0]
+    rows = np.nonzero(ok & (kappa > KAPPA_DIRECT))[0]
+    if len(rows):
         sub = system.take(rows) if len(rows) < len(u) else system
-        su, saux = u[rows], None if aux is None else aux[rows]
-        kap = kappa[rows]
+        su, saux, kap = u[rows], aux[rows], kappa[rows]
         last = np.full(len(rows), np.inf)
         for _ in range(MAX_REFINEMENT_STEPS):
             du, d_aux = sub.step(su, saux)
-            su = su + du
-            saux = None if saux is None else saux + d_aux
+            su, saux = su + du, saux + d_aux
             u[rows] = su
-            if not (kap > KAPPA_ONE_STEP).any():
-                break
             step = np.max(np.abs(du), axis=(1, 2))
-            more = (kap > KAPPA_ONE_STEP) & (kap * _EPS * step > _EPS * np.max(np.abs(su), axis=(1, 2))) \
-                & (step < 0.5 * last)
+            more = (kap > KAPPA_ONE_STEP) & (kap * step > np.max(np.abs(su), axis=(1, 2))) & (step < 0.5 * last)
             if not more.any():
                 break
             j = np.nonzero(more)[0]
-            rows, last, kap, su = rows[j], step[j], kap[j], su[j]
-            saux = None if saux is None else saux[j]
+            rows, last, kap, su, saux = rows[j], step[j], kap[j], su[j], saux[j]
             sub = sub.take(j)
     for j in np.nonzero(~ok)[0]:
         u[j] = fallback(j)

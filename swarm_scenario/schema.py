@@ -54,7 +54,7 @@ class RunConfig:
     references: tuple[str, ...] | None = field(default=None, metadata=spec(
         "`swarm run`: after the run, run these in process on the same draws and print them beside its summary:"
         " 'always' (the run's policy with leader.semantic.trigger = 'always': the same input sent to every"
-        " follower in every slot; semantic and semantic_riccati only) and 'idle' (never transmit).",
+        " follower in every slot; for the semantic policies, skipped for the others) and 'idle' (never transmit).",
         choices=("always", "idle")))
     clock: str = field(default="lockstep", metadata=spec(
         "Distributed runs: 'lockstep' (a slot advances when every process is done with it) or 'realtime'"
@@ -716,9 +716,6 @@ class Scenario:
             if self.leader.policy == "semantic" and self.leader.power.peak_dbw is not None:
                 yield "leader.power.peak_dbw", "per-slot caps are not supported by the hold-aware semantic policy" \
                                                " of flying followers (use average_dbw)"
-        if "always" in (self.run.references or ()) and self.leader.policy not in ("semantic", "semantic_riccati"):
-            yield "run.references", f"'always' is the semantic policies' always-transmit reference, not" \
-                                    f" {self.leader.policy!r}'s"
         links = self.signing.follower_link_id
         if isinstance(links, tuple) and len(links) != self.swarm.followers:
             yield "signing.follower_link_id", f"has {len(links)} entries but swarm.followers = {self.swarm.followers}"

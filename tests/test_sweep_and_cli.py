@@ -129,16 +129,14 @@ def test_references_run_on_the_same_draws_and_always_is_for_semantic_policies():
     from groundstation.engine import run
     from groundstation.references import reference_scenario, run_references
     from swarm_scenario.load import load_scenario
-    from swarm_scenario.validate import ScenarioError
-
     sc = load_scenario(ROOT / "configs" / "quickstart.toml", ["run.slots=300"])
     refs = dict(run_references(sc))
     always = run(reference_scenario(sc, "always")).summary
     assert refs["always transmit (semantic)"]["average_error_cost"] == always["average_error_cost"]
     assert always["transmission_rate_mean"] == 1.0
     assert refs["idle (never transmit)"]["power"]["average_w"] == 0.0
-    with pytest.raises(ScenarioError, match="run.references"):
-        load_scenario(ROOT / "configs" / "quickstart.toml", ["leader.policy=paper"])
+    paper = load_scenario(ROOT / "configs" / "quickstart.toml", ["leader.policy=paper", "run.slots=300"])
+    assert [label for label, _ in run_references(paper)] == ["idle (never transmit)"]  # no always-transmit form
 
 
 def test_trace_commands(tmp_path, capsys):
