@@ -27,16 +27,17 @@ sweeps: $(STAMP)
 
 # Issue 7 (docs/results.md, "Beyond the paper"): the trade-off fronts and the ablation (tradeoff), and the
 # comparisons at equal measured power on every point of Figs. 2-4 of both feasible families, the open-loop-unstable
-# one (fig*_unstable) and the stable one (fig*_feasible) (compare); one job each.
+# one (fig*_unstable) and the stable one (fig*_feasible) (compare); one job each (JOBS=2: two).
 RIVALS := semantic,csi_lqr,paper,periodic_pid,triggered_pid,triggered_lqr
+JOBS ?= 1
 tradeoff: $(STAMP)
 	for f in configs/tradeoff/*.toml configs/ablation/*.toml; do \
-	  $(BIN)/swarm sweep $$f --jobs 1 --out results/$$(basename $$(dirname $$f))/$$(basename $$f .toml) --quiet || exit 1; done
+	  $(BIN)/swarm sweep $$f --jobs $(JOBS) --out results/$$(basename $$(dirname $$f))/$$(basename $$f .toml) --quiet || exit 1; done
 
 compare: $(STAMP)
 	for f in fig2_unstable fig3_unstable fig4_unstable fig2_feasible fig3_feasible fig4_feasible; do \
 	  $(BIN)/swarm compare configs/paper/$$f.toml --reference semantic_riccati \
-	  --rivals $(RIVALS) --slots 4000 --jobs 1 --out results/compare/$$f --quiet || exit 1; done
+	  --rivals $(RIVALS) --slots 4000 --jobs $(JOBS) --out results/compare/$$f --quiet || exit 1; done
 
 # Regenerate the key table of docs/scenarios.md from the schema (everything after "## Keys").
 docs: $(STAMP)
