@@ -73,6 +73,11 @@ class RunConfig:
     wire_float32: bool = field(default=True, metadata=spec(
         "Round what crosses MAVLink to float32, as the wire does: the leader's view of the state, the setpoint"
         " fields and the received control vector (so the in-process engine and the distributed run agree)."))
+    references: tuple[str, ...] | None = field(default=None, metadata=spec(
+        "`swarm run`: after the run, run these in process on the same draws and print them beside its summary:"
+        " 'always' (the run's policy with leader.semantic.trigger = 'always': the same input sent to every"
+        " follower in every slot; for the semantic policies, skipped for the others) and 'idle' (never transmit).",
+        choices=("always", "idle")))
     clock: str = field(default="lockstep", metadata=spec(
         "Distributed runs: 'lockstep' (a slot advances when every process is done with it) or 'realtime'"
         " (slot_ms of wall clock).", choices=("lockstep", "realtime")))
