@@ -68,8 +68,10 @@ def test_deliver_noise_options():
     rx = np.array([True, False])
     always = deliver(h, z, v, rx, noise_always=True)
     only = deliver(h, z, v, rx, noise_always=False)
-    np.testing.assert_array_equal(always[0], 3.5) and np.testing.assert_array_equal(always[1], 0.5)
-    np.testing.assert_array_equal(only[0], 3.5) and np.testing.assert_array_equal(only[1], 0.0)
+    np.testing.assert_array_equal(always[0], 3.5)  # H z + v: 3 + 0.5
+    np.testing.assert_array_equal(always[1], 0.5)  # not received: the noise alone, as printed
+    np.testing.assert_array_equal(only[0], 3.5)
+    np.testing.assert_array_equal(only[1], 0.0)  # not received: nothing
 
 
 def _rates(cfg, slots=40_000, m=4, seed=0, snr=None):
@@ -86,6 +88,29 @@ def test_loss_models_hit_their_rates():
     rate, proc = _rates(ge)
     assert rate == pytest.approx(1 - proc.mean_delivery(), abs=0.02)
     assert 1 - proc.mean_delivery() == pytest.approx(0.8 * 0.01 + 0.2 * 0.9)
+
+
+def test_gilbert_elliott_moves_its_state_before_it_draws_the_loss():
+    """Hand-worked slots (module docstring: column 0 drives the transition, then lost iff U1 < loss[state]).
+
+    p_gb = 0.3, p_bg = 0.6, loss_good = 0.1, loss_bad = 0.8; the link starts good."""
+    ge = GilbertElliottLoss(p_good_to_bad=0.3, p_bad_to_good=0.6, loss_good=0.1, loss_bad=0.8)
+    proc = LossProcess(ge, 1)
+    #          (U0,  U1)   state after the transition, lost
+    slots = [((0.5, 0.5), False, False),  # stays good (0.5 >= 0.3); 0.5 >= 0.1: delivered
+             ((0.2, 0.5), True, True),  # good -> bad (0.2 < 0.3) in this slot; 0.5 < 0.8: lost
+             ((0.7, 0.85), True, False),  # stays bad (0.7 >= 0.6); 0.85 >= 0.8: delivered
+             ((0.5, 0.5), False, False),  # bad -> good (0.5 < 0.6); 0.5 >= 0.1: delivered (bad would lose it)
+             ((0.9, 0.05), False, True),  # stays good; 0.05 < 0.1: lost
+             ((0.29, 0.79), True, True)]  # good -> bad; 0.79 < 0.8: lost
+    for (u0, u1), bad, lost in slots:
+        got = proc.step(np.array([[u0, u1]]))
+        assert bool(proc.bad[0]) is bad and bool(got[0]) is lost, (u0, u1)
+    # the real-time halves (advance at the slot start, lost per frame) are the same process
+    split = LossProcess(ge, 1)
+    for (u0, u1), bad, lost in slots:
+        split.advance(np.array([[u0, u1]]))
+        assert bool(split.lost(np.array([[u0, u1]]))[0]) is lost
 
 
 def test_gilbert_elliott_losses_come_in_bursts():

@@ -77,7 +77,8 @@ def test_matrices_file_replaces_the_random_model(tmp_path):
     path = tmp_path / "m.npz"
     np.savez(path, a_self=a, a_next=np.zeros_like(a), b=b)
     ps = paper_setup(scenario({"swarm": {"matrices": str(path)}}))
-    np.testing.assert_array_equal(ps.model.a_self, a) and np.testing.assert_array_equal(ps.model.b, b)
+    np.testing.assert_array_equal(ps.model.a_self, a)
+    np.testing.assert_array_equal(ps.model.b, b)
     assert not ps.model.a_next.any()
     np.savez(tmp_path / "bad.npz", a_self=a[:2], a_next=a[:2], b=b[:2])
     for bad in (tmp_path / "bad.npz", tmp_path / "none.npz"):

@@ -223,10 +223,33 @@ def test_csi_error_term_vanishes_with_perfect_csi():
     np.testing.assert_allclose(pol.err_var * pol.err_weight, (1 / 11) * w)
 
 
-def test_design_price_meets_the_budget_in_the_averaged_model():
-    setup, _ = riccati_case({"leader": {"power": {"average_dbw": 0.0}}})
+def averaged_plant(setup, pol):
+    """The channel-averaged model of docs/policies.md built from the scenario: beta^2 = kappa^2 N_t / kappa_csi."""
+    ctx, model = setup.ctx, setup.model
+    beta2 = pol.kappa ** 2 * ctx.n_t / ctx.csi.kappa
+    return Plant(a=model.dense_a(), b_avg=math.sqrt(beta2) * model.b, b=model.b, r=setup.r0.reshape(-1),
+                 target_gain=model.target_gain, err_var=pol.err_var, p_d=pol.p_d, noise_var=ctx.noise_var,
+                 noise_always=not ctx.noise_only_when_received, plant_noise_var=model.plant_noise_std ** 2)
+
+
+@pytest.mark.parametrize("scope", ["total", "per_follower"])
+def test_design_price_meets_the_budget_in_the_averaged_model(scope):
+    """The design price is the smallest (to the bisection's 2 %) at which the averaged closed loop's stationary power
+    is within the leader's total budget: the budget itself, or M times it for a per-follower budget (their sum)."""
+    setup, _ = riccati_case({"leader": {"power": {"scope": scope, "average_dbw": -6.0}}})
     pol = SemanticRiccatiPolicy(setup.ctx)
-    assert pol.design_price > 0
+    budget = 10 ** -0.6 * (3 if scope == "per_follower" else 1)  # -6 dBW, M = 3
+    plant = averaged_plant(setup, pol)
+
+    def power(price):
+        sol = solve_channel_averaged_riccati(plant.a, plant.b_avg, plant.b, plant.err_var, price, plant.p_d)
+        return sum(stationary_power(sol, affine_term(sol, plant.a, plant.target_gain), plant))
+
+    price = pol.design_price
+    assert price > setup.scenario.leader.gamma  # the budget binds (gamma = 0 would spend more)
+    assert power(price) <= budget < power(price / 1.03)
+    np.testing.assert_allclose(pol.solution.p, solve_channel_averaged_riccati(
+        plant.a, plant.b_avg, plant.b, plant.err_var, price, plant.p_d).p, rtol=1e-8, atol=1e-9)
     setup2, _ = riccati_case({"leader": {"power": {"average_dbw": 0.0}, "riccati": {"design_price": 2.5}}})
     assert SemanticRiccatiPolicy(setup2.ctx).design_price == 2.5
 
