@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import sys
+from functools import lru_cache
 from pathlib import Path
 
 import pytest
@@ -34,6 +35,16 @@ def scenario(extra: dict | None = None, base: dict | None = None):
     """
     table = _drop_none(merge(copy.deepcopy(base if base is not None else SMALL), extra or {}))
     return scenario_from_table(table, "<test>")
+
+
+@lru_cache(maxsize=None)
+def free_power(policy: str, slots: int) -> tuple:
+    """Per-follower average power of :data:`SMALL` run by ``policy`` without a budget: a budget below every entry
+    binds for every follower."""
+    from groundstation.engine import run
+
+    res = run(scenario({"leader": {"policy": policy, "power": {"average_dbw": None}}, "run": {"slots": slots}}))
+    return tuple(res.summary["power"]["per_follower_average_w"])
 
 
 @pytest.fixture

@@ -113,8 +113,11 @@ def test_limiter_peak_and_token_bucket():
 def test_budgeted_runs_respect_the_average(policy):
     sc = scenario({"leader": {"policy": policy, "power": {"average_dbw": 0.0}}, "run": {"slots": 400}})
     s = run(sc).summary
-    if s["status"] != "diverged":
-        assert s["power"]["average_w"] <= 1.0 + 10.0 / s["slots_completed"] + 1e-9
+    # the token bucket holds every slot the run completed, diverged or not: P_avg plus the full bucket's 10 slots
+    n = s["slots_completed"]
+    assert n > 0 and s["transmission_rate_mean"] > 0 and s["power"]["average_w"] > 0
+    assert s["power"]["average_w"] <= 1.0 + 10.0 / n + 1e-9
+    assert s["power"]["within_average_budget"] is (s["power"]["average_w"] <= 1.0 * (1 + 1e-6))
 
 
 def test_theorem3_value():

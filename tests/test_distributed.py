@@ -182,9 +182,16 @@ def test_realtime_clock_runs_and_reports_its_timing(tmp_path):
     assert summary["status"] == "completed" and summary["slots_completed"] == 150
     timing = summary["timing"]
     assert timing["clock"] == "realtime" and "slot_step_lateness_ms_p99" in timing
-    assert "leader_decision_lateness_ms_p50" in timing and timing["deadline_misses"] >= 0
-    rows = list(csv.DictReader((tmp_path / "out" / "slots.csv").open()))
+    rows = list(csv.DictReader((tmp_path / "out" / "slots.csv").open()))[1:]
     assert rows[5]["lateness_ms"] not in ("", "nan")
+    # the counts and percentiles are those of the per-slot rows: a decision is missed iff it went out later than
+    # one slot (20 ms) after its slot began (rows keep 4 decimals of a ms, so a miss within 1e-4 ms is either)
+    late = np.array([float(r["lateness_ms"]) for r in rows if r["lateness_ms"] not in ("", "nan")])
+    missed = np.array([int(r["deadline_missed"]) for r in rows])
+    assert timing["deadline_misses"] == missed.sum()
+    assert (late > 20.0 + 1e-4).sum() <= missed.sum() <= (late > 20.0 - 1e-4).sum()
+    assert timing["leader_decision_lateness_ms_p50"] == pytest.approx(np.percentile(late, 50), abs=1e-4)
+    assert timing["leader_decision_lateness_ms_max"] == pytest.approx(late.max(), abs=1e-4)
 
 
 def test_one_process_per_follower_couples_the_ring_over_zenoh_exactly(tmp_path):

@@ -111,6 +111,33 @@ def summary_from_rows(folder: Path) -> dict:
     return make_summary(sc, ps.model, log, "x", 1.0, 0.0, None, ps.trace_path)
 
 
+def assert_summary_is_what_the_rows_say(folder: Path, summary: dict) -> None:
+    """The summary's main figures recomputed from the CSV rows by hand, not by SlotLog.summary (an independent
+    oracle: a wrong average, rate or denominator in the summary code shows here).  Power is written to 9 digits."""
+    def table(name):
+        with (folder / name).open() as fh:
+            got = list(csv.reader(fh))
+        return got[0], np.array(got[1:], dtype=float)
+
+    _, slots = table("slots.csv")  # slot, error_cost, power_w, transmissions, lost, ...
+    head, delta = table("delta.csv")
+    _, power = table("power.csv")
+    n = len(delta)
+    assert summary["slots_completed"] == n == len(slots) - 1 == len(power)
+    assert summary["initial_error_cost"] == slots[0, 1]
+    assert summary["average_error_cost"] == pytest.approx(slots[1:, 1].mean(), rel=1e-12)
+    assert summary["final_error_cost"] == slots[-1, 1]
+    assert summary["transmission_rate"] == pytest.approx(list(delta[:, 1:].mean(axis=0)), rel=1e-12)
+    assert summary["transmission_rate_mean"] == pytest.approx(delta[:, 1:].mean(), rel=1e-12)
+    assert np.array_equal(slots[1:, 3], delta[:, 1:].sum(axis=1))
+    sent = slots[1:, 3].sum()
+    assert summary["lost_fraction_of_transmissions"] == pytest.approx(slots[1:, 4].sum() / sent if sent else 0.0)
+    pw = summary["power"]
+    assert pw["per_follower_average_w"] == pytest.approx(list(power[:, 1:].mean(axis=0)), rel=1e-8)
+    assert pw["average_w"] == pytest.approx(slots[1:, 2].mean(), rel=1e-8)
+    assert pw["peak_w"] == pytest.approx(slots[1:, 2].max(), rel=1e-8)
+
+
 def write_scenario(tmp_path: Path, extra: dict, name: str = "durable.toml") -> Path:
     table = merge(copy.deepcopy(SMALL), {"run": {"name": "durable", "lockstep_timeout_s": 5.0},
                                          "zenoh": {"prefix": "test/durable"}})
@@ -168,6 +195,8 @@ def test_streamed_tables_are_byte_identical_to_the_end_of_run_writer(tmp_path, f
     summary = json.loads((tmp_path / "s" / "summary.json").read_text())
     assert summary["status"] == how
     assert_consistent(tmp_path / "s", summary)
+    if how != "diverged":  # a diverged run has no average (its figures are checked in test_engine)
+        assert_summary_is_what_the_rows_say(tmp_path / "s", summary)
 
 
 def test_a_distributed_run_streams_the_tables_the_engine_writes_at_the_end(tmp_path):
@@ -277,6 +306,7 @@ def test_sigterm_and_sigint_leave_an_interrupted_consistent_result(tmp_path, mod
     assert summary["status"] == "interrupted" and 200 <= summary["slots_completed"] < 10_000_000
     assert_consistent(out, summary)
     assert_summary_close(summary_from_rows(out), summary)
+    assert_summary_is_what_the_rows_say(out, summary)
     st = inspect(out)
     assert st.state == "finished" and st.summary["status"] == "interrupted"
     time.sleep(0.3)
@@ -331,6 +361,7 @@ def test_sigkill_leaves_the_rows_of_every_block_and_report_rebuilds_the_summary(
                         "zenoh": {"prefix": "test/durable"}}))
     assert ref.log.completed == n
     assert_summary_close(st.summary, ref.summary, skip=SKIP | {"slots_requested"})
+    assert_summary_is_what_the_rows_say(out, st.summary)
     assert st.summary["status"] == "died" and st.summary["slots_requested"] == 10_000_000
 
     r = report(out)

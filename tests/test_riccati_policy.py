@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from conftest import scenario
+from conftest import free_power, scenario
 from groundstation.engine import prepare, run
 from groundstation.policies import Observation, make_policy
 from groundstation.policies.base import predicted_error
@@ -256,19 +256,18 @@ def test_design_price_meets_the_budget_in_the_averaged_model(scope):
 
 @pytest.mark.parametrize("scope", ["total", "per_follower"])
 def test_riccati_policy_meets_the_average_budget(scope):
+    """As test_semantic_policy.test_virtual_queue_meets_the_average_budget: within 5 % after 3000 slots, and at least
+    90 % of a binding budget used (the unbudgeted policy spends more than it, asserted)."""
     sc = scenario({"leader": {"policy": "semantic_riccati", "power": {"scope": scope, "average_dbw": -3.0}},
                    "run": {"slots": 3000}})
     s = run(sc).summary["power"]
     budget = 10 ** -0.3
-    got = s["average_w"] if scope == "total" else max(s["per_follower_average_w"])
-    assert got <= budget * 1.05
-
-
-def test_riccati_policy_holds_a_total_peak_cap():
-    sc = scenario({"leader": {"policy": "semantic_riccati", "power": {"scope": "total", "peak_dbw": -5.0,
-                                                                       "average_dbw": None}}, "run": {"slots": 150}})
-    totals = run(sc).log.power.sum(axis=1)
-    assert totals.max() <= 10 ** -0.5 * (1 + 1e-6)  # the wire's float32 rounding (run.wire_float32) moves z by ~1e-8
+    assert min(free_power("semantic_riccati", 300)) > budget
+    if scope == "total":
+        assert 0.9 * budget <= s["average_w"] <= budget * 1.05
+    else:
+        assert 0.9 * budget <= min(s["per_follower_average_w"])
+        assert max(s["per_follower_average_w"]) <= budget * 1.05
 
 
 def test_no_design_for_the_printed_scenario():
@@ -286,7 +285,10 @@ def test_always_trigger_serves_everyone_every_slot():
     sc = scenario({"leader": {"semantic": {"trigger": "always"}, "power": {"peak_dbw": -5.0, "average_dbw": None}},
                    "run": {"slots": 60}})
     res = run(sc)
-    assert res.log.delta.all() and res.log.power.sum(axis=1).max() <= 10 ** -0.5 * (1 + 1e-6)  # float32 wire
+    assert res.log.delta.all()
+    # on the total cap in every slot (the free always-on input spends more), never above it; 1e-5: the float32 wire
+    np.testing.assert_allclose(res.log.power.sum(axis=1), 10 ** -0.5, rtol=1e-5)
+    assert res.log.power.sum(axis=1).max() <= 10 ** -0.5 * (1 + 1e-6)
 
 
 def test_csi_lqr_gain_and_what_the_follower_receives():

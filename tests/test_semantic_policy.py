@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from conftest import scenario
+from conftest import free_power, scenario
 from groundstation.engine import prepare, run
 from groundstation.policies import Observation
 from groundstation.policies.base import predicted_error
@@ -148,33 +148,44 @@ def test_loss_awareness_raises_the_bar():
     assert np.all(np.sum(da.u ** 2, 1) <= np.sum(db.u ** 2, 1) + 1e-12)
 
 
-def test_per_follower_peak_cap_holds_every_slot():
-    sc = scenario({"leader": {"power": {"scope": "per_follower", "peak_dbw": -10.0, "average_dbw": None}},
-                   "run": {"slots": 150}})
-    res = run(sc)
-    assert res.log.power.max() <= 0.1 * (1 + 1e-6)  # float32 wire rounding
-    assert res.log.power.max() > 0.09  # it binds
-    assert res.summary["power"]["within_peak_budget"] is True
+def capped_and_free(policy, scope, peak_dbw, slots=150):
+    """A run under a peak cap, and whether the same scenario without it exceeds the cap in every slot."""
+    cap = 10 ** (peak_dbw / 10)
+    power = {"scope": scope, "average_dbw": None}
+    capped = run(scenario({"leader": {"policy": policy, "power": {**power, "peak_dbw": peak_dbw}},
+                           "run": {"slots": slots}}))
+    free = run(scenario({"leader": {"policy": policy, "power": power}, "run": {"slots": slots}}))
+    per = (lambda log: log.power) if scope == "per_follower" else (lambda log: log.power.sum(axis=1))
+    return per(capped.log), per(free.log), cap, capped.summary
 
 
-def test_total_peak_cap_holds_every_slot():
-    sc = scenario({"leader": {"power": {"scope": "total", "peak_dbw": -5.0, "average_dbw": None}},
-                   "run": {"slots": 150}})
-    res = run(sc)
-    totals = res.log.power.sum(axis=1)
-    assert totals.max() <= 10 ** -0.5 * (1 + 1e-6) and totals.max() > 0.9 * 10 ** -0.5
+@pytest.mark.parametrize("policy", ["semantic", "semantic_riccati"])
+@pytest.mark.parametrize("scope, peak_dbw", [("per_follower", -10.0), ("total", -5.0)])
+def test_peak_cap_holds_every_slot_and_binds_where_it_must(policy, scope, peak_dbw):
+    """Never above the cap; and on it (complementary slackness of the trust region / the total-cap price) in every
+    slot, since without the cap every slot spends more here.  1e-5: the float32 wire moves the radiated power by
+    about 1e-7 relative to the plan (run.wire_float32)."""
+    capped, free, cap, summary = capped_and_free(policy, scope, peak_dbw)
+    assert np.all(free > cap)  # the cap binds in every slot of the free run
+    assert capped.max() <= cap * (1 + 1e-6)
+    np.testing.assert_allclose(capped, cap, rtol=1e-5)
+    assert summary["power"]["within_peak_budget"] is True
 
 
 @pytest.mark.parametrize("scope", ["total", "per_follower"])
 def test_virtual_queue_meets_the_average_budget(scope):
+    """The queue holds the long-run average to the budget (3 % of slack after 3000 slots for the total, 5 % for the
+    worst of four followers), and a binding budget is used: we require 90 % of it (the unbudgeted policy spends more
+    than the budget, per follower, asserted here; a policy that never transmits fails)."""
     sc = scenario({"leader": {"power": {"scope": scope, "average_dbw": -3.0}}, "run": {"slots": 3000}})
     res = run(sc)
     s = res.summary["power"]
     budget = 10 ** -0.3
+    assert min(free_power("semantic", 300)) > budget
     if scope == "total":
-        assert s["average_w"] <= budget * 1.03
-        assert s["average_w"] >= budget * 0.8  # and it uses it
+        assert 0.9 * budget <= s["average_w"] <= budget * 1.03
     else:
+        assert 0.9 * budget <= min(s["per_follower_average_w"])
         assert max(s["per_follower_average_w"]) <= budget * 1.05
 
 
