@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench sweeps tradeoff compare docs clean
+.PHONY: demo test bench sweeps tradeoff compare docs mutate clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -20,6 +20,14 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/policy_scaling.py
+
+# Mutation testing of the core (docs/testing.md): one worker, niced, results kept in mutants/ (re-runs test only
+# what changed). MUTANTS='mavwire.codec* link.loss*' restricts it to some modules' mutants.
+MUTANTS ?=
+mutate: $(STAMP)
+	$(BIN)/pip install --quiet -e '.[test,mutate]'
+	nice -n 15 $(BIN)/mutmut run --max-children 1 $(foreach m,$(MUTANTS),'$(m)')
+	$(BIN)/python tests/mutation_summary.py
 
 # Regenerate every figure of docs/results.md (takes a while on 2 cores).
 sweeps: $(STAMP)
@@ -44,4 +52,4 @@ docs: $(STAMP)
 	mv docs/scenarios.md.tmp docs/scenarios.md
 
 clean:
-	rm -rf $(VENV) results .pytest_cache
+	rm -rf $(VENV) results .pytest_cache mutants

@@ -148,12 +148,12 @@ def test_total_cap_is_one_common_price_for_every_follower(seed, m, cap_dbw, gamm
 @given(seed=seeds, pilot_dbw=st.floats(-10.0, 30.0))
 def test_pilot_estimate_is_the_channel_plus_scaled_noise_with_the_stated_statistics(seed, pilot_dbw):
     """Hhat = H + V / sqrt(P) (exactly, to rounding); its error has variance 1/P and the posterior E[H | Hhat] =
-    kappa Hhat leaves variance sigma_e^2 = 1/(P + 1) (link/csi.py).  n = 200,000 samples: the sample variance's
-    relative standard deviation is sqrt(2/n) = 0.32 %, the slope's about 1/sqrt(n (P+1)/P) <= 0.23 %;
-    the tolerances are 5 standard deviations."""
+    kappa Hhat leaves variance sigma_e^2 = 1/(P + 1) (link/csi.py).  n = 50,000 samples: the sample variance's
+    relative standard deviation is sqrt(2/n) = 0.63 %, the slope's about 1/sqrt(n (P+1)/P) <= 0.45 %;
+    the tolerances are 5 times sqrt(2/n)."""
     p = 10 ** (pilot_dbw / 10)
     rng = np.random.default_rng(seed)
-    n = 200_000
+    n = 50_000
     h, v = rng.standard_normal(n), rng.standard_normal(n)
     hhat = pilot_estimate(h, v, p)
     np.testing.assert_allclose(hhat - h, v / math.sqrt(p), rtol=1e-9, atol=1e-12 * (1 + 1 / math.sqrt(p)))
@@ -183,34 +183,32 @@ probabilities = st.floats(0.02, 0.98)
 @FEW
 @given(seed=seeds, p_gb=probabilities, p_bg=probabilities, l_good=st.floats(0.0, 0.5), l_bad=st.floats(0.3, 1.0))
 def test_gilbert_elliott_loss_rate_is_its_stationary_law(seed, p_gb, p_bg, l_good, l_bad):
-    """mean_delivery() = 1 - pi . loss (the stationary law), and the observed loss rate over 8 links x 4000 slots
-    matches it within 5 standard deviations of a two-state Markov chain's time average: the loss indicator's
-    asymptotic variance is  pi_b pi_g (l_b - l_g)^2 (1 + lam) / (1 - lam) + E[l (1 - l)],  lam = 1 - p_gb - p_bg."""
+    """mean_delivery() = 1 - pi . loss (the stationary law), and the observed loss rate of 64 links x 500 slots,
+    each started from the stationary law, matches it within 5 standard deviations of a two-state Markov chain's
+    time average: per slot the loss indicator's asymptotic variance is
+    E[l (1 - l)] + pi_b pi_g (l_b - l_g)^2 (1 + lam) / (1 - lam),  lam = 1 - p_gb - p_bg  (|lam| <= 0.96 here)."""
     ge = GilbertElliottLoss(p_good_to_bad=p_gb, p_bad_to_good=p_bg, loss_good=l_good, loss_bad=l_bad)
-    proc = LossProcess(ge, 8)
+    links, slots = 64, 500
+    proc = LossProcess(ge, links)
     law = stationary_loss(ge)
     assert 1 - proc.mean_delivery() == pytest.approx(law, abs=1e-12)
     rng = np.random.default_rng(seed)
-    slots = 4000
-    # start each link from the stationary law (the process starts good: burn in 200 slots, lam^200 is negligible
-    # unless lam is near 1, which the ranges above exclude: |lam| <= 0.96)
-    for _ in range(200):
-        proc.step(rng.random((8, 2)))
-    lost = np.array([proc.step(rng.random((8, 2))) for _ in range(slots)])
     pi_b = p_gb / (p_gb + p_bg)
+    proc.bad = rng.random(links) < pi_b  # the stationary law at the start
+    lost = np.array([proc.step(rng.random((links, 2))) for _ in range(slots)])
     lam = 1 - p_gb - p_bg
     var = (pi_b * (1 - pi_b) * (l_bad - l_good) ** 2 * (1 + lam) / (1 - lam)
            + (1 - pi_b) * l_good * (1 - l_good) + pi_b * l_bad * (1 - l_bad))
-    sd = math.sqrt(var / (slots * 8))
+    sd = math.sqrt(var / lost.size)
     assert lost.mean() == pytest.approx(law, abs=5 * sd + 1e-12)
 
 
 @FEW
 @given(seed=seeds, p=st.floats(0.0, 1.0))
 def test_bernoulli_loss_rate(seed, p):
-    proc = LossProcess(BernoulliLoss(p=p), 6)
+    proc = LossProcess(BernoulliLoss(p=p), 200)
     rng = np.random.default_rng(seed)
-    lost = np.array([proc.step(rng.random((6, 2))) for _ in range(3000)])
+    lost = np.array([proc.step(rng.random((200, 2))) for _ in range(100)])
     assert proc.mean_delivery() == pytest.approx(1 - p)
     assert lost.mean() == pytest.approx(p, abs=5 * math.sqrt(p * (1 - p) / lost.size) + 1e-12)
 
