@@ -140,3 +140,37 @@ def test_every_policy_builds_from_the_registry():
         obs = Observation(0, np.zeros((4, 9)), np.ones((4, 9)), np.ones((4, 9, 12)))
         d = pol.decide(obs)
         assert d.delta.shape == (4,) and d.u.shape == (4, 12)
+
+
+@pytest.mark.parametrize("feedforward", [False, True])
+def test_lqr_decision_is_the_dare_gain_and_the_nominal_feedforward(feedforward):
+    """Baseline 3's u = -K_g e (+ the nominal feed-forward -(B_s)^+ (A - G) r), K_g from scipy's DARE solution of
+    (A, B_s, q I, r I), recomputed here; the first slot transmits to everyone (the trigger's first slot)."""
+    sc = scenario({"swarm": {"followers": 3, "target_gain": 0.9},
+                   "leader": {"policy": "triggered_lqr", "power": {"average_dbw": None},
+                              "baselines": {"feedforward": feedforward, "lqr_q": 2.0, "lqr_r": 0.5,
+                                            "trigger_rule": "conventional"}}})
+    setup = prepare(sc)
+    pol = LqrPolicy(setup.ctx)
+    a = setup.model.dense_a()
+    bs = scipy.linalg.block_diag(*[setup.model.b[i] @ np.eye(9, 12) for i in range(3)])
+    p = scipy.linalg.solve_discrete_are(a, bs, 2.0 * np.eye(27), 0.5 * np.eye(36))
+    k = np.linalg.solve(0.5 * np.eye(36) + bs.T @ p @ bs, bs.T @ p @ a)
+    rng = np.random.default_rng(4)
+    x, r = rng.standard_normal((3, 9)), rng.standard_normal((3, 9))
+    u = -k @ (x - r).reshape(-1)
+    if feedforward:
+        u = u - np.linalg.pinv(bs) @ (a - 0.9 * np.eye(27)) @ r.reshape(-1)
+    d = pol.decide(Observation(0, x, r, np.ones((3, 9, 12))))
+    assert d.delta.all()
+    np.testing.assert_allclose(d.u, u.reshape(3, 12), rtol=1e-7, atol=1e-9)
+    # a slot where the (conventional) trigger keeps everyone silent, the error having barely changed: u is zero
+    d2 = pol.decide(Observation(1, x + 1e-9, r, np.ones((3, 9, 12))))
+    assert not d2.delta.any() and not d2.u.any()
+
+
+def test_an_unstabilisable_baseline_design_says_so():
+    from groundstation.policies.baselines import BaselineDesignError
+
+    with pytest.raises(BaselineDesignError, match="baseline 3: the Riccati equation has no stabilising solution"):
+        lqr_gain(2.0 * np.eye(3), np.zeros((3, 1)), 1.0, 1.0)

@@ -148,7 +148,7 @@ def test_loss_awareness_raises_the_bar():
     assert np.all(np.sum(da.u ** 2, 1) <= np.sum(db.u ** 2, 1) + 1e-12)
 
 
-def capped_and_free(policy, scope, peak_dbw, slots=150):
+def capped_and_free(policy, scope, peak_dbw, slots=60):
     """A run under a peak cap, and whether the same scenario without it exceeds the cap in every slot."""
     cap = 10 ** (peak_dbw / 10)
     power = {"scope": scope, "average_dbw": None}

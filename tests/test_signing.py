@@ -187,6 +187,74 @@ def test_optional_signing_accepts_and_counts_unsigned_frames():
     assert rx.signing.stats.unsigned_accepted == 1
 
 
+def test_every_verdict_lands_in_its_own_counter_and_counts_every_time():
+    """Two frames of each kind, in a hand-made order: the counters and as_dict() say exactly that."""
+    clock = Clock()
+    rx = Codec(1, 1, Signing(KEY, 0, clock=clock, unsigned_ok={message_id("RADIO_STATUS")}))
+    radio = Msg("RADIO_STATUS", {"rssi": 1, "remrssi": 1, "txbuf": 1, "noise": 1, "remnoise": 1, "rxerrors": 0,
+                                 "fixed": 0})
+    tx = gcs(clock=clock)
+    first, second = tx.encode(heartbeat()), tx.encode(heartbeat())
+    frames = [first, second, first, second,  # good, good, replayed, replayed
+              gcs(None).encode(radio), gcs(None).encode(radio),  # unsigned but allowed
+              gcs(None).encode(heartbeat()), gcs(None).encode(heartbeat()),  # unsigned: refused
+              gcs(OTHER).encode(heartbeat()), gcs(OTHER).encode(heartbeat()),  # another key
+              gcs(link_id=3, clock=Clock(clock.t - 120)).encode(heartbeat()),  # two old captures, two new streams
+              gcs(link_id=4, clock=Clock(clock.t - 120)).encode(heartbeat())]
+    delivered = sum(len(rx.decode(f)) for f in frames)
+    assert delivered == 4
+    assert rx.signing.stats.as_dict() == {"signed_out": 0, "good": 2, "unsigned_accepted": 2, "unsigned_rejected": 2,
+                                          "bad_signature": 2, "replayed": 2, "stale": 2}
+    assert rx.signing.stats.rejected == 8
+    assert tx.signing.stats.signed_out == 2 and tx.signing.stats.as_dict()["signed_out"] == 2
+
+
+def test_a_new_stream_exactly_60_s_behind_is_still_taken():
+    """The C library refuses a new stream only when timestamp + 60 s < ours: exactly 60 s behind is accepted."""
+    clock = Clock(EPOCH_2015 + 1000.0)  # a whole number of ticks
+    rx = Codec(0, 0, Signing(KEY, 0, clock=clock))
+    edge = gcs(link_id=3, clock=Clock(clock.t - 60.0)).encode(heartbeat())
+    assert parse_trailer(edge)[1] + NEW_STREAM_WINDOW == rx.signing.now()
+    assert len(rx.decode(edge)) == 1
+    past = gcs(link_id=4, clock=Clock(clock.t - 60.00001)).encode(heartbeat())
+    assert rx.decode(past) == [] and rx.signing.stats.stale == 1
+
+
+def test_the_first_timestamp_is_now_or_1_before_the_epoch():
+    """max(last + 1, now) from last = 0: a clock before 2015 (timestamp 0) still signs with 1, 2, ..."""
+    s = Signing(KEY, 1, clock=lambda: EPOCH_2015 - 100.0)
+    assert [s.next_timestamp() for _ in range(3)] == [1, 2, 3]
+    assert s.stats.signed_out == 3
+
+
+def test_bad_keys_and_link_ids_are_refused_naming_the_value():
+    with pytest.raises(ValueError, match="a signing key has 32 bytes, got 31"):
+        Signing(KEY[:31], 1)
+    for bad in (-1, 256):
+        with pytest.raises(ValueError, match=f"link id {bad} is outside 0..255"):
+            Signing(KEY, bad)
+    assert Signing(KEY, 255).link_id == 255 and Signing(KEY, 0).link_id == 0
+
+
+def test_for_role_gives_each_endpoint_its_link_id_allowed_messages_and_clock():
+    sc = scenario({**merge_signing(follower_link_id=[5, 6, 7], leader_link_id=11, emulator_link_id=12),
+                   "swarm": {"followers": 3}})
+    clock = Clock()
+    followers = [for_role(sc.signing, KEY, "follower", m, clock=clock) for m in (1, 2, 3)]
+    assert [f.link_id for f in followers] == [5, 6, 7]
+    assert followers[0].unsigned_ok == {message_id(n) for n in ("RADIO_STATUS", "ADSB_VEHICLE", "COLLISION")}
+    assert followers[1].clock is clock and followers[1].now() == timestamp_of(clock.t)
+    one = for_role(scenario(merge_signing(follower_link_id=9)).signing, KEY, "follower", 2)
+    assert one.link_id == 9
+    leader = for_role(sc.signing, KEY, "leader", clock=clock)
+    assert (leader.link_id, leader.unsigned_ok, leader.clock) == (11, {message_id("RADIO_STATUS")}, clock)
+    emulator = for_role(sc.signing, KEY, "emulator")
+    assert (emulator.link_id, emulator.unsigned_ok) == (12, frozenset())
+    assert leader.require and emulator.require
+    with pytest.raises(ValueError, match="unknown signing role 'pilot'"):
+        for_role(sc.signing, KEY, "pilot")
+
+
 def merge_signing(**kw) -> dict:
     return {"signing": {**SIGNED["signing"], **kw}}
 
