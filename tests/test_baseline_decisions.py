@@ -90,3 +90,14 @@ def test_csi_lqr_affine_law_against_the_dare_and_its_target_term():
     d = pol.decide(Observation(0, x, r, h))
     assert d.delta.all()
     np.testing.assert_allclose(np.einsum("mij,mj->mi", h, d.u).reshape(-1), s, rtol=1e-7, atol=1e-9)
+
+
+def test_every_policy_is_named_for_what_it_is():
+    from groundstation.policies import make_policy
+
+    ctx = ctx_for({"leader": {"power": {"average_dbw": None}}})
+    assert PidPolicy(ctx, triggered=True).name == "triggered_pid"
+    assert PidPolicy(ctx, triggered=False).name == "periodic_pid"
+    for name in ("semantic", "paper", "periodic_pid", "triggered_pid", "triggered_lqr", "idle", "semantic_riccati",
+                 "csi_lqr"):
+        assert make_policy(ctx, name).name == name
