@@ -38,6 +38,26 @@ def test_pid_input_is_the_placed_pid_of_the_error_through_the_static_channel():
         prev = e
 
 
+def test_periodic_pid_is_silent_between_its_periods_and_triggered_pid_follows_its_trigger():
+    """Baseline 1 with period 2: slots 0, 2 transmit to everyone, slot 1 to nobody, and a silent follower's u is
+    exactly zero.  Baseline 2 (printed rule, sigma = 1): after slot 0, follower m transmits iff
+    ||e - e_l||^2 <= sigma ||e||^2; an error that moved far (e -> -3 e) stays silent, whatever the period says."""
+    ctx = ctx_for({"swarm": {"followers": 2}, "leader": {"power": {"average_dbw": None},
+                                                         "baselines": {"period": 2, "sigma": 1.0}}})
+    rng = np.random.default_rng(5)
+    x, r = rng.standard_normal((2, 9)), rng.standard_normal((2, 9))
+    periodic = PidPolicy(ctx, triggered=False)
+    for t, on in [(0, True), (1, False), (2, True)]:
+        d = periodic.decide(Observation(t, x, r, np.ones((2, 9, 12))))
+        assert d.delta.tolist() == [on, on]
+        assert (np.abs(d.u).sum(axis=1) > 0).tolist() == [on, on]
+    triggered = PidPolicy(ctx, triggered=True)
+    assert triggered.decide(Observation(0, x, r, np.ones((2, 9, 12)))).delta.all()
+    far = r - 3.0 * (x - r)  # e -> -3 e: change 16 ||e||^2 > 9 ||e||^2
+    d = triggered.decide(Observation(2, far, r, np.ones((2, 9, 12))))  # slot 2: the period would transmit
+    assert not d.delta.any() and not d.u.any()
+
+
 def test_the_scenarios_sigmas_are_the_trigger_constants():
     assert _StateTrigger(ctx_for({"swarm": {"followers": 3}})).sigma.tolist() == [1.0, 2.0, 3.0]  # printed: m
     assert _StateTrigger(ctx_for({"swarm": {"followers": 3}, "leader": {"baselines": {"sigma": 0.25}}})

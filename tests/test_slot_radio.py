@@ -53,7 +53,7 @@ def test_realtime_frames_get_what_the_lockstep_slot_gives(extra):
                                            atol=1e-9)
             np.testing.assert_allclose(rt.noise_only(i), noise_std * d.channel_noise[i], rtol=1e-15)
         rt.end_realtime()
-        with pytest.raises(RuntimeError, match=r"deliver_one\(\) before begin_realtime\(\)"):
+        with pytest.raises(RuntimeError, match=r"^deliver_one\(\) before begin_realtime\(\)$"):
             rt.deliver_one(0, s[0])
     assert lock.loss.bad.tolist() == rt.loss.bad.tolist()  # the channel state moved the same way
 
@@ -73,7 +73,7 @@ def test_lockstep_delivery_follows_eq3_and_counts_what_it_sent():
         assert out.sent.tolist() == [True, sent_silent, True]
         expected_silent = np.sqrt(ch.noise_var) * d.channel_noise[1] if sent_silent else np.zeros(9)
         np.testing.assert_allclose(out.uhat[1], expected_silent, rtol=1e-15)
-        with pytest.raises(RuntimeError, match=r"deliver\(\) before begin\(\)"):
+        with pytest.raises(RuntimeError, match=r"^deliver\(\) before begin\(\)$"):
             radio.deliver(s, np.ones(3, dtype=bool))  # one delivery per begun slot
 
 
