@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from conftest import scenario
+from conftest import free_power, scenario
 from groundstation.engine import prepare, run
 from groundstation.policies import Observation, make_policy
 from groundstation.policies.base import predicted_error
@@ -223,29 +223,51 @@ def test_csi_error_term_vanishes_with_perfect_csi():
     np.testing.assert_allclose(pol.err_var * pol.err_weight, (1 / 11) * w)
 
 
-def test_design_price_meets_the_budget_in_the_averaged_model():
-    setup, _ = riccati_case({"leader": {"power": {"average_dbw": 0.0}}})
+def averaged_plant(setup, pol):
+    """The channel-averaged model of docs/policies.md built from the scenario: beta^2 = kappa^2 N_t / kappa_csi."""
+    ctx, model = setup.ctx, setup.model
+    beta2 = pol.kappa ** 2 * ctx.n_t / ctx.csi.kappa
+    return Plant(a=model.dense_a(), b_avg=math.sqrt(beta2) * model.b, b=model.b, r=setup.r0.reshape(-1),
+                 target_gain=model.target_gain, err_var=pol.err_var, p_d=pol.p_d, noise_var=ctx.noise_var,
+                 noise_always=not ctx.noise_only_when_received, plant_noise_var=model.plant_noise_std ** 2)
+
+
+@pytest.mark.parametrize("scope", ["total", "per_follower"])
+def test_design_price_meets_the_budget_in_the_averaged_model(scope):
+    """The design price is the smallest (to the bisection's 2 %) at which the averaged closed loop's stationary power
+    is within the leader's total budget: the budget itself, or M times it for a per-follower budget (their sum)."""
+    setup, _ = riccati_case({"leader": {"power": {"scope": scope, "average_dbw": -6.0}}})
     pol = SemanticRiccatiPolicy(setup.ctx)
-    assert pol.design_price > 0
+    budget = 10 ** -0.6 * (3 if scope == "per_follower" else 1)  # -6 dBW, M = 3
+    plant = averaged_plant(setup, pol)
+
+    def power(price):
+        sol = solve_channel_averaged_riccati(plant.a, plant.b_avg, plant.b, plant.err_var, price, plant.p_d)
+        return sum(stationary_power(sol, affine_term(sol, plant.a, plant.target_gain), plant))
+
+    price = pol.design_price
+    assert price > setup.scenario.leader.gamma  # the budget binds (gamma = 0 would spend more)
+    assert power(price) <= budget < power(price / 1.03)
+    np.testing.assert_allclose(pol.solution.p, solve_channel_averaged_riccati(
+        plant.a, plant.b_avg, plant.b, plant.err_var, price, plant.p_d).p, rtol=1e-8, atol=1e-9)
     setup2, _ = riccati_case({"leader": {"power": {"average_dbw": 0.0}, "riccati": {"design_price": 2.5}}})
     assert SemanticRiccatiPolicy(setup2.ctx).design_price == 2.5
 
 
 @pytest.mark.parametrize("scope", ["total", "per_follower"])
 def test_riccati_policy_meets_the_average_budget(scope):
+    """As test_semantic_policy.test_virtual_queue_meets_the_average_budget: within 5 % after 3000 slots, and at least
+    90 % of a binding budget used (the unbudgeted policy spends more than it, asserted)."""
     sc = scenario({"leader": {"policy": "semantic_riccati", "power": {"scope": scope, "average_dbw": -3.0}},
                    "run": {"slots": 3000}})
     s = run(sc).summary["power"]
     budget = 10 ** -0.3
-    got = s["average_w"] if scope == "total" else max(s["per_follower_average_w"])
-    assert got <= budget * 1.05
-
-
-def test_riccati_policy_holds_a_total_peak_cap():
-    sc = scenario({"leader": {"policy": "semantic_riccati", "power": {"scope": "total", "peak_dbw": -5.0,
-                                                                       "average_dbw": None}}, "run": {"slots": 150}})
-    totals = run(sc).log.power.sum(axis=1)
-    assert totals.max() <= 10 ** -0.5 * (1 + 1e-6)  # the wire's float32 rounding (run.wire_float32) moves z by ~1e-8
+    assert min(free_power("semantic_riccati", 300)) > budget
+    if scope == "total":
+        assert 0.9 * budget <= s["average_w"] <= budget * 1.05
+    else:
+        assert 0.9 * budget <= min(s["per_follower_average_w"])
+        assert max(s["per_follower_average_w"]) <= budget * 1.05
 
 
 def test_no_design_for_the_printed_scenario():
@@ -263,7 +285,10 @@ def test_always_trigger_serves_everyone_every_slot():
     sc = scenario({"leader": {"semantic": {"trigger": "always"}, "power": {"peak_dbw": -5.0, "average_dbw": None}},
                    "run": {"slots": 60}})
     res = run(sc)
-    assert res.log.delta.all() and res.log.power.sum(axis=1).max() <= 10 ** -0.5 * (1 + 1e-6)  # float32 wire
+    assert res.log.delta.all()
+    # on the total cap in every slot (the free always-on input spends more), never above it; 1e-5: the float32 wire
+    np.testing.assert_allclose(res.log.power.sum(axis=1), 10 ** -0.5, rtol=1e-5)
+    assert res.log.power.sum(axis=1).max() <= 10 ** -0.5 * (1 + 1e-6)
 
 
 def test_csi_lqr_gain_and_what_the_follower_receives():
