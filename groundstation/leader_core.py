@@ -29,6 +29,8 @@ NINE_AND_YAW = 0x0800  # flying followers: the nine fields and yaw = 0 (north, a
 #: time_boot_ms of the keep-alive setpoints streamed before the run (and of a takeback's): never a slot's
 #: stamp (t * slot_ms), so neither the emulator nor a follower takes a keep-alive for a slot's setpoint.
 KEEPALIVE_STAMP = px4.KEEPALIVE_STAMP
+#: ODOMETRY child frames whose velocity is already north-east-down (else it is the body frame's)
+_NED_CHILD_FRAMES = (mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_LOCAL_FRD)
 
 
 @dataclass
@@ -122,7 +124,10 @@ class LeaderCore:
             view.acks[msg.command] = msg.result
         elif kind == "ODOMETRY":
             q = np.array(msg.q, dtype=float)
-            v_ned = _body_to_ned(q, np.array([msg.vx, msg.vy, msg.vz], dtype=float))
+            v = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+            # the velocity is in the child frame: PX4 main sends LOCAL_NED (measured, docs/px4-reference.md
+            # section 11), older PX4 and MAVLink's default BODY_FRD (rotated by the attitude)
+            v_ned = v if msg.child_frame_id in _NED_CHILD_FRAMES else _body_to_ned(q, v)
             view.state = np.array([msg.x, msg.y, msg.z, *v_ned, msg.rollspeed, msg.pitchspeed, msg.yawspeed],
                                   dtype=float)
             view.odometry_usec = msg.time_usec

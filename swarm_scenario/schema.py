@@ -617,7 +617,7 @@ class SimConfig:
     realtime_tick_ms: float = field(default=4.0, metadata=spec(
         "Real-time mode: how often the simulator wakes to integrate physics and send due telemetry.", unit="ms",
         gt=0.0, le=1000.0))
-    origin_below_ground_m: float = field(default=0.0, metadata=spec(
+    origin_below_ground_m: float = field(default=0.35, metadata=spec(
         "The estimator's origin (GPS_GLOBAL_ORIGIN, the centre of the local NED frame) lies this far below the"
         " follower's ground, so a vehicle on the ground reports local z = -this (PX4 SIH: 0.35 m, measured);"
         " 0: the local frame is centred on home at the ground.", unit="m", ge=-100.0, le=100.0))
@@ -628,13 +628,13 @@ class SimConfig:
         " 0: exact.", unit="m", ge=0.0, le=10.0))
     height_error_tau_s: float = field(default=10.0, metadata=spec(
         "Time constant of the height error.", unit="s", gt=0.0, le=3600.0))
-    home_alt_noise_m: float = field(default=0.0, metadata=spec(
+    home_alt_noise_m: float = field(default=0.6, metadata=spec(
         "HOME_POSITION's altitude is re-set from a GNSS altitude with this standard deviation, every"
         " home_reset_s while landed and disarmed and once at arming (its z moves with it; the ground does"
         " not). PX4 SIH: about 0.6 m, measured; 0: home fixed.", unit="m", ge=0.0, le=100.0))
     home_reset_s: float = field(default=1.0, metadata=spec(
         "Mean interval between those home re-sets (exponentially distributed).", unit="s", gt=0.0, le=3600.0))
-    odometry_child_frame: str = field(default="body_frd", metadata=spec(
+    odometry_child_frame: str = field(default="local_ned", metadata=spec(
         "ODOMETRY's child frame, in which its velocity is expressed: 'local_ned' (what PX4 a70a5583 sends,"
         " measured) or 'body_frd' (velocity in the body frame).", choices=("local_ned", "body_frd")))
     mode_ack_twice: bool = field(default=True, metadata=spec(

@@ -110,37 +110,50 @@ def _wait(proc, timeout, *others):
         raise AssertionError("timed out\n" + proc.output()[-3000:] + "".join(o.output()[-2000:] for o in others))
 
 
-def test_formation_direct_on_real_px4_flies_the_commanded_heights_and_matches_swarm_sim(tmp_path, px4_factory):
-    """The documented formation (configs/px4/formation.toml) on 3 PX4 SITL instances, and at the same time on
-    3 `swarm sim` quadrotors: PX4 flies every vehicle at the commanded height above its own ground (its local
-    frame's origin and home are not the ground), never below the envelope's floor, keeps its GCS link (the
-    leader's heartbeat), lands and disarms; and the run's error cost is within 1.5x of the same scenario on
-    `swarm sim` (our stand-in for PX4 is not flattering itself)."""
+#: seeds of the in-process `swarm sim` formation the PX4 flight is set against (about 2 s each)
+SIM_SEEDS = 10
+
+
+def _sim_costs(seeds: int) -> list[float]:
+    """The formation's average error cost on `swarm sim`'s quadrotors (PX4's estimator error, the SIH airframe),
+    in process, for run.seed = 0 .. seeds - 1: what our model predicts a flight costs, run to run."""
+    import dataclasses
+
+    from groundstation import engine
+    from swarm_scenario.load import load_scenario
+
+    sc = load_scenario(FORMATION)
+    return [engine.run(dataclasses.replace(sc, run=dataclasses.replace(sc.run, seed=k))).summary["average_error_cost"]
+            for k in range(seeds)]
+
+
+def test_formation_direct_on_real_px4_flies_the_commanded_heights_and_lies_in_swarm_sims_spread(tmp_path,
+                                                                                                 px4_factory):
+    """The documented formation (configs/px4/formation.toml) on 3 PX4 SITL instances: PX4 flies every vehicle at
+    the commanded height above its own ground (its local frame's origin and home are not the ground), never below
+    the envelope's floor, keeps its GCS link (the leader's heartbeat), lands and disarms.  And its error cost is
+    one `swarm sim` could have given: within 1.5x of the spread of 10 seeds of the same scenario on `swarm sim`
+    (our stand-in for PX4 is neither flattering itself nor much worse).  One flight against one flight would not
+    do: both vary by a factor of 2 from run to run (docs/models.md, 6 paired runs: 0.66-2.41), so a ratio of one
+    pair is within 1.5 about half the time even for a right model; the bug this catches (`swarm sim` without
+    PX4's estimator error: 0.23-0.29 against PX4's 1.2-2.4) is far outside."""
     sw = px4_factory(3)
     sc = read_toml(FORMATION)
-    ports = sim_ports(3)
-    sim_scen = _scenario(tmp_path, FORMATION, "sim.toml", sim=ports)
-    sim = Proc(swarm("sim", str(sim_scen), "--duration", "150"), tmp_path / "sim.log")
-    sim_urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
-    on_sim = Proc(swarm("leader", str(sim_scen), "--out", str(tmp_path / "sim-out"), "--no-plots", *sim_urls),
-                  tmp_path / "leader-sim.log")
     leader = _leader(FORMATION, tmp_path / "out", sw, tmp_path / "leader.log")
     try:
-        _wait(leader, 200, on_sim)
+        _wait(leader, 200)
         assert leader.p.returncode == 0, leader.output()
         text = leader.output()
         assert "frame origin from GPS_GLOBAL_ORIGIN" in text
         measured = judge(tmp_path / "out", sw, floor_m=sc.get("envelope", {}).get("min_height_m", 1.0))
-        _wait(on_sim, 120)
-        assert on_sim.p.returncode == 0, on_sim.output()
-        px4_cost = json.loads((tmp_path / "out" / "summary.json").read_text())["average_error_cost"]
-        sim_cost = json.loads((tmp_path / "sim-out" / "summary.json").read_text())["average_error_cost"]
-        print(f"average error cost: PX4 {px4_cost:.3f}, swarm sim {sim_cost:.3f}; {measured}")
-        assert px4_cost <= 1.5 * sim_cost, (px4_cost, sim_cost)
     finally:
         leader.stop()
-        on_sim.stop()
-        sim.stop()
+    sw.stop()  # (the in-process runs below need no PX4: free the cores)
+    px4_cost = json.loads((tmp_path / "out" / "summary.json").read_text())["average_error_cost"]
+    sim = _sim_costs(SIM_SEEDS)
+    print(f"average error cost: PX4 {px4_cost:.3f}; swarm sim over {SIM_SEEDS} seeds {min(sim):.3f}-{max(sim):.3f} "
+          f"(mean {np.mean(sim):.3f}); {measured}")
+    assert min(sim) / 1.5 <= px4_cost <= 1.5 * max(sim), (px4_cost, sorted(sim))
 
 
 def test_formation_through_the_channel_emulator_on_real_px4(tmp_path, px4_factory):
