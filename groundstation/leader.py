@@ -316,9 +316,11 @@ class LeaderProcess:
         """One heartbeat to every vehicle heard (each where :attr:`routes` binds it), and one on each connection
         that has a fixed remote (udpout, tcp, serial) where no vehicle has been heard yet.
 
-        Built and sent under the leader's lock, as every frame the leader sends: with signing, a frame must leave
-        in the order its timestamp was taken, or the receiver drops the older one as replayed."""
-        with self.lock:
+        Built and sent under ``tx`` and the leader's lock, in that order, as the slot loop takes them: with signing,
+        a frame must leave in the order its timestamp was taken, or the receiver drops the older one as replayed
+        (a heartbeat signed between a slot's setpoints being built and sent got there first: the emulator dropped
+        those setpoints as replayed and the lockstep run stalled)."""
+        with self.tx, self.lock:
             done = set()  # (connection, address): vehicles behind one radio or one address get one between them
             for k in range(self.m):
                 route = self.routes.route(self.core.views[k].sysid) if self._heard[k] else None

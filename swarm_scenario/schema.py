@@ -620,7 +620,8 @@ class SimConfig:
     origin_below_ground_m: float = field(default=0.35, metadata=spec(
         "The estimator's origin (GPS_GLOBAL_ORIGIN, the centre of the local NED frame) lies this far below the"
         " follower's ground, so a vehicle on the ground reports local z = -this (PX4 SIH: 0.35 m, measured);"
-        " 0: the local frame is centred on home at the ground.", unit="m", ge=-100.0, le=100.0))
+        " 0: the local frame is centred on home at the ground. Flying followers only (the paper model's frame"
+        " is exact).", unit="m", ge=-100.0, le=100.0))
     height_error_m: float = field(default=0.0, metadata=spec(
         "Standard deviation of the estimator's height error (a first-order Gauss-Markov process with time"
         " constant height_error_tau_s): local z and the altitudes the follower reports carry it, and the"

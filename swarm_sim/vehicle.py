@@ -86,9 +86,11 @@ class VehicleConfig:
                     "MPC_LAND_SPEED": 0.7, "MPC_XY_CRUISE": 5.0, "NAV_DLL_ACT": x.NAV_DLL_ACT,
                     "COM_DL_LOSS_T": x.COM_DL_LOSS_T, "COM_OBL_RC_ACT": x.COM_OBL_RC_ACT,
                     "COM_RC_IN_MODE": x.COM_RC_IN_MODE, "COM_FAIL_ACT_T": x.COM_FAIL_ACT_T},
-            estimator={"origin_below_ground_m": sim.origin_below_ground_m, "height_error_m": sim.height_error_m,
-                       "height_error_tau_s": sim.height_error_tau_s, "home_alt_noise_m": sim.home_alt_noise_m,
-                       "home_reset_s": sim.home_reset_s},
+            # the paper model's state is the paper's, not a vehicle above a ground: its frame is exact
+            estimator={} if swarm.model == "paper" else {
+                "origin_below_ground_m": sim.origin_below_ground_m, "height_error_m": sim.height_error_m,
+                "height_error_tau_s": sim.height_error_tau_s, "home_alt_noise_m": sim.home_alt_noise_m,
+                "home_reset_s": sim.home_reset_s},
             odometry_child_frame=sim.odometry_child_frame, divergence_m=sim.paper_divergence_m,
             mode_ack_twice=sim.mode_ack_twice, seed=seed,
         )

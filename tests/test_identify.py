@@ -89,7 +89,9 @@ def tlogs(tmp_path_factory):
     paths = [folder / f"follower-{m}.tlog" for m in (1, 2, 3)]
     # the x500 airframe with an ideal estimator: the flights must be the vehicles the lin fixture linearises
     # (QuadrotorParams(), x500), measured exactly; the numbers held below and in docs/models.md are of that
-    host, _ = host_for({"swarm": {"model": "quadrotor", "airframe": "x500", "estimator": "ideal"}}, followers=(1, 2, 3))
+    # (and its local frame the true one: the excitation below is drawn around the true positions)
+    host, _ = host_for({"swarm": {"model": "quadrotor", "airframe": "x500", "estimator": "ideal"},
+                        "sim": {"origin_below_ground_m": 0.0}}, followers=(1, 2, 3))
     fhs = [p.open("wb") for p in paths]
     clients = [LoggedClient(host, i, fh) for i, fh in enumerate(fhs)]
     assert clients[1].result(mav.MAV_CMD_SET_MESSAGE_INTERVAL, float(mav.MAVLINK_MSG_ID_ODOMETRY), -1.0) \
