@@ -16,6 +16,9 @@ disarmed (PX4 keeps resetting home from the GPS altitude).  So neither z = 0 nor
   for a while after the motors lift the vehicle, and those samples are not the ground.  With ``rangefinder`` on, a downward DISTANCE_SENSOR in range while the vehicle is
   nearly level moves it towards ``z + d cos(tilt)`` with time constant ``tau_s`` (``source = "rangefinder"``):
   height above the ground under the vehicle, which also absorbs the estimator's height drift in flight.
+  Heard first in flight (a channel emulator restarted under flying vehicles, which never sees them on the
+  ground), it starts from HOME_POSITION's z (``source = "home"``): PX4 sets home on the ground at arming and
+  keeps it in flight, so that is the ground where the vehicle took off, to the home altitude's error.
 
 ``height()`` is the height above that ground (positive up).  Everything is in the vehicle's own local frame.
 """
@@ -80,6 +83,8 @@ class VehicleFrame:
         elif kind == "HOME_POSITION":
             self.home_geo = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
             self.home_local = (float(msg.x), float(msg.y), float(msg.z))
+            if self.ground_z is None and self.armed and not self.on_ground and math.isfinite(self.home_local[2]):
+                self.ground_z, self.source = self.home_local[2], "home"
         elif kind == "GPS_GLOBAL_ORIGIN":
             self.origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
         elif kind == "DISTANCE_SENSOR":

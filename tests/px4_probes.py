@@ -123,7 +123,11 @@ def ready(p: Probe, timeout: float = 30.0) -> None:
 
 
 # -- sequences ---------------------------------------------------------------------------------------------------
-def streams(p: Probe, seconds: float = 5.0) -> dict:
+#: how long :func:`streams` counts arrivals [s]
+STREAM_WINDOW_S = 5.0
+
+
+def streams(p: Probe, seconds: float = STREAM_WINDOW_S) -> dict:
     """Default streams of the API link: message rates (Hz) and the last sample of some (PX4's pre-arm health bit
     came a moment after a parameter change: the last sample of the window is settled).  What queued in the socket
     before the window is read first, not counted."""

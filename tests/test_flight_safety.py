@@ -59,6 +59,34 @@ def test_ground_is_the_median_local_z_while_landed_and_disarmed_and_is_kept_from
     assert f.ground_z == pytest.approx(-0.57, abs=1e-6) and f.source == "landed"
 
 
+def home(z: float):
+    return msg("HOME_POSITION", latitude=473977420, longitude=85455940, altitude=489400, x=0.0, y=0.0, z=z,
+               q=[1.0, 0.0, 0.0, 0.0], approach_x=0.0, approach_y=0.0, approach_z=0.0)
+
+
+def test_a_vehicle_first_heard_in_flight_takes_its_ground_from_home_and_a_landed_one_does_not():
+    """A channel emulator restarted under flying vehicles never sees them on the ground: the ground is then
+    HOME_POSITION's z (PX4 sets home on the ground at arming and keeps it in flight), and without it unknown (its
+    setpoints are refused, not guessed).  On the ground, disarmed, home (which PX4 keeps re-setting) is not used."""
+    f = VehicleFrame()
+    f.observe(heartbeat(True), 0.0)
+    f.observe(landed(mav.MAV_LANDED_STATE_IN_AIR), 0.0)
+    f.observe(lpn(-2.9), 0.1)
+    assert f.ground_z is None and f.height() is None
+    f.observe(home(-0.41), 0.2)
+    assert f.ground_z == pytest.approx(-0.41, abs=1e-6) and f.source == "home"
+    assert f.height() == pytest.approx(2.49, abs=1e-6)
+    f.observe(home(-0.9), 0.3)  # once known, a later home does not move it
+    assert f.ground_z == pytest.approx(-0.41, abs=1e-6)
+    g = VehicleFrame()
+    g.observe(heartbeat(False), 0.0)
+    g.observe(landed(mav.MAV_LANDED_STATE_ON_GROUND), 0.0)
+    g.observe(home(-0.41), 0.1)
+    assert g.ground_z is None  # the samples on the ground will say
+    g.observe(lpn(-0.35), 0.2)
+    assert g.ground_z == pytest.approx(-0.35, abs=1e-6) and g.source == "landed"
+
+
 def test_the_window_forgets_old_samples_so_a_resting_vehicle_follows_a_jump_of_its_estimate():
     f = VehicleFrame(window_s=1.0)
     f.observe(heartbeat(False), 0.0)

@@ -192,8 +192,12 @@ def test_the_written_out_difference_cancels_where_the_gain_does_not():
 
 
 def huge_state_case(scale, power):
-    sc = scenario({"swarm": {"followers": 4}, "leader": {"p_on": 1.0, "gamma": 1e31, "power": power},
-                   "run": {"seed": 2}})
+    import dataclasses
+
+    sc = scenario({"swarm": {"followers": 4}, "leader": {"p_on": 1.0, "power": power}, "run": {"seed": 2}})
+    # a price of 1e31 per W, as the virtual queue reaches on the printed scenario's late slots (a scenario's own
+    # gamma is bounded at 1e12: the price here is the state the policy gets to, not a configuration)
+    sc = dataclasses.replace(sc, leader=dataclasses.replace(sc.leader, gamma=1e31))
     setup = prepare(sc)
     rng = np.random.default_rng(9)
     x = setup.r0 + scale * rng.standard_normal((4, 9))

@@ -141,8 +141,9 @@ def test_default_streams_kinds_and_rates(vehicles):
     for name in names:
         if name in lower_rate:
             expect, tol = lower_rate[name], 0.02
-        elif cp[name] is None:  # PX4: "unlimited", sent on each update (GPS_RAW_INT 8 Hz, MISSION_CURRENT 1 Hz)
-            expect, tol = pr[name], 0.2
+        elif cp[name] is None:  # PX4: "unlimited", sent on each update (GPS_RAW_INT 8 Hz, MISSION_CURRENT 1 Hz):
+            # its arrival rate over the 5 s window, within 20 % or one message either way (1 Hz counts 4 to 6)
+            expect, tol = pr[name], max(0.2, 1.0 / (pp.STREAM_WINDOW_S * pr[name]))
         else:
             expect, tol = cp[name], 0.02
         assert cs[name] == pytest.approx(expect, rel=tol), (name, cp[name], pr[name], cs[name])

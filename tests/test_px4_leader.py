@@ -356,6 +356,10 @@ class GcsWatch:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=250)
         self.heartbeat: dict[int, tuple[float, int, bool]] = {}  # sysid -> (monotonic time, custom_mode, armed)
         self.z: dict[int, float] = {}
+        #: each vehicle's local z on the ground before it flies (the mean of its first 20 samples): PX4's local
+        #: frame is centred on its estimator's origin, not on the ground (swarm sim: 0.35 m below it by default)
+        self.ground: dict[int, float] = {}
+        self._first: dict[int, list[float]] = {}
         self._stop = False
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -375,6 +379,15 @@ class GcsWatch:
                 self.heartbeat[sysid] = (time.monotonic(), msg.custom_mode, armed)
             else:
                 self.z[sysid] = msg.z
+                first = self._first.setdefault(sysid, [])
+                if len(first) < 20:
+                    first.append(msg.z)
+                    if len(first) == 20:
+                        self.ground[sysid] = sum(first) / 20
+
+    def height(self, sysid: int) -> float:
+        """Height above its ground (m, up positive), from the newest LOCAL_POSITION_NED."""
+        return self.ground[sysid] - self.z[sysid]
 
     def mode(self, sysid: int):
         from mavwire import px4
@@ -436,7 +449,7 @@ def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_
         procs = (leader, *sims.values())
         _wait_for(lambda: "vehicle 2 taken back" in leader.output(), 60, "vehicle 2 taken back", *procs)
         assert watch.mode(2) == (offboard, True)
-        assert watch.z[2] < -2.0  # flying again at the takeoff altitude (NED: z up is negative)
+        assert watch.height(2) > 2.0  # flying again at the takeoff altitude
         leader.p.wait(timeout=120)
         text = leader.output()
         assert leader.p.returncode == 0, text
@@ -489,7 +502,7 @@ def test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does(tmp_path):
                          "landed and disarmed", leader, sim)
         assert down - killed > 4.0, down - killed  # it descended (2.5 m at 0.7 m/s) before it disarmed
         for m in (1, 2, 3):
-            assert watch.z[m] > -0.3, (m, watch.z.get(m))  # on the ground
+            assert watch.height(m) < 0.3, (m, watch.z.get(m), watch.ground.get(m))  # on the ground
         assert sim.alive()
     finally:
         watch.close()
@@ -649,15 +662,15 @@ def test_through_the_emulator_with_the_papers_noise_the_envelope_keeps_every_veh
     leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots",
                         "--set", f"sim.api_remote_base={leader_side['api_remote_base']}",
                         "--set", f'zenoh.connect=["tcp/127.0.0.1:{zport}"]'), tmp_path / "leader.log")
-    lowest = {m: -math.inf for m in (1, 2, 3)}
+    lowest = {m: math.inf for m in (1, 2, 3)}
     try:
         started = False
         while leader.alive():
             started = started or "progress 10/200" in leader.output()
             if started and "exit action" not in leader.output():
                 for m in (1, 2, 3):
-                    if m in watch.z:
-                        lowest[m] = max(lowest[m], watch.z[m])  # NED: the largest z is the lowest point
+                    if m in watch.ground:
+                        lowest[m] = min(lowest[m], watch.height(m))
             time.sleep(0.02)
         text = leader.output()
         assert leader.p.returncode in (0, 4), text  # (4: off target, the channel is that bad)
@@ -667,8 +680,8 @@ def test_through_the_emulator_with_the_papers_noise_the_envelope_keeps_every_veh
             line = next(line for line in report.splitlines() if line.startswith(f"link {m}: "))
             assert "clamped: min_height" in line or "clamped: speed" in line, line
         print(report)
-        for m, z in lowest.items():  # the floor is 1 m above the ground (local z 0 in swarm sim): z <= -1 + 0.3
-            assert -10 < z < -0.7, (m, z, lowest)
+        for m, h in lowest.items():  # the floor is 1 m above the ground: never below it by more than 0.3 m
+            assert 0.7 < h < 10, (m, h, lowest)
     finally:
         watch.close()
         leader.stop()

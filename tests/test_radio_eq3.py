@@ -94,7 +94,7 @@ def emulator():
         emu = Emulator(sc, session, side="both")
         emu.open()
         leader = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        leader.bind(("127.0.0.1", 0))
+        leader.bind(("127.0.0.1", bases[1]))  # where the port plan puts the leader: the emulator hears no one else
         follower = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         follower.bind(("127.0.0.1", bases[3]))
         follower.settimeout(0.5)

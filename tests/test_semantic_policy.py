@@ -12,7 +12,6 @@ from groundstation.policies import Observation
 from groundstation.policies.base import predicted_error
 from groundstation.policies.semantic import EigenRidge, SemanticPolicy, ridge_solve
 from link.csi import estimate
-from link.radio import wire_setpoint
 from link.slot_radio import SlotRadio
 
 
@@ -300,7 +299,7 @@ def test_the_virtual_queue_follows_its_law_slot_by_slot(scope):
         if before is not None:
             np.testing.assert_allclose(pol.queue, np.maximum(before + charged - budget, 0.0), rtol=1e-12, atol=1e-15)
         spent.append(p)
-        out = radio.deliver(wire_setpoint(hhat, dec.u), dec.delta)
+        out = radio.deliver_u(dec.u, dec.delta)
         x = setup.model.step(x, out.uhat, d.plant_noise)
         r = setup.model.target_step(r)
     assert np.all(np.sum(spent, axis=0) > 0)  # every follower was served

@@ -1,7 +1,7 @@
 """link.slot_radio: the real-time path (frames one by one) against the lockstep path (one call per slot).
 
 The emulator in real time calls begin_realtime once per slot and deliver_one per frame as it arrives; the engine
-and the lockstep emulator call begin and deliver.  On the same draws they must make the same radio decisions
+and the lockstep emulator call begin and deliver_u.  Both radiate the leader's transmit vector u itself (eq. 3).  On the same draws they must make the same radio decisions
 (docs/protocol.md): the lockstep path is the oracle of the real-time one, and both are checked against eq. (3).
 """
 from __future__ import annotations
@@ -39,18 +39,19 @@ def test_realtime_frames_get_what_the_lockstep_slot_gives(extra):
         args = (d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
         hhat = lock.begin(*args)
         np.testing.assert_array_equal(rt.begin_realtime(*args), hhat)
-        s = wire_setpoint(hhat, 3.0 * rng.standard_normal((m, ch.n_t)))
-        out = lock.deliver(s, np.ones(m, dtype=bool))
+        u = 3.0 * rng.standard_normal((m, ch.n_t))
+        s = wire_setpoint(hhat, u)
+        out = lock.deliver_u(u, np.ones(m, dtype=bool))
         for i in range(m):
-            uhat, power, lost = rt.deliver_one(i, s[i])
+            uhat, power, lost = rt.deliver_one(i, s[i], u[i])
+            assert power == pytest.approx(float(u[i] @ u[i]), rel=1e-12)  # ||u||^2, not ||Hhat^+ Hhat u||^2
             assert power == pytest.approx(out.power[i], rel=1e-12) and lost == out.lost[i]
             if lost:
                 assert uhat is None
-            else:  # H z + v, z = Hhat^+ s
+            else:  # H u + v (eq. 3)
                 np.testing.assert_allclose(uhat, out.uhat[i], rtol=1e-12, atol=1e-12)
-                z = np.linalg.pinv(hhat[i]) @ s[i]
-                np.testing.assert_allclose(uhat, d.fading[i] @ z + noise_std * d.channel_noise[i], rtol=1e-8,
-                                           atol=1e-9)
+                np.testing.assert_allclose(uhat, d.fading[i] @ u[i] + noise_std * d.channel_noise[i], rtol=1e-12,
+                                           atol=1e-12)
             np.testing.assert_allclose(rt.noise_only(i), noise_std * d.channel_noise[i], rtol=1e-15)
         rt.end_realtime()
         with pytest.raises(RuntimeError, match=r"^deliver_one\(\) before begin_realtime\(\)$"):
@@ -66,15 +67,16 @@ def test_lockstep_delivery_follows_eq3_and_counts_what_it_sent():
         radio = SlotRadio(ch, 3)
         d = SeededDraws(2, 3, ch.n_t).slot(0)
         hhat = radio.begin(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
-        s = wire_setpoint(hhat, np.ones((3, ch.n_t)))
-        out = radio.deliver(s, np.array([True, False, True]))
+        u = np.ones((3, ch.n_t))
+        out = radio.deliver_u(u, np.array([True, False, True]))
         assert out.power[1] == 0.0 and out.power[0] > 0 and not out.lost.any()
         assert out.received.tolist() == [True, False, True]
         assert out.sent.tolist() == [True, sent_silent, True]
         expected_silent = np.sqrt(ch.noise_var) * d.channel_noise[1] if sent_silent else np.zeros(9)
         np.testing.assert_allclose(out.uhat[1], expected_silent, rtol=1e-15)
-        with pytest.raises(RuntimeError, match=r"^deliver\(\) before begin\(\)$"):
-            radio.deliver(s, np.ones(3, dtype=bool))  # one delivery per begun slot
+        assert out.power[0] == pytest.approx(ch.n_t)  # ||u||^2
+        with pytest.raises(RuntimeError, match=r"^deliver_u\(\) before begin\(\)$"):
+            radio.deliver_u(u, np.ones(3, dtype=bool))  # one delivery per begun slot
 
 
 def test_a_lost_frame_radiates_its_power_and_delivers_nothing():
@@ -82,8 +84,8 @@ def test_a_lost_frame_radiates_its_power_and_delivers_nothing():
     radio = SlotRadio(ch, 2)
     d = SeededDraws(3, 2, ch.n_t).slot(0)
     uniforms = np.array([[0.0, 0.1], [0.0, 0.9]])  # follower 1: lost (0.1 < 0.5); follower 2: delivered
-    hhat = radio.begin(d.fading, d.pilot_noise, d.channel_noise, uniforms)
-    out = radio.deliver(wire_setpoint(hhat, np.ones((2, ch.n_t))), np.array([True, True]))
+    radio.begin(d.fading, d.pilot_noise, d.channel_noise, uniforms)
+    out = radio.deliver_u(np.ones((2, ch.n_t)), np.array([True, True]))
     assert out.lost.tolist() == [True, False] and out.received.tolist() == [False, True]
     assert np.all(out.power > 0)  # radiated also when lost
     np.testing.assert_array_equal(out.uhat[0], 0.0)
@@ -96,11 +98,11 @@ def test_direct_links_deliver_the_fields_as_sent_and_flying_followers_get_no_noi
     hhat = radio.begin(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
     np.testing.assert_array_equal(hhat, np.broadcast_to(np.eye(9), (2, 9, 9)))
     s = np.arange(18.0).reshape(2, 9)
-    out = radio.deliver(s, np.array([True, False]))
+    out = radio.deliver_u(s, np.array([True, False]))  # (N_t = 9 and H = I: u is the fields)
     np.testing.assert_array_equal(out.uhat, [s[0], np.zeros(9)])
     assert out.sent.tolist() == [True, False] and out.power[0] == pytest.approx(s[0] @ s[0])
     held = SlotRadio(channel({"loss": {"kind": "none"}}), 2, hold=True)  # noise in every slot, but they fly
     d = SeededDraws(4, 2, 12).slot(0)
     held.begin(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
-    out = held.deliver(np.zeros((2, 9)), np.array([False, False]))
+    out = held.deliver_u(np.zeros((2, 12)), np.array([False, False]))
     assert not out.sent.any() and not out.uhat.any()

@@ -20,7 +20,10 @@ POS = 0x0C00 | 0b111111000  # position only
 
 
 def quad(**sim):
-    host, sc = host_for({"swarm": {"model": "quadrotor"}, "sim": sim})
+    """One quadrotor with an ideal estimator and its local frame on the ground (the PX4-like defaults off: these
+    tests hold centimetres, and each test of a PX4-like key sets it)."""
+    sim = {"origin_below_ground_m": 0.0, "home_alt_noise_m": 0.0, **sim}
+    host, sc = host_for({"swarm": {"model": "quadrotor", "estimator": "ideal"}, "sim": sim})
     return host, Client(host), host.cores[0]
 
 

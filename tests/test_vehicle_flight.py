@@ -11,7 +11,9 @@ from sim_helpers import NAN, Client, host_for, run_for, set_mode_params
 
 def quad(**sim):
     # an ideal estimator: these tests hold the flight modes to centimetres of the true state (with PX4's estimator
-    # error, swarm.estimator = "px4", the vehicle holds its estimate, 0.3-0.4 m from the truth: docs/models.md)
+    # error, swarm.estimator = "px4", the vehicle holds its estimate, 0.3-0.4 m from the truth: docs/models.md),
+    # and a local frame centred on the ground (PX4's origin 0.35 m below it: tests/test_vehicle_failsafes.py)
+    sim = {"origin_below_ground_m": 0.0, **sim}
     host, sc = host_for({"swarm": {"model": "quadrotor", "estimator": "ideal"}, "sim": sim})
     return host, Client(host), host.cores[0]
 
