@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -158,6 +159,26 @@ def test_state_from_local_position_and_attitude_without_odometry():
     assert list(routed) == [1]  # system 2 is follower 2
     np.testing.assert_allclose(core.views[1].state, [1.0, 2.0, -3.0, 0.5, -0.5, 0.1, 0.01, 0.02, 0.03], rtol=1e-6)
     assert core.views[0].state is None
+
+
+def test_odometry_velocity_is_read_in_its_child_frame():
+    """PX4 main sends ODOMETRY's velocity in LOCAL_NED (measured, docs/px4-reference.md section 11); MAVLink's
+    default child frame BODY_FRD has it in the body frame.  Yawed 90 degrees east, body forward is east."""
+    from groundstation.leader_core import LeaderCore
+
+    sc = formation()
+    ps = paper_setup(sc)
+    core = LeaderCore(sc, ps.model, engine.policy_context(sc, ps.model), ps.r0)
+    vehicle = Codec(2, 1)
+    half = math.sqrt(0.5)
+    for child, expect in [(mav.MAV_FRAME_LOCAL_NED, [1.0, 0.0, 0.2]), (mav.MAV_FRAME_BODY_FRD, [0.0, 1.0, 0.2])]:
+        msgs = Codec(0, 0).decode(vehicle.encode(Msg("ODOMETRY", {
+            "time_usec": 1, "frame_id": mav.MAV_FRAME_LOCAL_NED, "child_frame_id": child, "x": 1.0, "y": 2.0,
+            "z": -3.0, "q": [half, 0.0, 0.0, half], "vx": 1.0, "vy": 0.0, "vz": 0.2, "rollspeed": 0.0,
+            "pitchspeed": 0.0, "yawspeed": 0.0, "pose_covariance": [float("nan")] * 21,
+            "velocity_covariance": [float("nan")] * 21, "reset_counter": 0, "estimator_type": 8, "quality": 100})))
+        core.receive(msgs, 0.0)
+        np.testing.assert_allclose(core.views[1].state[3:6], expect, atol=1e-6)
 
 
 def test_split_frames_gives_one_frame_per_tlog_record():
