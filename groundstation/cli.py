@@ -6,7 +6,6 @@ import json
 import os
 import signal
 import sys
-import threading
 from pathlib import Path
 
 from swarm_scenario.validate import ScenarioError
@@ -96,7 +95,9 @@ def cmd_run(args) -> int:
         return EXIT_DIVERGED if code == 0 and summary["status"] == "diverged" else code
     folder = Path(args.out) if args.out else default_folder(args.results_root, scenario.run.name)
     stream = ResultsStream(folder, scenario, engine="in-process")
-    stop = threading.Event()
+    from link.fabric import SignalFlag
+
+    stop = SignalFlag()  # (set from a signal handler: no lock)
 
     def on_signal(*_):  # SIGINT and SIGTERM alike: before the slots start, stop now; then end the run cleanly
         if stream.log is None:
@@ -289,7 +290,7 @@ def cmd_leader(args) -> int:
 def cmd_router(args) -> int:
     """A Zenoh router-mode session (for hosts without zenohd): routes between clients and peers."""
     import signal
-    import threading
+    import time
     from dataclasses import replace
 
     from link import fabric
@@ -304,10 +305,11 @@ def cmd_router(args) -> int:
     session = fabric.open_session(cfg)
     extra = f"; only {cfg.prefix}/** is routed" if cfg.restrict_keys else ""
     print(f"router: {session.info.zid()} listening on {', '.join(args.listen)}{extra}", flush=True)
-    stop = threading.Event()
+    stop = fabric.SignalFlag()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    stop.wait()
+        signal.signal(sig, stop.handler())
+    while not stop.is_set():  # (no Event: a handler must not take the lock the main thread may hold in wait())
+        time.sleep(0.2)
     session.close()
     return 0
 

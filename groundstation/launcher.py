@@ -98,23 +98,32 @@ def plan(scenario: Scenario, ports: str, folder: Path) -> tuple[list[str], dict[
     return common, per, endpoint
 
 
-def signing_counters(children: list[Child]) -> dict[str, dict]:
-    """The ``signing-stats`` lines of the children's logs: {role: counters}."""
-    out: dict[str, dict] = {}
+def _stats_lines(children: list[Child], prefix: str):
+    """The JSON objects of the children's log lines that start with ``prefix`` (a line that is not one is skipped)."""
     for c in children:
         try:
             lines = c.log.read_text(errors="replace").splitlines()
         except FileNotFoundError:
             continue
         for ln in lines:
-            if not ln.startswith("signing-stats "):
-                continue
-            try:
-                entry = json.loads(ln[len("signing-stats "):])
-                role = str(entry.pop("role"))
-                out[role] = {k: int(v) for k, v in entry.items()}
-            except (ValueError, KeyError, TypeError, AttributeError):
-                continue
+            if ln.startswith(prefix):
+                try:
+                    entry = json.loads(ln[len(prefix):])
+                except ValueError:
+                    continue
+                if isinstance(entry, dict):
+                    yield entry
+
+
+def signing_counters(children: list[Child]) -> dict[str, dict]:
+    """The ``signing-stats`` lines of the children's logs: {role: counters}."""
+    out: dict[str, dict] = {}
+    for entry in _stats_lines(children, "signing-stats "):
+        try:
+            role = str(entry.pop("role"))
+            out[role] = {k: int(v) for k, v in entry.items()}
+        except (ValueError, KeyError, TypeError, AttributeError):
+            continue
     return out
 
 
@@ -143,18 +152,11 @@ def _security(scenario: Scenario, claims: dict[str, int]) -> dict:
 def claims_counters(children: list[Child]) -> dict[str, int]:
     """The ``claims-stats`` lines of the children's logs: {role: datagrams claiming a peer from elsewhere, ignored}."""
     out: dict[str, int] = {}
-    for c in children:
+    for entry in _stats_lines(children, "claims-stats "):
         try:
-            lines = c.log.read_text(errors="replace").splitlines()
-        except FileNotFoundError:
+            out[str(entry["role"])] = int(entry["ignored"])
+        except (ValueError, KeyError, TypeError):
             continue
-        for ln in lines:
-            if ln.startswith("claims-stats "):
-                try:
-                    entry = json.loads(ln[len("claims-stats "):])
-                    out[str(entry["role"])] = int(entry["ignored"])
-                except (ValueError, KeyError, TypeError):
-                    continue
     return out
 
 

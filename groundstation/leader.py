@@ -1052,12 +1052,8 @@ def main(args, scenario: Scenario) -> int:
                               stream=ResultsStream(out_dir, scenario, engine="distributed"))
     elif out_dir is not None:
         leader.stream = ResultsStream(out_dir, scenario, engine="vehicles")
-    interrupted = threading.Event()
-
-    def on_signal(*_):
-        interrupted.set()
-        leader.board.abort({"who": "leader", "reason": "interrupted by a signal"})
-
+    interrupted = fabric.SignalFlag()
+    on_signal = interrupted.handler(lambda: leader.board.abort({"who": "leader", "reason": "interrupted by a signal"}))
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
     leader.start_udp()

@@ -644,9 +644,10 @@ def main(args, scenario: Scenario) -> int:
         return 2
     print(f"link: {scenario.swarm.followers} followers, side {args.side}, clock {scenario.run.clock}, "
           f"zenoh prefix {scenario.zenoh.prefix}, signing {'on' if key is not None else 'off'}", flush=True)
-    stop = threading.Event()
+    stop = fabric.SignalFlag()
+    on_signal = stop.handler(lambda: emu.board.abort({"who": "link", "reason": "signal"}))
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: (stop.set(), emu.board.abort({"who": "link", "reason": "signal"})))
+        signal.signal(sig, on_signal)
     emu.start_udp()
     code = 0
     # after the last slot the leader may still land vehicles through us (docs/px4.md): wait for its done

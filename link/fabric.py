@@ -392,6 +392,39 @@ class Missing(TimeoutError):
         super().__init__(f"slot {slot}: no {', '.join(what)} " + (f"({why})" if why else f"within {timeout:g} s"))
 
 
+class SignalFlag:
+    """A stop flag that a signal handler may set: no lock (``threading.Event.set`` takes a non-reentrant lock, so a
+    second signal arriving while a handler held it re-entered the handler in the same thread and waited on that
+    lock forever: a leader given SIGTERM twice hung, 1 run in 17).  ``handler(then)`` is a handler that sets it and
+    calls ``then()`` once per signal, never re-entered by a signal that comes while it runs."""
+
+    __slots__ = ("on", "_busy")
+
+    def __init__(self):
+        self.on = False
+        self._busy = False
+
+    def set(self) -> None:
+        self.on = True
+
+    def is_set(self) -> bool:
+        return self.on
+
+    def handler(self, then=None):
+        def on_signal(signum, frame):
+            if self._busy:
+                return
+            self._busy = True
+            try:
+                self.on = True
+                if then is not None:
+                    then()
+            finally:
+                self._busy = False
+
+        return on_signal
+
+
 class SlotBoard:
     """Values that other processes publish per slot, and waits that time out naming what is missing.
 

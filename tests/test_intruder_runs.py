@@ -266,7 +266,12 @@ def test_a_launcher_killed_outright_takes_its_children_with_it_and_report_says_i
     while any(pid_alive(pid) for pid in pids.values()) and time.monotonic() - killed < 15:
         time.sleep(0.05)
     gone = time.monotonic() - killed
-    assert not any(pid_alive(pid) for pid in pids.values()), "a child outlived its launcher"
+    alive = [n for n, pid in pids.items() if pid_alive(pid)]
+    logs = "".join(f"\n--- {n}\n" + (tmp_path / "out" / "logs" / f"{n}.log").read_text(errors="replace")[-2000:]
+                   for n in alive if (tmp_path / "out" / "logs" / f"{n}.log").exists())
+    for n in alive:  # (stopped by PID whatever the verdict; py-spy-like evidence is the log)
+        os.kill(pids[n], signal.SIGKILL)
+    assert not alive, f"{alive} outlived the launcher by {gone:.1f} s{logs}"
     p.stop()
     report = subprocess.run([sys.executable, "-m", "groundstation.cli", "report", str(tmp_path / "out")],
                             capture_output=True, text=True, timeout=60)

@@ -66,7 +66,7 @@ def test_lockstep_delivery_follows_eq3_and_counts_what_it_sent():
         ch = channel({"noise_only_when_received": only, "loss": {"kind": "none"}})
         radio = SlotRadio(ch, 3)
         d = SeededDraws(2, 3, ch.n_t).slot(0)
-        hhat = radio.begin(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
+        radio.begin(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
         u = np.ones((3, ch.n_t))
         out = radio.deliver_u(u, np.array([True, False, True]))
         assert out.power[1] == 0.0 and out.power[0] > 0 and not out.lost.any()
