@@ -1,8 +1,8 @@
 """Compare a policy with rivals at equal measured average power, on every point of a sweep (docs/results.md).
 
 Budgets are not powers: the semantic policies' virtual queues meet an average budget, the power
-limiter holds other policies *below* it (their triggers skip slots), and a policy whose budget does not
-bind spends what it wants.  So, for every point of a sweep file and every seed:
+limiter holds other policies at or *below* it (below where a trigger seldom fires: at M = 2 and 4 on the feasible
+families), and a policy whose budget does not bind spends what it wants.  So, for every point of a sweep file and every seed:
 
 1. run the reference and every rival at the point's scenario (stage 1);
 2. for each rival whose measured average power differs from the reference's by more than the tolerance,
