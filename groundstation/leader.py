@@ -994,7 +994,7 @@ class LeaderProcess:
         deadline = time.monotonic() + linger
 
         def all_left():
-            return not any(role in ("sim", "link") for role, _ in self.presence.here)
+            return not any(role in ("sim", "link") for role, _ in self.presence.present())
 
         while True:
             self._pubs["control"].put(msg)

@@ -105,7 +105,7 @@ def require_emulator(leader, timeout: float) -> None:
     token on the fabric) before anything is armed; without it there is no CSI and every slot would be decided on
     none."""
     deadline = time.monotonic() + timeout
-    while not any(role == "link" for role, _ in leader.presence.here):
+    while not any(role == "link" for role, _ in leader.presence.present()):
         if time.monotonic() > deadline:
             raise SetupError(f"channel.medium = {leader.sc.channel.medium!r}, but no channel emulator (swarm link) is"
                              f" on the Zenoh fabric under {leader.sc.zenoh.prefix!r} within {timeout:g} s: start it in"

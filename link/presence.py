@@ -68,9 +68,15 @@ class Presence:
             self.left[who] = now
         self.notify()
 
+    def present(self) -> frozenset:
+        """Who is here now, a snapshot: ``here`` changes on Zenoh's thread, and a Python loop over it while it does
+        raises "Set changed size during iteration" (seen: the leader's exit, 1 run of a suite); copying it is one
+        C call under the GIL."""
+        return frozenset(self.here)
+
     def gone(self, role: str, ident=None) -> bool:
         """True when ``role`` (``ident``: a follower, a link side; None for any) was here and has left."""
-        return any(r == role and (ident is None or i == ident) for r, i in self.left)
+        return any(r == role and (ident is None or i == ident) for r, i in tuple(self.left))
 
     def why_gone(self, *roles: str) -> str | None:
         """"<who> left the Zenoh fabric" for the first of ``roles`` that has gone, else None (a ``gone=`` of
