@@ -25,16 +25,6 @@ import exact  # noqa: E402
 from swarm_scenario.batched import ridge_solve  # noqa: E402
 
 
-def conditioned(shape, cond, rng, scale):
-    n, p = shape
-    u, _ = np.linalg.qr(rng.standard_normal((n, n)))
-    v, _ = np.linalg.qr(rng.standard_normal((p, p)))
-    k = min(n, p)
-    s = np.zeros((n, p))
-    s[:k, :k] = np.diag(scale * np.logspace(0, -np.log10(cond), k))
-    return u @ s @ v.T
-
-
 def normal_equations(f, c, lam):
     ft = f.T
     if f.shape[1] > f.shape[0]:
@@ -60,7 +50,7 @@ def main() -> int:
             for rel in (0.0, 1e-10):
                 worst = np.zeros(3)
                 for _ in range(a.trials):
-                    f = conditioned(shape, cond, rng, 10.0 ** rng.uniform(-3, 3))
+                    f = exact.conditioned(shape, cond, rng, 10.0 ** rng.uniform(-3, 3))
                     c = rng.standard_normal(9) * 10.0 ** rng.uniform(-5, 5)
                     lam = rel * np.linalg.norm(f, 2) ** 2
                     ref = exact.to_float(exact.ridge(f, c, lam))

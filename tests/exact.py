@@ -82,3 +82,14 @@ def ridge_gain(f, c, lam, u) -> Fraction:
     fr, cr, lr = rational(f), rational(c), rational(lam)
     resid = [ci + ri for ci, ri in zip(cr, matvec(fr, u))]
     return dot(cr, cr) - dot(resid, resid) - lr * dot(u, u)
+
+
+def conditioned(shape, cond, rng, scale=1.0):
+    """A matrix with singular values log-spaced from ``scale`` to ``scale / cond`` and random singular vectors."""
+    n, p = shape
+    u, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    v, _ = np.linalg.qr(rng.standard_normal((p, p)))
+    k = min(n, p)
+    s = np.zeros((n, p))
+    s[:k, :k] = np.diag(scale * np.logspace(0, -np.log10(cond), k))
+    return u @ s @ v.T

@@ -28,17 +28,6 @@ EXTENDED = np.finfo(np.longdouble).eps < 1e-17  # long double wider than double 
 SOLVE_RTOL = 3e-12
 
 
-def conditioned(shape, cond, rng, scale=1.0):
-    """A matrix with singular values log-spaced from ``scale`` to ``scale / cond`` and random singular vectors."""
-    n, p = shape
-    u, _ = np.linalg.qr(rng.standard_normal((n, n)))
-    v, _ = np.linalg.qr(rng.standard_normal((p, p)))
-    k = min(n, p)
-    s = np.zeros((n, p))
-    s[:k, :k] = np.diag(scale * np.logspace(0, -np.log10(cond), k))
-    return u @ s @ v.T
-
-
 def relerr(x, ref) -> float:
     return float(np.linalg.norm(x - ref) / np.linalg.norm(ref))
 
@@ -58,7 +47,7 @@ def test_ridge_solve_is_exact_to_1e12_up_to_cond_1e7(shape, cond, price):
     if cond > 1e5 and not EXTENDED:
         pytest.skip("long double is double here: the refinement reaches cond(F) eps (docs/performance.md)")
     rng = np.random.default_rng(int(np.log10(cond)) * 100 + shape[1] + int(price * 1e3))
-    f = np.stack([conditioned(shape, cond, rng, scale=10.0 ** rng.uniform(-3, 3)) for _ in range(4)])
+    f = np.stack([exact.conditioned(shape, cond, rng, scale=10.0 ** rng.uniform(-3, 3)) for _ in range(4)])
     c = rng.standard_normal((4, 9)) * 10.0 ** rng.uniform(-5, 30, (4, 1))
     lam = price * np.linalg.norm(f, 2, axis=(1, 2)) ** 2
     u = ridge_solve(f, c, lam)
@@ -70,7 +59,7 @@ def test_ridge_solve_is_exact_to_1e12_up_to_cond_1e7(shape, cond, price):
 def test_the_normal_equations_miss_the_bound_the_refined_solve_meets():
     """The accuracy test can fail: the former solve, on the same kind of problem, is off by orders of magnitude."""
     rng = np.random.default_rng(5)
-    f = np.stack([conditioned((9, 12), 1e5, rng) for _ in range(4)])
+    f = np.stack([exact.conditioned((9, 12), 1e5, rng) for _ in range(4)])
     c = rng.standard_normal((4, 9))
     lam = np.zeros(4)
     ref = [exact.to_float(exact.ridge(f[i], c[i], 0.0)) for i in range(4)]
@@ -83,7 +72,7 @@ def test_the_normal_equations_miss_the_bound_the_refined_solve_meets():
 def test_pinv_apply_with_several_right_hand_sides_is_exact(shape):
     rng = np.random.default_rng(shape[1])
     cond = 1e7 if EXTENDED else 1e4
-    a = np.stack([conditioned(shape, cond, rng) for _ in range(3)])
+    a = np.stack([exact.conditioned(shape, cond, rng) for _ in range(3)])
     y = rng.standard_normal((3, 9, 2))
     x = pinv_apply(a, y)
     assert x.shape == (3, shape[1], 2)
@@ -140,7 +129,7 @@ def test_eigen_ridge_solution_and_capped_price_are_exact():
     also where the closed forms alone are not accurate (ill-conditioned F, a cap that barely binds)."""
     rng = np.random.default_rng(11)
     cond = 1e6 if EXTENDED else 1e3
-    f = np.stack([conditioned((9, 12), cond, rng) for _ in range(3)])
+    f = np.stack([exact.conditioned((9, 12), cond, rng) for _ in range(3)])
     c = rng.standard_normal((3, 9))
     lam = np.full(3, 1e-14)
     er = EigenRidge(f, c)
