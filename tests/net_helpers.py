@@ -110,3 +110,27 @@ def assert_no_orphans(pids, grace: float) -> None:
     while any(pid_alive(pid) for pid in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(pid_alive(pid) for pid in pids), "orphans left behind"
+
+
+def leader_to_follower_1(emu, leader, follower, port: int):
+    """``through(data)`` for a real emulator run in process (``emu``, its UDP pumped here): send ``data`` from the
+    ``leader`` socket to follower 1's leader-side ``port``, wait until the emulator has taken it in, and return
+    the datagrams that reach the ``follower`` socket (read until its timeout)."""
+    import socket
+
+    def through(data: bytes) -> list[bytes]:
+        c = emu.counters[1]
+        n = c["leader frames in"]
+        leader.sendto(data, ("127.0.0.1", port))
+        deadline = time.monotonic() + 2.0
+        while c["leader frames in"] == n and time.monotonic() < deadline:
+            emu.pump_udp(timeout=0.01)
+        assert c["leader frames in"] == n + 1
+        out = []
+        try:
+            while True:
+                out.append(follower.recv(65535))
+        except socket.timeout:
+            return out
+
+    return through

@@ -82,7 +82,7 @@ def emulator():
     that sends to follower 1's leader-side port and a socket where follower 1 listens; N_t = 20 (two TUNNELs)."""
     import fuzz
     from link.emulator import Emulator, RealtimeRadio
-    from net_helpers import free_udp_block
+    from net_helpers import free_udp_block, leader_to_follower_1
 
     bases = [free_udp_block([0, 1]) for _ in range(4)]
     sc = scenario({"swarm": {"followers": 2}, "run": {"slots": 100},
@@ -106,21 +106,11 @@ def emulator():
         rt.slot = 0
         emu.realtime = rt
 
+        to_follower = leader_to_follower_1(emu, leader, follower, bases[0])
+
         def through(data: bytes) -> list:
             """Send a datagram from the leader; the messages that reach follower 1."""
-            c = emu.counters[1]
-            n = c["leader frames in"]
-            leader.sendto(data, ("127.0.0.1", bases[0]))
-            deadline = time.monotonic() + 2.0
-            while c["leader frames in"] == n and time.monotonic() < deadline:
-                emu.pump_udp(timeout=0.01)
-            assert c["leader frames in"] == n + 1
-            out = []
-            try:
-                while True:
-                    out += Codec(0, 0).decode(follower.recv(65535))
-            except socket.timeout:
-                return out
+            return [m for d in to_follower(data) for m in Codec(0, 0).decode(d)]
 
         try:
             yield sc, emu, through, slot0[0], hhat, rt

@@ -368,7 +368,7 @@ def signed_emulator():
     leader's socket that sends to follower 1's leader-side port, and a socket where follower 1 listens."""
     import fuzz
     from link.emulator import Emulator, RealtimeRadio
-    from net_helpers import free_udp_block
+    from net_helpers import free_udp_block, leader_to_follower_1
     from swarm_sim.paper_model import paper_setup
 
     bases = [free_udp_block([0, 1]) for _ in range(4)]
@@ -392,21 +392,7 @@ def signed_emulator():
         rt.slot = 0
         emu.realtime = rt
 
-        def through(data: bytes) -> list[bytes]:
-            """Send a datagram from the leader; what reaches follower 1."""
-            c = emu.counters[1]
-            n = c["leader frames in"]
-            leader.sendto(data, ("127.0.0.1", bases[0]))
-            deadline = time.monotonic() + 2.0
-            while c["leader frames in"] == n and time.monotonic() < deadline:
-                emu.pump_udp(timeout=0.01)
-            assert c["leader frames in"] == n + 1
-            out = []
-            try:
-                while True:
-                    out.append(follower.recv(65535))
-            except socket.timeout:
-                return out
+        through = leader_to_follower_1(emu, leader, follower, bases[0])  # what reaches follower 1
 
         try:
             yield sc, emu, through
