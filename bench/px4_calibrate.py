@@ -8,9 +8,12 @@ bench/calibration_flight.py's schedule on all of them at once with pymavlink, la
 their ULogs and link recordings under ``--data``.  From every vehicle's ULog (pyulog): EKF2's estimate against SIH's
 ground truth (position, velocity, body rates; distance sensor), the estimate against the setpoint in hover (what a
 leader sees), the truth against it, and the step responses.  The estimator-error model is the Gauss-Markov fit of
-the pooled covariances of every vehicle (``model``); ``swarm_sim.estimator_error.PX4_SIH`` holds it (a test keeps the two
-equal).  Then the same flight on ``swarm sim``'s quadrotor (``--sim-seeds`` seeds, ``swarm.airframe`` sih_quadx,
-``swarm.estimator`` px4), measured by the same code, for the table in docs/models.md.
+the pooled covariances of every vehicle (``model``); ``swarm_sim.estimator_error.PX4_SIH_FIT`` holds it (a test keeps the two
+equal).  Then the same flight on ``swarm sim``'s quadrotor (``--sim-seeds`` seeds, ``swarm.airframe`` sih_quadx),
+measured by the same code, for the table in docs/models.md: with the fitted error (``swarm.estimator`` px4_fit,
+``sim_summary``), whose hover wander against PX4's gives the closed-loop scale per axis (``closed_loop_scale``), and
+with the fit scaled by ``swarm_sim.estimator_error.CLOSED_LOOP_SCALE`` (``swarm.estimator`` px4, the default,
+``sim_summary_closed_loop``).
 """
 from __future__ import annotations
 
@@ -207,16 +210,23 @@ def summary(m: dict) -> dict:
     return out
 
 
-def sim_series(seeds: int) -> list[cs.Series]:
+def sim_series(seeds: int, model=None) -> list[cs.Series]:
+    """The calibration flight on `swarm sim`'s sih_quadx with ``model`` (default: the fitted error, PX4_SIH_FIT)."""
     import calibration_sim as csim
 
-    from swarm_sim.estimator_error import PX4_SIH
+    from swarm_sim.estimator_error import PX4_SIH_FIT
     from swarm_sim.quadrotor_params import airframe
 
     out = []
     for seed in range(seeds):
-        out += csim.fly(airframe("sih_quadx"), 3, seed=seed, estimator=PX4_SIH)
+        out += csim.fly(airframe("sih_quadx"), 3, seed=seed, estimator=model or PX4_SIH_FIT)
     return out
+
+
+def closed_loop_scale(px4: dict, sim: dict) -> dict:
+    """Per NED axis, PX4's hover wander in the leader's view (std of estimate - setpoint) over the fit's."""
+    return {ax: px4[f"hover_est_minus_sp_std_{ax}"]["mean"] / sim[f"hover_est_minus_sp_std_{ax}"]["mean"]
+            for ax in "ned"}
 
 
 def ideal_steps() -> dict:
@@ -266,9 +276,18 @@ def main(argv=None) -> int:
             facts.append(f)
     px4 = measure(series)
     sim = measure(sim_series(args.sim_seeds)) if args.sim_seeds else None
+    scale = closed = None
+    if sim:
+        from swarm_sim.estimator_error import CLOSED_LOOP_SCALE, PX4_SIH_FIT
+
+        scale = closed_loop_scale(summary(px4), summary(sim))
+        # flown with the constants as written in swarm_sim (a test keeps them equal to ``scale`` to 1e-3)
+        closed = measure(sim_series(args.sim_seeds, PX4_SIH_FIT.scaled(*CLOSED_LOOP_SCALE)))
     result = {
         "what": "PX4 SITL (SIH quadrotor x, default parameters) flown through bench/calibration_flight.py's schedule; "
-                "estimator error = EKF2 estimate - SIH ground truth; 'model' = swarm_sim.estimator_error.PX4_SIH's source",
+                "estimator error = EKF2 estimate - SIH ground truth; 'model' = swarm_sim.estimator_error.PX4_SIH_FIT's source; "
+                "'sim_summary': swarm sim with it; 'closed_loop_scale': PX4's hover wander over that; "
+                "'sim_summary_closed_loop': swarm sim with the fit scaled by CLOSED_LOOP_SCALE (PX4_SIH)",
         "flown_by": flown_by,
         "command": command,
         "date": datetime.date.today().isoformat(),
@@ -281,6 +300,8 @@ def main(argv=None) -> int:
         "model": pooled_model(series),
         "px4_summary": summary(px4),
         "sim_summary": summary(sim) if sim else None,
+        "closed_loop_scale": scale,
+        "sim_summary_closed_loop": summary(closed) if closed else None,
         "px4_steps": {k: v for k, v in px4.items() if k != "vehicles"},
         "sim_steps": {k: v for k, v in sim.items() if k != "vehicles"} if sim else None,
         "ideal_estimator_steps": ideal_steps() if args.sim_seeds else None,

@@ -144,7 +144,7 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
             if held is not None:  # zero-order hold: a follower that got nothing flies the last setpoint
                 held = np.where(out.sent[:, None], uhat, held)
                 uhat = held
-            x = model.step(x, uhat, d.plant_noise) if plant is None else plant.step(uhat)
+            x = model.step(x, uhat, d.plant_noise) if plant is None else plant.step(uhat, out.sent)
             r = model.target_step(r)
             err = x - r
             cost = float(np.sum(err * err))

@@ -35,12 +35,21 @@ FACING_DOWN = 25
 RANGE_FRESH_S = 0.5
 #: Above this tilt a rangefinder reading is not used (rad).
 MAX_TILT = math.radians(20.0)
+#: How fast the rangefinder moves the ground (s): ``leader.flight.height_reference = "rangefinder"``.
+RANGE_TAU_S = 0.3
+
+
+def range_ground_step(ground_z, measured, dt, tau_s: float = RANGE_TAU_S):
+    """The ground after one rangefinder reading ``measured`` (= local z + distance cos(tilt)), ``dt`` seconds after
+    the previous one: it moves towards the reading by ``min(dt, tau) / tau``.  Floats or numpy arrays alike (the
+    in-process engine applies the same rule to its vehicles: ``swarm_sim.quadrotor_plant``)."""
+    return ground_z + (min(max(dt, 0.0), tau_s) / tau_s) * (measured - ground_z)
 
 
 class VehicleFrame:
     """One vehicle's local-frame origin, home and ground, from its telemetry."""
 
-    def __init__(self, window_s: float = 3.0, rangefinder: bool = False, tau_s: float = 0.3):
+    def __init__(self, window_s: float = 3.0, rangefinder: bool = False, tau_s: float = RANGE_TAU_S):
         self.window_s = window_s
         self.rangefinder = rangefinder
         self.tau_s = tau_s
@@ -112,9 +121,9 @@ class VehicleFrame:
         if now - at > RANGE_FRESH_S or now - self.z_at > RANGE_FRESH_S or self.tilt > MAX_TILT:
             return
         measured = self.z + d * math.cos(self.tilt)
-        dt = min(max(now - self._range_at, 0.0), self.tau_s) if math.isfinite(self._range_at) else 0.0
+        dt = now - self._range_at if math.isfinite(self._range_at) else 0.0
         self._range_at = now
-        self.ground_z += (dt / self.tau_s) * (measured - self.ground_z)
+        self.ground_z = range_ground_step(self.ground_z, measured, dt, self.tau_s)
         self.source = "rangefinder"
         self.range_updates += 1
 

@@ -142,8 +142,10 @@ class SwarmConfig:
         " (docs/models.md, 'Airframes').", choices=("sih_quadx", "x500")))
     estimator: str = field(default="px4", metadata=spec(
         "Quadrotor followers: what their controllers and telemetry see, 'px4' (the state plus PX4 EKF2's error as"
-        " measured on PX4 SITL, drawn from run.seed per follower) or 'ideal' (the true state); docs/models.md,"
-        " 'Estimator error'.", choices=("px4", "ideal")))
+        " measured on PX4 SITL, drawn from run.seed per follower, scaled per axis so that the closed loop wanders in"
+        " hover as PX4's does), 'px4_fit' (that error as fitted, unscaled: its own statistics are PX4's, the"
+        " closed loop's wander is short of PX4's) or 'ideal' (the true state); docs/models.md, 'Estimator error'.",
+        choices=("px4", "px4_fit", "ideal")))
     a_scale: float | None = field(default=None, metadata=spec(
         "Multiply every N(0,1) block of A by this factor (default 1: the paper's A).", gt=0.0, le=BIG_GAIN))
     a_spectral_radius: float | None = field(default=None, metadata=spec(
@@ -511,6 +513,7 @@ DEFAULT_RATES_HZ = {
     "LOCAL_POSITION_NED": 30.0, "ATTITUDE": 30.0, "ODOMETRY": 30.0, "GLOBAL_POSITION_INT": 10.0,
     "SYS_STATUS": 5.0, "EXTENDED_SYS_STATE": 5.0, "GPS_RAW_INT": 8.0, "BATTERY_STATUS": 0.5, "HOME_POSITION": 0.5,
     "VFR_HUD": 10.0, "ALTITUDE": 10.0, "MISSION_CURRENT": 1.0, "SYSTEM_TIME": 1.0, "GPS_GLOBAL_ORIGIN": 0.0,
+    "DISTANCE_SENSOR": 10.0,
 }
 
 
@@ -540,6 +543,9 @@ class StreamRates:
     SYSTEM_TIME: float = field(default=1.0, metadata=spec("SYSTEM_TIME rate.", unit="Hz", ge=0.0, le=1000.0))
     GPS_GLOBAL_ORIGIN: float = field(default=0.0, metadata=spec(
         "GPS_GLOBAL_ORIGIN rate (PX4: on request only).", unit="Hz", ge=0.0, le=1000.0))
+    DISTANCE_SENSOR: float = field(default=10.0, metadata=spec(
+        "DISTANCE_SENSOR rate: SIH's downward rangefinder (the true height over the tilt's cosine, in cm).",
+        unit="Hz", ge=0.0, le=1000.0))
 
     def as_dict(self) -> dict[str, float]:
         return {k: getattr(self, k) for k in DEFAULT_RATES_HZ}

@@ -104,6 +104,15 @@ class EstimatorError:
         if bad:
             raise ValueError("invalid EstimatorError: " + "; ".join(bad))
 
+    def scaled(self, north: float, east: float, down: float) -> "EstimatorError":
+        """The same process with each NED axis's error ``k`` times larger (``Q`` times ``k^2``: the covariance scales
+        by ``k^2``, the correlations and times do not); the body-rate error unchanged."""
+        def axis(ax: AxisError, k: float) -> AxisError:
+            return AxisError(f=ax.f, q=tuple(q * k * k for q in ax.q))
+
+        return EstimatorError(axis(self.north, north), axis(self.east, east), axis(self.down, down),
+                              self.rate_std, self.rate_tau_s)
+
     def transition(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(A, L, S)`` (9 x 9 each) over a step of ``h`` seconds, in the layout ``[p (3), v (3), rates (3)]``:
         ``e(k+1) = A e(k) + L n(k)``; ``S S^T`` is the stationary covariance (``e(0) = S n``).  All three are
@@ -132,15 +141,29 @@ def _psd_factor(m: np.ndarray) -> np.ndarray:
     return v * np.sqrt(np.clip(w, 0.0, None))
 
 
-#: PX4 EKF2 on SIH (PX4 main a70a5583931d, quadrotor x, defaults), measured by bench/px4_calibrate.py: the mean
-#: over the vehicles and flights of docs/data/px4_calibration.json ("model"), which a test keeps equal to these.
-PX4_SIH = EstimatorError(
+#: PX4 EKF2 on SIH (PX4 main a70a5583931d, quadrotor x, defaults), measured by bench/px4_calibrate.py: the fit to
+#: the error's own statistics, pooled over the vehicles and flights of docs/data/px4_calibration.json ("model"),
+#: which a test keeps equal to these (``swarm.estimator = "px4_fit"``).
+PX4_SIH_FIT = EstimatorError(
     north=AxisError(f=(-0.694, 0.511, -0.753, 0.374), q=(0.00151, 0.0024, 0.00692)),
     east=AxisError(f=(-0.608, 0.452, -0.517, 0.177), q=(0.00304, 0.00705, 0.0261)),
     down=AxisError(f=(-0.229, 0.569, -0.0815, -0.0487), q=(0.00472, 0.00389, 0.00911)),
     rate_std=(0.0823, 0.0411, 0.0174),
     rate_tau_s=(0.00648, 0.00657, 0.00588),
 )
+
+#: How much larger the error must be, per NED axis, for `swarm sim`'s closed loop to wander in hover as much as
+#: PX4's does in the leader's view (the estimate against the setpoint): PX4's std over the fit's, on the same
+#: calibration flight (docs/data/px4_calibration.json ``closed_loop_scale``; the closed loop is linear in the
+#: error's size, checked there).  Drawn independently of the motion, the fitted error moves the vehicle less than
+#: EKF2's does (docs/models.md, "Estimator error"): the estimate wanders 60 % of PX4's variance east.
+CLOSED_LOOP_SCALE = (1.093, 1.328, 1.063)
+
+#: The default (``swarm.estimator = "px4"``): the fit, scaled so that the closed loop matches PX4's in hover.
+PX4_SIH = PX4_SIH_FIT.scaled(*CLOSED_LOOP_SCALE)
+
+#: ``swarm.estimator`` -> model (``ideal``: none).
+ESTIMATORS = {"px4": PX4_SIH, "px4_fit": PX4_SIH_FIT, "ideal": None}
 
 
 class EstimatorNoise:

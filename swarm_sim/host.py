@@ -175,13 +175,15 @@ class QuadrotorPhysics:
 
     def snapshots(self) -> list[Snapshot]:
         """What each vehicle knows of itself: position, velocity and body rates as its estimator reports them (the
-        state itself with an ideal estimator), attitude, acceleration, land detector and thrust as they are."""
+        state itself with an ideal estimator), attitude, acceleration, land detector and thrust as they are, and
+        the true position (for what measures it: the rangefinder)."""
         b = self.batch
         est, q, eul = b.estimate(), b.quaternion, b.euler()
         pos, vel, rates = est.position, est.velocity, est.body_rates
         acc, landed, thrust = b.acceleration, b.landed, b.thrust_fraction
+        truth = b.position
         return [Snapshot(pos[k].copy(), vel[k].copy(), q[k].copy(), eul[k].copy(), rates[k].copy(), acc[k].copy(),
-                         bool(landed[k]), float(thrust[k])) for k in range(len(pos))]
+                         bool(landed[k]), float(thrust[k]), truth[k].copy()) for k in range(len(pos))]
 
 
 def free_udp_block(offsets, rng, tries: int = 500, low: int = 20000, high: int = 60000) -> int:

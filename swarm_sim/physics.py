@@ -44,6 +44,12 @@ class Snapshot:
     acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))  # (3,) m/s^2, NED
     landed: bool = True
     thrust: float = 0.0  # fraction of maximum thrust
+    true_position: np.ndarray | None = None  # (3,) m: where the vehicle is, when ``position`` is an estimate
+
+    @property
+    def truth(self) -> np.ndarray:
+        """The true position (``position`` itself when there is no estimator error)."""
+        return self.position if self.true_position is None else self.true_position
 
     @property
     def state9(self) -> np.ndarray:

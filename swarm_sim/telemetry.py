@@ -154,10 +154,30 @@ def altitude(now: float, s: Snapshot, est: Estimator) -> Msg:
     """ALTITUDE: AMSL and local from the estimate, relative to home; terrain and bottom clearance from the true
     height above the ground (PX4 SIH's distance sensor)."""
     amsl = est.alt_est(s.position[2])
-    height = -float(s.position[2])
+    height = -float(s.truth[2])
     return Msg("ALTITUDE", {"time_usec": _us(now), "altitude_monotonic": amsl, "altitude_amsl": amsl,
                             "altitude_local": -est.z_est(s.position[2]), "altitude_relative": amsl - est.home_alt,
                             "altitude_terrain": height, "bottom_clearance": height})
+
+
+#: SIH's rangefinder (SIH_DISTSNSR_MIN / _MAX: 0 and 100 m; MAVLink in cm), facing down; beyond its range PX4 sends
+#: UINT16_MAX cm (``src/modules/simulation/simulator_sih/sih.cpp``: ``-_lpos(2) / _q.dcm_z()(2)``, no noise)
+RANGE_MAX_CM = 10000
+RANGE_OUT_CM = 65535
+
+
+def distance_sensor(now: float, s: Snapshot) -> Msg:
+    """DISTANCE_SENSOR as PX4 SIH sends it: the true height over the cosine of the tilt (the distance along the body's
+    down axis to flat ground at the home's altitude), in cm, orientation PITCH_270 (down), type LASER, quality and
+    covariance unknown (0).  Measured on PX4 SITL: 10 Hz on the API link; 0 on the ground; against SIH's ground
+    truth in flight (a calibration flight's ULog, 8416 samples above 0.5 m) +0.005 m, std 0.013 m."""
+    w, x, y, _ = (float(c) for c in s.quaternion)
+    cos_tilt = 1.0 - 2.0 * (x * x + y * y)  # body z against NED down (the DCM's (3, 3))
+    height = -float(s.truth[2])
+    d_cm = height / cos_tilt * 100.0 if cos_tilt > 0.0 and math.isfinite(height) else math.inf
+    cm = RANGE_OUT_CM if not d_cm <= RANGE_MAX_CM else max(0, int(round(d_cm)))
+    return Msg("DISTANCE_SENSOR", {"time_boot_ms": _ms(now), "min_distance": 0, "max_distance": RANGE_MAX_CM,
+                                   "current_distance": cm, "type": 0, "id": 0, "orientation": 25, "covariance": 0})
 
 
 def system_time(now: float) -> Msg:

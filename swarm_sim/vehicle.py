@@ -529,6 +529,8 @@ class VehicleCore:
             return self.missions.current_msg()
         if name == "SYSTEM_TIME":
             return tm.system_time(now)
+        if name == "DISTANCE_SENSOR":
+            return tm.distance_sensor(now, snap)
         if name == "GPS_GLOBAL_ORIGIN":
             return tm.gps_global_origin(now, self.cfg.home, est)
         if name == "FLIGHT_INFORMATION":

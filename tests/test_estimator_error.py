@@ -11,7 +11,8 @@ from scipy.linalg import expm
 
 from conftest import scenario
 from net_helpers import ROOT
-from swarm_sim.estimator_error import PX4_SIH, AxisError, EstimatorError, EstimatorNoise
+from swarm_sim.estimator_error import (CLOSED_LOOP_SCALE, PX4_SIH, PX4_SIH_FIT, AxisError, EstimatorError,
+                                      EstimatorNoise)
 from swarm_sim.quadrotor import Constants, QuadrotorBatch, Target, control, prepare, rotation
 from swarm_sim.quadrotor_params import QuadrotorParams, airframe
 from swarm_sim.quadrotor_plant import QuadrotorPlant, scenario_batch
@@ -192,11 +193,87 @@ def test_bad_models_and_airframes_are_refused():
 
 
 def test_px4_sih_is_the_model_of_the_calibration_file():
-    """The constants in swarm_sim/estimator_error.py are docs/data/px4_calibration.json's model, to the digits written."""
-    model = json.loads((ROOT / "docs" / "data" / "px4_calibration.json").read_text())["model"]
-    for name, ax in (("n", PX4_SIH.north), ("e", PX4_SIH.east), ("d", PX4_SIH.down)):
+    """The constants in swarm_sim/estimator_error.py are docs/data/px4_calibration.json's model, to the digits written,
+    and the default is that fit scaled by the file's closed-loop scale: PX4's hover wander (estimate - setpoint) over
+    the fit's on the same flight, axis by axis, which the fit scaled by it reproduces (the closed loop is linear in
+    the error's size)."""
+    cal = json.loads((ROOT / "docs" / "data" / "px4_calibration.json").read_text())
+    model = cal["model"]
+    for j, ax in enumerate("ned"):
+        key = f"hover_est_minus_sp_std_{ax}"
+        ratio = cal["px4_summary"][key]["mean"] / cal["sim_summary"][key]["mean"]
+        assert cal["closed_loop_scale"][ax] == pytest.approx(ratio, rel=1e-12)
+        assert CLOSED_LOOP_SCALE[j] == pytest.approx(ratio, abs=1e-3)  # to the digits written
+        assert cal["sim_summary_closed_loop"][key]["mean"] == pytest.approx(cal["px4_summary"][key]["mean"], rel=0.05)
+    assert PX4_SIH == PX4_SIH_FIT.scaled(*CLOSED_LOOP_SCALE)
+    assert PX4_SIH.east.std_p == pytest.approx(CLOSED_LOOP_SCALE[1] * PX4_SIH_FIT.east.std_p)
+    assert PX4_SIH.east.corr == pytest.approx(PX4_SIH_FIT.east.corr)
+    for name, ax in (("n", PX4_SIH_FIT.north), ("e", PX4_SIH_FIT.east), ("d", PX4_SIH_FIT.down)):
         np.testing.assert_allclose(ax.f, np.ravel(model[name]["F"]), rtol=5e-3, atol=5e-4)
         np.testing.assert_allclose(ax.q, model[name]["Q"], rtol=5e-3, atol=5e-6)
     for j, name in enumerate(("roll", "pitch", "yaw")):
-        assert PX4_SIH.rate_std[j] == pytest.approx(model[f"rate_{name}"]["std"], rel=5e-3)
-        assert PX4_SIH.rate_tau_s[j] == pytest.approx(model[f"rate_{name}"]["tau_s"], rel=5e-3)
+        assert PX4_SIH_FIT.rate_std[j] == pytest.approx(model[f"rate_{name}"]["std"], rel=5e-3)
+        assert PX4_SIH_FIT.rate_tau_s[j] == pytest.approx(model[f"rate_{name}"]["tau_s"], rel=5e-3)
+
+
+def test_in_process_plant_reports_heights_as_the_leader_measures_them_with_the_rangefinder():
+    """With `leader.flight.height_reference = "rangefinder"` the leader's ground moves towards each DISTANCE_SENSOR
+    reading (10 Hz), so it sees the true height but for the estimator's fast height error, and it sends setpoints
+    above that ground; with "ground" it keeps the ground the estimate read when the vehicle stood there (here: the
+    error at the start).  The in-process plant does the same, reading by reading."""
+    from mavwire.vehicle_frame import RANGE_TAU_S
+
+    x0 = np.zeros((2, 9))
+    x0[:, 2] = -2.5
+    hold = np.tile(x0[:1], (2, 1))
+    plants = {}
+    for ref in ("ground", "rangefinder"):
+        sc = scenario({"swarm": {"model": "quadrotor", "followers": 2}, "run": {"seed": 4, "slot_ms": 50},
+                       "leader": {"flight": {"height_reference": ref}}})
+        plants[ref] = QuadrotorPlant.for_scenario(sc, x0)
+    rf, gr = plants["rangefinder"], plants["ground"]
+    assert rf.range_period == pytest.approx(0.1) and gr.range_period is None
+    g0 = rf.ground.copy()  # the estimate's height error at the start: the ground both begin with
+    np.testing.assert_allclose(g0, _error(rf.batch)[:, 2], rtol=0, atol=1e-12)
+    seen = {"ground": [], "rangefinder": []}
+    for slot in range(400):
+        for ref, p in plants.items():
+            before = p.ground.copy()
+            x = p.step(hold)
+            truth_z = p.batch.position[:, 2]
+            seen[ref].append(x[:, 2] - truth_z)  # what the leader's height is off by
+            if ref == "rangefinder":
+                if slot % 2 == 0:  # t = 0.05, 0.15, ...: no reading in this slot
+                    np.testing.assert_array_equal(p.ground, before)
+                else:  # one reading at the slot's end: a third of the way to z_est + true height (level flight)
+                    z_est = p.batch.estimate().position[:, 2]
+                    q = p.batch.quaternion
+                    cos_tilt = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
+                    d = np.round(-truth_z / cos_tilt * 100.0) / 100.0
+                    np.testing.assert_allclose(p.ground, before + (0.1 / RANGE_TAU_S) * (z_est + d * cos_tilt - before),
+                                               rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(gr.ground, g0)  # "ground": never moves
+    off_g, off_r = np.array(seen["ground"][100:]), np.array(seen["rangefinder"][100:])
+    # with the ground kept, the leader's height is off by the error's change since the start (std ~0.3 m); with
+    # the rangefinder only by its fast part: the error moves at most ~0.2 m/s, so about 0.2 * 0.3 s
+    assert np.sqrt(np.mean(off_g ** 2)) > 0.1
+    assert np.sqrt(np.mean(off_r ** 2)) < 0.3 * np.sqrt(np.mean(off_g ** 2))
+    assert np.max(np.abs(off_r)) < 0.15
+
+
+def test_in_process_plant_flies_setpoints_above_the_ground_of_when_they_were_sent():
+    """A setpoint goes out in the vehicle's frame, its height above the ground the leader measured then; a vehicle
+    that hears nothing keeps flying the last one it got, in the frame it came in."""
+    x0 = np.zeros((2, 9))
+    x0[:, 2] = -2.5
+    sc = scenario({"swarm": {"model": "quadrotor", "followers": 2}, "run": {"seed": 1, "slot_ms": 50}})
+    p = QuadrotorPlant.for_scenario(sc, x0)
+    sp = np.tile(x0[:1], (2, 1))
+    p.step(sp)
+    first = p._local.copy()
+    np.testing.assert_allclose(first[:, 2], -2.5 + p.ground, rtol=0, atol=1e-15)
+    for _ in range(20):  # the ground moves with the readings; follower 1 gets new setpoints, follower 2 does not
+        p.step(sp, fresh=np.array([True, False]))
+    np.testing.assert_allclose(p._local[0, 2], -2.5 + p.ground[0], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(p._local[1], first[1])
+    assert p._local[0, 2] != first[0, 2]

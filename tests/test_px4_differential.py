@@ -128,7 +128,7 @@ def test_default_streams_kinds_and_rates(vehicles):
     px4, sim = both(vehicles, pp.streams)
     # PX4's onboard streams we do not simulate, and message ids outside pymavlink's common dialect
     not_simulated = {"ATTITUDE_QUATERNION", "ATTITUDE_TARGET", "HIGHRES_IMU", "POSITION_TARGET_LOCAL_NED",
-                     "SERVO_OUTPUT_RAW", "DISTANCE_SENSOR", "ESTIMATOR_STATUS", "OPEN_DRONE_ID_LOCATION",
+                     "SERVO_OUTPUT_RAW", "ESTIMATOR_STATUS", "OPEN_DRONE_ID_LOCATION",
                      "OPEN_DRONE_ID_SYSTEM", "SCALED_PRESSURE", "VIBRATION"}
     lower_rate = {"ATTITUDE": 30.0, "GLOBAL_POSITION_INT": 10.0}  # PX4: 100, 50 Hz (CPU per simulated follower)
     pr, sr = px4["rates"], sim["rates"]

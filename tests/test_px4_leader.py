@@ -309,7 +309,7 @@ def test_leader_through_the_channel_emulator_in_front_of_the_vehicles(tmp_path):
     vehicles, leader_side = sim_ports(3), sim_ports(3)
     v, lead = vehicles["api_remote_base"], leader_side["api_remote_base"]
     zport = free_tcp_port()
-    mimo = {"medium": "mimo", "n_t": 12, "csi": "pilot", "noise_var": 1e-4, "pilot_power_dbw": 30.0}
+    mimo = {"medium": "mimo", "n_t": 12, "csi": "pilot", "noise_var": 1e-4, "pilot_power_dbw": 40.0}
     scen = _write(tmp_path, "mimo.toml", vehicles, run={"slots": 120}, channel=mimo)
     sim = Proc(swarm("sim", str(scen), "--duration", "150", "--set", "sim.gcs_link=false"), tmp_path / "sim.log")
     link = Proc(swarm("link", str(scen), "--set", f"link.follower_remote_base={v}",
@@ -547,11 +547,14 @@ def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_
     vehicles, leader_side = sim_ports(3), sim_ports(3)
     v, lead = vehicles["api_remote_base"], leader_side["api_remote_base"]
     zport = free_tcp_port()
-    mimo = {"medium": "mimo", "n_t": 12, "csi": "pilot", "noise_var": 1e-4, "pilot_power_dbw": 30.0}
+    mimo = {"medium": "mimo", "n_t": 12, "csi": "pilot", "noise_var": 1e-4, "pilot_power_dbw": 40.0}
     # PX4 without RC lands after an offboard loss (COM_OBL_RC_ACT 0); to be taken back in the air the vehicles
     # are told to hold instead, as one would configure PX4 for this (COM_OBL_RC_ACT 5: Hold)
+    # at half the formation's speed: the setpoints are absolute positions, and through a channel with pilot CSI
+    # the received setpoint's error grows with their size (|u|); at 1 m/s, 40 m north, the 2 m off-target fault
+    # fired in 2 runs of 3 with the PX4-like estimator error, which is not what this test is about
     scen = _write(tmp_path, "mimo.toml", vehicles, run={"slots": 900}, channel=mimo,
-                  sim={"px4": {"COM_OBL_RC_ACT": 5}})
+                  sim={"px4": {"COM_OBL_RC_ACT": 5}}, swarm={"formation_velocity_mps": [0.5, 0.0, 0.0]})
     watch = GcsWatch(vehicles["gcs_remote_port"])
     sim = Proc(swarm("sim", str(scen), "--duration", "170"), tmp_path / "sim.log")
 

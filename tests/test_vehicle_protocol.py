@@ -398,3 +398,33 @@ def test_a_diverging_paper_state_still_encodes():
     assert not health & mav.MAV_SYS_STATUS_SENSOR_GPS and not health & mav.MAV_SYS_STATUS_PREARM_CHECK
     assert c.result(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
     assert [t for t in core.log.texts() if t.startswith("swarm sim: paper model diverged")]
+
+
+def test_distance_sensor_is_sihs_rangefinder():
+    """DISTANCE_SENSOR as PX4 SIH sends it (captured from PX4 SITL a70a5583 on the ground: min 0, max 10000 cm,
+    orientation 25 = PITCH_270, type 0, covariance 0, current 0; sih.cpp: the true height over cos(tilt), in cm,
+    UINT16_MAX beyond 100 m): hand-worked values."""
+    from swarm_sim.physics import Snapshot
+    from swarm_sim.telemetry import distance_sensor
+
+    def at(z, tilt_rad=0.0):
+        q = np.array([math.cos(tilt_rad / 2), math.sin(tilt_rad / 2), 0.0, 0.0])  # roll by tilt_rad
+        return distance_sensor(1.5, Snapshot(np.array([3.0, -2.0, z]), np.zeros(3), q, np.zeros(3), np.zeros(3))).fields
+
+    level = at(-2.5)
+    assert (level["current_distance"], level["min_distance"], level["max_distance"]) == (250, 0, 10000)
+    assert (level["orientation"], level["type"], level["covariance"], level["time_boot_ms"]) == (25, 0, 0, 1500)
+    assert at(-2.5, math.radians(60))["current_distance"] == 500  # 2.5 m / cos 60 deg
+    assert at(0.0)["current_distance"] == 0 and at(0.3)["current_distance"] == 0  # on (or below) the ground
+    assert at(-100.5)["current_distance"] == 65535 and at(float("nan"))["current_distance"] == 65535
+    assert at(-2.5, math.radians(120))["current_distance"] == 65535  # upside down: no ground below
+
+
+def test_distance_sensor_streams_at_px4s_rate_with_the_true_height():
+    host, _ = host_for({"swarm": {"x0": 0.5}}, followers=(1,))
+    c = Client(host, index=0)
+    run_for(host, 2.0)
+    c.pump()
+    got = c.of("DISTANCE_SENSOR")
+    assert 18 <= len(got) <= 22, len(got)  # 10 Hz, as PX4 on its API link
+    assert got[-1].current_distance == max(0, round(-host.physics.x[0][2] * 100))
