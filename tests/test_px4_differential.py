@@ -220,7 +220,9 @@ def test_home_origin_and_local_frame_agree_with_each_other(vehicles):
         assert f["home_z"] == pytest.approx(f["origin_alt"] - f["home_alt"], abs=0.01), (name, f)
         assert f["ground_z"] == pytest.approx(f["origin_alt"] - f["ground_alt"], abs=0.02), (name, f)
         assert abs(f["ground_z"]) < 1.2, (name, f)
-    assert sim["ground_z"] < -0.05, sim
+    # (the sim's origin is 0.35 m below its ground, sim.origin_below_ground_m, but what these messages show of the
+    # ground is the estimate's, with the height error of the moment, std 0.34 m: its z is above 0 about one time
+    # in five, so no sign is asserted here; tests/test_vehicle_failsafes.py checks the depth itself)
 
 
 def test_offboard_loss_flight_as_px4(vehicles):

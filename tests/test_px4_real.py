@@ -129,19 +129,20 @@ def _sim_costs(path, seeds: int) -> list[float]:
             for k in range(seeds)]
 
 
-def test_formation_direct_on_real_px4_flies_the_commanded_heights_and_lies_in_swarm_sims_spread(tmp_path,
-                                                                                                 px4_factory):
+def test_formation_direct_on_real_px4_flies_the_commanded_heights_and_costs_within_1_5x_of_swarm_sim(tmp_path,
+                                                                                                   px4_factory):
     """The documented formation (configs/px4/formation.toml) on 3 PX4 SITL instances: PX4 flies every vehicle at
     the commanded height above its own ground (its local frame's origin and home are not the ground), never below
     the envelope's floor, keeps its GCS link (the leader's heartbeat), lands and disarms.  And its error cost is
-    near what `swarm sim` gives: within 2x of the spread of 10 seeds of the same scenario on `swarm sim` (our
-    stand-in for PX4 is neither flattering itself nor much worse).  One flight against one flight would not do:
-    both vary by a factor of 2 from run to run (docs/models.md, 6 paired runs of 20 s: 0.66-2.41), so the flight
-    here is 40 s (the variance halves) and is set against many seeds.  Why 2x and not issue 11's 1.5x: PX4 costs
-    1.4-1.7x what `swarm sim` does on average (6 paired 20 s runs: 1.58 against 1.13; a 40 s flight 1.81 against
-    1.08 over 10 seeds), so 1.5x of the spread fails about one run in ten; the shortfall is the model's
-    (docs/models.md: EKF2's horizontal error follows the motion, the drawn one cannot).  The bug this catches
-    (`swarm sim` without PX4's estimator error: 0.23-0.29 against PX4's 1.2-2.4) is far outside 2x."""
+    within 1.5x of the same scenario on `swarm sim` (issue 11): of the mean of 10 seeds in process (the plant flies
+    and measures as `swarm sim` under a leader does: PX4's estimator error scaled to PX4's closed loop, heights
+    from the rangefinder).  One flight against one flight would not do: `swarm sim` varies by a factor of 1.8 from
+    seed to seed (20 seeds of 40 s: 1.21-2.16, std of the log 0.19) and PX4 by 1.4 (7 flights of 20 s:
+    1.45-2.08, std of the log 0.12), so one pair is outside 1.5x now and then; against the mean of 10 seeds a
+    40 s PX4 flight is (std of the log of the ratio about 0.10, 1.5x is 0.41), with the means 1.74 (PX4, 7 flights)
+    and 1.72 (in process, 20 seeds) (docs/models.md, "Validated on the formation").  The bugs this catches: no
+    estimator error (0.23-0.29), the fitted error alone without the closed-loop scale (1.08 over 10 seeds), the
+    estimate's height instead of the rangefinder's."""
     sw = px4_factory(3)
     sc = read_toml(FORMATION)
     scen = _scenario(tmp_path, FORMATION, "formation.toml", run={"slots": JUDGED_SLOTS})
@@ -158,8 +159,8 @@ def test_formation_direct_on_real_px4_flies_the_commanded_heights_and_lies_in_sw
     px4_cost = json.loads((tmp_path / "out" / "summary.json").read_text())["average_error_cost"]
     sim = _sim_costs(scen, SIM_SEEDS)
     print(f"average error cost: PX4 {px4_cost:.3f}; swarm sim over {SIM_SEEDS} seeds {min(sim):.3f}-{max(sim):.3f} "
-          f"(mean {np.mean(sim):.3f}); {measured}")
-    assert min(sim) / 2.0 <= px4_cost <= 2.0 * max(sim), (px4_cost, sorted(sim))
+          f"(mean {np.mean(sim):.3f}, PX4 / sim {px4_cost / np.mean(sim):.2f}); {measured}")
+    assert np.mean(sim) / 1.5 <= px4_cost <= 1.5 * np.mean(sim), (px4_cost, sorted(sim))
 
 
 def test_formation_through_the_channel_emulator_on_real_px4(tmp_path, px4_factory):
