@@ -110,13 +110,13 @@ def _wait(proc, timeout, *others):
         raise AssertionError("timed out\n" + proc.output()[-3000:] + "".join(o.output()[-2000:] for o in others))
 
 
-#: seeds of the in-process `swarm sim` formation the PX4 flight is set against (about 4 s each)
-SIM_SEEDS = 10
+#: seeds of the in-process `swarm sim` formation a PX4 flight is set against (about 5 s each at 800 slots)
+SIM_SEEDS = 8
 #: the judged flight's length: twice the documented 20 s, which halves the run-to-run variance of its cost
 JUDGED_SLOTS = 800
 
 
-def _sim_costs(path, seeds: int) -> list[float]:
+def _sim_costs(path, seeds: int, overrides=()) -> list[float]:
     """The formation's average error cost on `swarm sim`'s quadrotors (PX4's estimator error, the SIH airframe),
     in process, for run.seed = 0 .. seeds - 1: what our model predicts a flight costs, run to run."""
     import dataclasses
@@ -124,9 +124,19 @@ def _sim_costs(path, seeds: int) -> list[float]:
     from groundstation import engine
     from swarm_scenario.load import load_scenario
 
-    sc = load_scenario(path)
+    sc = load_scenario(path, overrides=list(overrides))
     return [engine.run(dataclasses.replace(sc, run=dataclasses.replace(sc.run, seed=k))).summary["average_error_cost"]
             for k in range(seeds)]
+
+
+def _within_1_5x_of_swarm_sim(what: str, out, path, overrides=()) -> None:
+    """Issue 11's check: the flight's average error cost within 1.5x of the mean of SIM_SEEDS in-process seeds of
+    the same scenario (docs/models.md, "Validated on the formation": one flight against one seed would not do)."""
+    px4_cost = json.loads((out / "summary.json").read_text())["average_error_cost"]
+    sim = _sim_costs(path, SIM_SEEDS, overrides)
+    print(f"{what}: average error cost PX4 {px4_cost:.3f}; swarm sim over {SIM_SEEDS} seeds {min(sim):.3f}-"
+          f"{max(sim):.3f} (mean {np.mean(sim):.3f}, PX4 / sim {px4_cost / np.mean(sim):.2f})")
+    assert np.mean(sim) / 1.5 <= px4_cost <= 1.5 * np.mean(sim), (what, px4_cost, sorted(sim))
 
 
 def test_formation_direct_on_real_px4_flies_the_commanded_heights_and_costs_within_1_5x_of_swarm_sim(tmp_path,
@@ -134,15 +144,15 @@ def test_formation_direct_on_real_px4_flies_the_commanded_heights_and_costs_with
     """The documented formation (configs/px4/formation.toml) on 3 PX4 SITL instances: PX4 flies every vehicle at
     the commanded height above its own ground (its local frame's origin and home are not the ground), never below
     the envelope's floor, keeps its GCS link (the leader's heartbeat), lands and disarms.  And its error cost is
-    within 1.5x of the same scenario on `swarm sim` (issue 11): of the mean of 10 seeds in process (the plant flies
-    and measures as `swarm sim` under a leader does: PX4's estimator error scaled to PX4's closed loop, heights
-    from the rangefinder).  One flight against one flight would not do: `swarm sim` varies by a factor of 1.8 from
-    seed to seed (20 seeds of 40 s: 1.21-2.16, std of the log 0.19) and PX4 by 1.4 (7 flights of 20 s:
-    1.45-2.08, std of the log 0.12), so one pair is outside 1.5x now and then; against the mean of 10 seeds a
-    40 s PX4 flight is (std of the log of the ratio about 0.10, 1.5x is 0.41), with the means 1.74 (PX4, 7 flights)
-    and 1.72 (in process, 20 seeds) (docs/models.md, "Validated on the formation").  The bugs this catches: no
-    estimator error (0.23-0.29), the fitted error alone without the closed-loop scale (1.08 over 10 seeds), the
-    estimate's height instead of the rangefinder's."""
+    within 1.5x of the same scenario on `swarm sim` (issue 11): of the mean of SIM_SEEDS seeds in process (the plant
+    flies and measures as `swarm sim` under a leader does: PX4's estimator error scaled to PX4's closed loop,
+    heights from the rangefinder).  One flight against one flight would not do: `swarm sim` varies by a factor of
+    1.8 from seed to seed (20 seeds of 40 s: 1.21-2.16, std of the log 0.19) and PX4 by 1.4 (7 flights of 20 s:
+    1.45-2.08, std of the log 0.12), so one pair is outside 1.5x now and then; against the mean of 8 seeds a 40 s
+    PX4 flight is (std of the log of the ratio about 0.11, and 1.5x is 0.41), with the means 1.74 (PX4, 7 flights)
+    and 1.72 (in process, 20 seeds) (docs/models.md, "Validated on the formation").  The bug this catches: no
+    estimator error (0.23-0.29), far outside; the fitted error without its closed-loop scale and the rangefinder
+    (1.08) it catches only now and then (tests/test_estimator_error.py pins the scale)."""
     sw = px4_factory(3)
     sc = read_toml(FORMATION)
     scen = _scenario(tmp_path, FORMATION, "formation.toml", run={"slots": JUDGED_SLOTS})
@@ -156,16 +166,15 @@ def test_formation_direct_on_real_px4_flies_the_commanded_heights_and_costs_with
     finally:
         leader.stop()
     sw.stop()  # (the in-process runs below need no PX4: free the cores)
-    px4_cost = json.loads((tmp_path / "out" / "summary.json").read_text())["average_error_cost"]
-    sim = _sim_costs(scen, SIM_SEEDS)
-    print(f"average error cost: PX4 {px4_cost:.3f}; swarm sim over {SIM_SEEDS} seeds {min(sim):.3f}-{max(sim):.3f} "
-          f"(mean {np.mean(sim):.3f}, PX4 / sim {px4_cost / np.mean(sim):.2f}); {measured}")
-    assert np.mean(sim) / 1.5 <= px4_cost <= 1.5 * np.mean(sim), (px4_cost, sorted(sim))
+    print(f"direct: {measured}")
+    _within_1_5x_of_swarm_sim("direct", tmp_path / "out", scen)
 
 
 def test_formation_through_the_channel_emulator_on_real_px4(tmp_path, px4_factory):
-    """configs/px4/formation_mimo.toml as docs/px4.md runs it: `swarm link` where the PX4 instances send, the
-    leader behind it; judged as the direct flight, and the emulator says what it delivered."""
+    """configs/px4/formation_mimo.toml as docs/px4.md runs it (flown 40 s): `swarm link` where the PX4 instances
+    send, the leader behind it; judged as the direct flight (heights, floor, GCS link, landing, and the error cost
+    within 1.5x of the same scenario in process, whose radio is the emulator's), and the emulator says what it
+    delivered."""
     from swarm_sim.host import free_tcp_port
 
     sw = px4_factory(3)
@@ -173,7 +182,7 @@ def test_formation_through_the_channel_emulator_on_real_px4(tmp_path, px4_factor
     zport = free_tcp_port()
     k0 = sw.instances[0]
     common = ["--set", f"leader.connection.sysids={sw.sysids}", "--set", f"sim.api_remote_base={lead['api_remote_base']}",
-              "--set", f"sim.api_local_base={lead['api_local_base']}"]
+              "--set", f"sim.api_local_base={lead['api_local_base']}", "--set", f"run.slots={JUDGED_SLOTS}"]
     link = Proc(swarm("link", str(FORMATION_MIMO), "--set", f"link.follower_remote_base={14540 + k0}",
                       "--set", f"link.follower_local_base={14580 + k0}",
                       "--set", f'zenoh.listen=["tcp/127.0.0.1:{zport}"]', *common), tmp_path / "link.log")
@@ -183,7 +192,7 @@ def test_formation_through_the_channel_emulator_on_real_px4(tmp_path, px4_factor
     try:
         _wait(leader, 200, link)
         assert leader.p.returncode == 0, leader.output() + link.output()
-        judge(out, sw, floor_m=1.0)
+        print(f"through the emulator: {judge(out, sw, floor_m=1.0)}")
         summary = json.loads((out / "summary.json").read_text())
         assert summary["vehicles"]["stale_slots"] < 20, summary["vehicles"]["stale_slots"]
         link.p.wait(timeout=30)
@@ -193,6 +202,8 @@ def test_formation_through_the_channel_emulator_on_real_px4(tmp_path, px4_factor
     finally:
         leader.stop()
         link.stop()
+    sw.stop()
+    _within_1_5x_of_swarm_sim("through the emulator", out, FORMATION_MIMO, [f"run.slots={JUDGED_SLOTS}"])
 
 
 def test_nav_dll_act_2_and_homes_far_from_the_scenario(tmp_path, px4_factory):
