@@ -2,8 +2,8 @@
 own ULog: its ground truth (vehicle_global_position_groundtruth), its flags (failsafe_flags.gcs_connection_lost)
 and its states (vehicle_status, vehicle_land_detected), not from what our software says of itself.
 
-One flight per scenario kind (each costs ~40 s of real time): the formation direct (beside the same scenario on
-`swarm sim`, flown at the same time), the formation through the channel emulator, arming with NAV_DLL_ACT = 2 at
+One flight per scenario kind (each costs 40-90 s of real time): the formation direct and through the channel
+emulator (60 s each, each set against the same scenario on `swarm sim`), arming with NAV_DLL_ACT = 2 at
 homes far from sim.home_* (and the refusal of a formation anchored there), and the leader killed mid-flight.
 Every instance comes from tests/px4_sitl.py's machine-wide pool and is stopped by PID.  Where PX4 SITL is not
 built, these tests are skipped, naming the folder looked in (docs/px4.md says how to build it).
@@ -110,33 +110,24 @@ def _wait(proc, timeout, *others):
         raise AssertionError("timed out\n" + proc.output()[-3000:] + "".join(o.output()[-2000:] for o in others))
 
 
-#: seeds of the in-process `swarm sim` formation a PX4 flight is set against (about 5 s each at 800 slots)
-SIM_SEEDS = 8
-#: the judged flight's length: twice the documented 20 s, which halves the run-to-run variance of its cost
-JUDGED_SLOTS = 800
+#: the judged flights' length: three times the documented 20 s (the run-to-run spread of the cost shrinks with it)
+JUDGED_SLOTS = 1200
+#: what `swarm sim` predicts those flights cost: 20 in-process seeds of each scenario at JUDGED_SLOTS
+#: (bench/formation_reference.py; tests/test_formation_reference.py keeps it equal to the code)
+REFERENCE = ROOT / "docs" / "data" / "px4_formation_reference.json"
 
 
-def _sim_costs(path, seeds: int, overrides=()) -> list[float]:
-    """The formation's average error cost on `swarm sim`'s quadrotors (PX4's estimator error, the SIH airframe),
-    in process, for run.seed = 0 .. seeds - 1: what our model predicts a flight costs, run to run."""
-    import dataclasses
-
-    from groundstation import engine
-    from swarm_scenario.load import load_scenario
-
-    sc = load_scenario(path, overrides=list(overrides))
-    return [engine.run(dataclasses.replace(sc, run=dataclasses.replace(sc.run, seed=k))).summary["average_error_cost"]
-            for k in range(seeds)]
-
-
-def _within_1_5x_of_swarm_sim(what: str, out, path, overrides=()) -> None:
-    """Issue 11's check: the flight's average error cost within 1.5x of the mean of SIM_SEEDS in-process seeds of
-    the same scenario (docs/models.md, "Validated on the formation": one flight against one seed would not do)."""
+def _within_1_5x_of_swarm_sim(what: str, kind: str, out) -> None:
+    """Issue 11's check: the flight's average error cost within 1.5x of the same scenario on `swarm sim`, the mean
+    of 20 in-process seeds (docs/models.md, "Validated on the formation": one flight against one seed would not
+    do, both vary too much)."""
+    ref = json.loads(REFERENCE.read_text())
+    assert ref["slots"] == JUDGED_SLOTS, (ref["slots"], JUDGED_SLOTS)
+    sim = ref["scenarios"][kind]
     px4_cost = json.loads((out / "summary.json").read_text())["average_error_cost"]
-    sim = _sim_costs(path, SIM_SEEDS, overrides)
-    print(f"{what}: average error cost PX4 {px4_cost:.3f}; swarm sim over {SIM_SEEDS} seeds {min(sim):.3f}-"
-          f"{max(sim):.3f} (mean {np.mean(sim):.3f}, PX4 / sim {px4_cost / np.mean(sim):.2f})")
-    assert np.mean(sim) / 1.5 <= px4_cost <= 1.5 * np.mean(sim), (what, px4_cost, sorted(sim))
+    print(f"{what}: average error cost PX4 {px4_cost:.3f}; swarm sim over {len(sim['costs'])} seeds "
+          f"{sim['min']:.3f}-{sim['max']:.3f} (mean {sim['mean']:.3f}, PX4 / sim {px4_cost / sim['mean']:.2f})")
+    assert sim["mean"] / 1.5 <= px4_cost <= 1.5 * sim["mean"], (what, px4_cost, sim["mean"])
 
 
 def test_formation_direct_on_real_px4_flies_the_commanded_heights_and_costs_within_1_5x_of_swarm_sim(tmp_path,
@@ -144,15 +135,16 @@ def test_formation_direct_on_real_px4_flies_the_commanded_heights_and_costs_with
     """The documented formation (configs/px4/formation.toml) on 3 PX4 SITL instances: PX4 flies every vehicle at
     the commanded height above its own ground (its local frame's origin and home are not the ground), never below
     the envelope's floor, keeps its GCS link (the leader's heartbeat), lands and disarms.  And its error cost is
-    within 1.5x of the same scenario on `swarm sim` (issue 11): of the mean of SIM_SEEDS seeds in process (the plant
-    flies and measures as `swarm sim` under a leader does: PX4's estimator error scaled to PX4's closed loop,
+    within 1.5x of the same scenario on `swarm sim` (issue 11): of the mean of 20 seeds in process (REFERENCE; the
+    plant flies and measures as `swarm sim` under a leader does: PX4's estimator error scaled to PX4's closed loop,
     heights from the rangefinder).  One flight against one flight would not do: `swarm sim` varies by a factor of
     1.8 from seed to seed (20 seeds of 40 s: 1.21-2.16, std of the log 0.19) and PX4 by 1.4 (7 flights of 20 s:
-    1.45-2.08, std of the log 0.12), so one pair is outside 1.5x now and then; against the mean of 8 seeds a 40 s
-    PX4 flight is (std of the log of the ratio about 0.11, and 1.5x is 0.41), with the means 1.74 (PX4, 7 flights)
-    and 1.72 (in process, 20 seeds) (docs/models.md, "Validated on the formation").  The bug this catches: no
-    estimator error (0.23-0.29), far outside; the fitted error without its closed-loop scale and the rangefinder
-    (1.08) it catches only now and then (tests/test_estimator_error.py pins the scale)."""
+    1.45-2.08, std of the log 0.12); against a mean of 8 seeds a 40 s flight failed once in 5 runs (2.27 against
+    1.51: 1.502, at load 9), so the flight is 60 s and the mean is of 20 seeds, computed once and kept equal to the
+    code by tests/test_formation_reference.py (it would cost more CPU than the flight, in every run).  Means: PX4
+    1.74 (7 flights of 20 s), in process 1.72 (20 seeds of 40 s) (docs/models.md, "Validated on the formation").
+    The bug this catches: no estimator error (0.23-0.29), far outside; the fitted error without its closed-loop
+    scale and the rangefinder (1.08) it catches only now and then (tests/test_estimator_error.py pins the scale)."""
     sw = px4_factory(3)
     sc = read_toml(FORMATION)
     scen = _scenario(tmp_path, FORMATION, "formation.toml", run={"slots": JUDGED_SLOTS})
@@ -167,14 +159,14 @@ def test_formation_direct_on_real_px4_flies_the_commanded_heights_and_costs_with
         leader.stop()
     sw.stop()  # (the in-process runs below need no PX4: free the cores)
     print(f"direct: {measured}")
-    _within_1_5x_of_swarm_sim("direct", tmp_path / "out", scen)
+    _within_1_5x_of_swarm_sim("direct", "direct", tmp_path / "out")
 
 
 def test_formation_through_the_channel_emulator_on_real_px4(tmp_path, px4_factory):
-    """configs/px4/formation_mimo.toml as docs/px4.md runs it (flown 40 s): `swarm link` where the PX4 instances
+    """configs/px4/formation_mimo.toml as docs/px4.md runs it (flown 60 s): `swarm link` where the PX4 instances
     send, the leader behind it; judged as the direct flight (heights, floor, GCS link, landing, and the error cost
-    within 1.5x of the same scenario in process, whose radio is the emulator's), and the emulator says what it
-    delivered."""
+    within 1.5x of the mean of 20 seeds of the same scenario in process, whose radio is the emulator's), and the
+    emulator says what it delivered."""
     from swarm_sim.host import free_tcp_port
 
     sw = px4_factory(3)
@@ -203,7 +195,7 @@ def test_formation_through_the_channel_emulator_on_real_px4(tmp_path, px4_factor
         leader.stop()
         link.stop()
     sw.stop()
-    _within_1_5x_of_swarm_sim("through the emulator", out, FORMATION_MIMO, [f"run.slots={JUDGED_SLOTS}"])
+    _within_1_5x_of_swarm_sim("through the emulator", "emulator", out)
 
 
 def test_nav_dll_act_2_and_homes_far_from_the_scenario(tmp_path, px4_factory):
