@@ -128,6 +128,8 @@ def test_snr_outage():
     z = np.array([[1.0], [0.1]])
     snr = received_snr(h, z, noise_var=1.0)
     np.testing.assert_allclose(snr, [1.0, 0.01])
+    # per antenna and per unit of noise: ||H z||^2 = 9 z^2 over N_r = 9 antennas and noise_var = 0.5
+    np.testing.assert_allclose(received_snr(h, z, noise_var=0.5), [2.0, 0.02])
     proc = LossProcess(SnrOutageLoss(threshold_db=-10.0), 2)
     np.testing.assert_array_equal(proc.step(np.zeros((2, 2)), snr), [False, True])
     assert np.all(np.isinf(received_snr(h, z, 0.0)))

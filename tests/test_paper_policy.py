@@ -82,3 +82,20 @@ def test_pi_is_the_smaller_singular_value_and_ties_give_zero():
     a = np.diag([3.0, 1.0, 0.5])
     np.testing.assert_array_equal(theorem1_pi(a, 1.0), [1.0, 0.0, 0.5])
     assert theorem1_alpha(a, 1.0) == pytest.approx(18.0)
+
+
+def test_dense_form_for_some_followers_and_a_swarm_on_target():
+    """``followers`` restricts the dense oracle to those followers (the others stay silent, as the benchmark
+    assumes); a swarm exactly on target has trigger Tr(...) = 0, and P_on = 0 is not below 0: no one is served
+    (eq. 23's strict inequality), in both forms; delta is boolean in both."""
+    pol, obs = case(3, 12, 2)
+    full = pol.decide_dense(obs)
+    part = pol.decide_dense(obs, followers=[1])
+    assert full.delta.dtype == bool and part.delta.dtype == bool and full.delta.all()
+    assert part.delta.tolist() == [False, True, False]
+    np.testing.assert_array_equal(part.u[1], full.u[1])
+    assert np.all(part.u[[0, 2]] == 0.0)
+    assert pol.p_on == 0.0
+    on_target = Observation(0, obs.r.copy(), obs.r, obs.hhat)
+    for dec in (pol.decide_dense(on_target), pol.decide_reduced(on_target)):
+        assert dec.delta.dtype == bool and not dec.delta.any() and np.all(dec.u == 0.0)

@@ -46,6 +46,12 @@ def test_without_csi_error_or_loss_it_is_the_dare():
     bb = scipy.linalg.block_diag(*b_avg)
     dare = scipy.linalg.solve_discrete_are(a, bb, np.eye(18), 0.7 * np.eye(18))
     np.testing.assert_allclose(sol.p, dare, rtol=1e-8, atol=1e-9)
+    assert riccati_residual(sol, a, b_avg, b, 0.0, 0.7) < 1e-10  # p_d defaults to 1
+    np.testing.assert_array_equal(sol.blocks()[1], sol.p[9:18, 9:18])
+    # the residual is relative to max |P|: P' = 3 P is off by max |map(P') - P'| / max |P'|
+    off = dataclasses.replace(sol, p=3.0 * sol.p)
+    expect = np.max(np.abs(riccati_map(off.p, a, b_avg, b, 0.0, 0.7, 1.0) - off.p)) / np.max(np.abs(off.p))
+    assert expect > 0.1 and riccati_residual(off, a, b_avg, b, 0.0, 0.7) == pytest.approx(expect, rel=1e-12)
 
 
 def scalar_p(a, beta2, lam):

@@ -106,3 +106,25 @@ def test_direct_links_deliver_the_fields_as_sent_and_flying_followers_get_no_noi
     held.begin(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
     out = held.deliver_u(np.zeros((2, 12)), np.array([False, False]))
     assert not out.sent.any() and not out.uhat.any()
+
+
+def test_a_setpoint_without_its_transmit_vector_is_radiated_zero_forced():
+    """A ground station that is not ours sends only the nine setpoint fields s: the radio radiates Hhat^+ s
+    (``numpy.linalg.pinv`` as the oracle), in real time and for the whole slot (zero_forced); with pilot CSI and
+    N_t = 12 that is not the u behind s, and the follower gets H Hhat^+ s + v."""
+    ch = channel({"loss": {"kind": "none"}})
+    m = 3
+    d = SeededDraws(8, m, ch.n_t).slot(0)
+    rt = SlotRadio(ch, m, LossProcess(ch.loss, m))
+    with pytest.raises(RuntimeError, match=r"^zero_forced\(\) before begin\(\)$"):
+        rt.zero_forced(np.zeros((m, 9)))
+    hhat = rt.begin_realtime(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
+    rng = np.random.default_rng(3)
+    s = rng.standard_normal((m, 9))
+    z = np.stack([np.linalg.pinv(hhat[i]) @ s[i] for i in range(m)])
+    np.testing.assert_allclose(rt.zero_forced(s), z, rtol=1e-10, atol=1e-13)
+    for i in range(m):
+        uhat, power, lost = rt.deliver_one(i, s[i])
+        assert not lost and power == pytest.approx(float(z[i] @ z[i]), rel=1e-10)
+        np.testing.assert_allclose(uhat, d.fading[i] @ z[i] + np.sqrt(ch.noise_var) * d.channel_noise[i],
+                                   rtol=1e-10, atol=1e-12)
