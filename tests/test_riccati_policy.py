@@ -142,6 +142,21 @@ def test_budget_price_brackets_the_budget():
     assert generous.price == 0.25  # the budget does not bind: the floor (gamma)
 
 
+def test_budget_price_with_losses_and_without_the_affine_term():
+    """p_d = 0.7 and ``affine=False``: the design solves the lossy equation (its residual at p_d = 0.7), S is None,
+    and the price brackets the budget with the power computed without the affine term (S = 0)."""
+    plant = small_plant(p_d=0.7)
+    zero = np.zeros((18, 18))
+    free = solve_channel_averaged_riccati(plant.a, plant.b_avg, plant.b, plant.err_var, 0.0, 0.7)
+    budget = 0.3 * sum(stationary_power(free, zero, plant))
+    sol, s_mat = budget_price(plant, budget, 0.0, affine=False)
+    assert s_mat is None
+    assert riccati_residual(sol, plant.a, plant.b_avg, plant.b, plant.err_var, sol.price, 0.7) < 1e-9
+    assert sum(stationary_power(sol, zero, plant)) <= budget
+    below = solve_channel_averaged_riccati(plant.a, plant.b_avg, plant.b, plant.err_var, sol.price / 1.03, 0.7)
+    assert sum(stationary_power(below, zero, plant)) > budget
+
+
 def riccati_case(extra=None, m=3, seed=0):
     base = {"swarm": {"followers": m}, "leader": {"policy": "semantic_riccati", "power": {"average_dbw": None}},
             "run": {"seed": seed}}
@@ -367,3 +382,23 @@ def test_riccati_map_is_monotone():
     t1 = riccati_map(p1, a, 3.0 * b, b, 0.01, 0.5, 0.8)
     t2 = riccati_map(p2, a, 3.0 * b, b, 0.01, 0.5, 0.8)
     assert np.min(np.linalg.eigvalsh(t2 - t1)) >= -1e-10
+
+
+def test_full_coupling_weighs_the_next_error_with_the_whole_p():
+    """``riccati.coupling = 'full'`` (the ablation): h = [P c]_m + g [S r]_m with the whole 9M x 9M P, not its
+    diagonal blocks; the factored problem (L^T F, L^-1 h) gives F^T h and F^T P_mm F, which fix the ridge solution."""
+    setup, obs = riccati_case({"leader": {"riccati": {"coupling": "full"}}})
+    pol = SemanticRiccatiPolicy(setup.ctx)
+    blocked = SemanticRiccatiPolicy(riccati_case()[0].ctx)
+    f_fact, c_fact = pol.problem(obs)
+    p, s = pol.solution.p, pol.s
+    c = predicted_error(setup.model, obs)
+    h = (p @ c.reshape(-1) + setup.model.target_gain * (s @ obs.r.reshape(-1))).reshape(3, 9)
+    f = pol.kappa * (setup.model.b @ obs.hhat)
+    for m in range(3):
+        pmm = p[9 * m:9 * m + 9, 9 * m:9 * m + 9]
+        np.testing.assert_allclose(f_fact[m].T @ c_fact[m], f[m].T @ h[m], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(f_fact[m].T @ f_fact[m], f[m].T @ pmm @ f[m], rtol=1e-9, atol=1e-9)
+    # the coupling matters: the block-diagonal default gives another h
+    _, c_block = blocked.problem(obs)
+    assert not np.allclose(c_block, c_fact)
