@@ -98,3 +98,17 @@ def test_the_warm_start_per_follower_under_loss_spends_each_binding_budget_in_th
     spent = np.sum(pol.decide(obs).u ** 2, 1)
     np.testing.assert_allclose(spent[binds], 10 ** -0.3, rtol=1e-6)
     np.testing.assert_allclose(spent[~binds], free[~binds], rtol=1e-9)
+
+
+def test_a_square_matrix_singular_to_working_precision_is_solved_with_the_pseudo_inverse():
+    """cond 1e17 (kappa eps >= 1/2: no inverse can be refined) and an exactly singular matrix: ``pinv(a) y``, as the
+    class docstring says; a well-conditioned matrix beside them is solved as usual."""
+    rng = np.random.default_rng(12)
+    singular = np.zeros((9, 9))
+    singular[:4, :4] = rng.standard_normal((4, 4))
+    a = np.stack([exact.conditioned((9, 9), 1e17, rng), singular, exact.conditioned((9, 9), 10.0, rng)])
+    y = rng.standard_normal((3, 9))
+    x = SquareSolver(a).solve(y)
+    for k in range(2):
+        np.testing.assert_allclose(x[k], np.linalg.pinv(a[k]) @ y[k], rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(x[2], np.linalg.solve(a[2], y[2]), rtol=1e-12)
