@@ -21,12 +21,13 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/policy_scaling.py
 
-# Mutation testing of the core (docs/testing.md): one worker, niced, results kept in mutants/ (re-runs test only
-# what changed). MUTANTS='mavwire.codec* link.loss*' restricts it to some modules' mutants.
+# Mutation testing of the core (docs/testing.md): two workers, niced, results kept in mutants/ (re-runs test only
+# what changed). MUTANTS='mavwire.codec* link.loss*' restricts it to some modules' mutants (and re-tests them).
 MUTANTS ?=
+MUTATE_JOBS ?= 2
 mutate: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[test,mutate]'
-	nice -n 15 $(BIN)/mutmut run --max-children 1 $(foreach m,$(MUTANTS),'$(m)')
+	nice -n 15 $(BIN)/mutmut run --max-children $(MUTATE_JOBS) $(foreach m,$(MUTANTS),'$(m)')
 	$(BIN)/python tests/mutation_summary.py
 
 # Regenerate every figure of docs/results.md (takes a while on 2 cores).

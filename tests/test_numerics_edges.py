@@ -112,3 +112,17 @@ def test_a_square_matrix_singular_to_working_precision_is_solved_with_the_pseudo
     for k in range(2):
         np.testing.assert_allclose(x[k], np.linalg.pinv(a[k]) @ y[k], rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(x[2], np.linalg.solve(a[2], y[2]), rtol=1e-12)
+
+
+def test_the_capped_price_of_a_tall_problem_from_a_zero_price():
+    """N_t = 6 < 9: F F^T has three zero eigenvalues (dropped), and the search starts at nu0 = 0 (no price, no CSI
+    error): the capped price meets half the free power to 1e-10 of the exact power."""
+    rng = np.random.default_rng(21)
+    f = rng.standard_normal((2, 9, 6)) * 100.0
+    c = rng.standard_normal((2, 9))
+    free = np.array([float(exact.dot(*(2 * [exact.ridge(f[i], c[i], 0)]))) for i in range(2)])
+    nu = EigenRidge(f, c).nu_for_cap(np.zeros(2), 0.5 * free)
+    assert np.all(nu > 0)
+    for i in range(2):
+        ue = exact.ridge(f[i], c[i], nu[i])
+        assert abs(float(exact.dot(ue, ue)) / (0.5 * free[i]) - 1.0) < 1e-10, i

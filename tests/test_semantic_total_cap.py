@@ -7,6 +7,8 @@ written out, ``||c||^2 - ||c + F u||^2 - nu ||u||^2``, with ``numpy.linalg.solve
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -101,3 +103,20 @@ def test_the_lagrangian_gain_is_the_written_out_difference():
     r = c + np.einsum("kij,kj->ki", f, u)
     written = np.sum(c * c, 1) - np.sum(r * r, 1) - nu * np.sum(u * u, 1)
     np.testing.assert_allclose(EigenRidge(f, c).lagrangian_gain(nu), written, rtol=1e-10)
+
+
+def test_the_always_trigger_serves_everyone_and_the_gain_trigger_no_one_on_target():
+    """``trigger = 'always'``: every follower, even with P_on far above any gain; ``'gain'`` with the swarm on target
+    (x = r = 0: c = 0, gain 0) and a zero activation cost (P_on = 0, noise in every slot): no one, since 0 is not
+    above 0.  delta is boolean."""
+    setup, obs = case({"scope": "per_follower", "average_dbw": None}, p_on=1e6)
+    sc = dataclasses.replace(setup.scenario, leader=dataclasses.replace(
+        setup.scenario.leader, semantic=dataclasses.replace(setup.scenario.leader.semantic, trigger="always")))
+    ctx = dataclasses.replace(setup.ctx, leader=sc.leader)
+    d = SemanticPolicy(ctx).decide(obs)
+    assert d.delta.dtype == bool and d.delta.all() and np.all(np.sum(d.u ** 2, 1) > 0)
+    assert not SemanticPolicy(setup.ctx).decide(obs).delta.any()  # the gain trigger at P_on = 1e6
+    setup0, _ = case({"scope": "per_follower", "average_dbw": None})
+    zero = Observation(0, np.zeros_like(obs.x), np.zeros_like(obs.r), obs.hhat)
+    d0 = SemanticPolicy(setup0.ctx).decide(zero)
+    assert d0.delta.dtype == bool and not d0.delta.any() and np.all(d0.u == 0.0)
