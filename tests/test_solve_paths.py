@@ -1,0 +1,78 @@
+"""Which path of the accurate solves a row takes, and ``semantic``'s settings that pick its problem (found by the
+mutation pass of issue 17: stacks whose rows take different paths, the SVD fallback beyond cond 1e8, the burst
+allowance of an average budget and ``csi_error = 'ignore'`` had no test).
+
+Oracles: exact rationals (:mod:`exact`), ``numpy.linalg.pinv``, the cap itself, the problem's definition.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+import exact
+from groundstation.policies.semantic import SemanticPolicy
+from swarm_scenario.batched import ridge_solve
+from test_semantic_total_cap import case
+
+EXTENDED = np.finfo(np.longdouble).eps < 1e-17
+
+
+def relerr(x, ref) -> float:
+    return float(np.linalg.norm(x - ref) / np.linalg.norm(ref))
+
+
+def test_a_stack_mixing_direct_refined_and_unrefined_rows_solves_each_exactly():
+    """Two rows whose price makes the Gram matrix well conditioned (solved directly), one with a vanishing price and
+    cond(F) = 1e5 (refined), and, without a price, a stack of one well-conditioned row (not refined) and one at
+    cond 1e5 (refined): each row within 3e-12 of the exact solution."""
+    rng = np.random.default_rng(14)
+    cond = 1e5 if EXTENDED else 1e3
+    f = np.stack([exact.conditioned((9, 12), 10.0, rng), exact.conditioned((9, 12), 10.0, rng),
+                  exact.conditioned((9, 12), cond, rng)])
+    c = rng.standard_normal((3, 9))
+    for lam in (np.array([1.0, 2.0, 1e-12]), np.zeros(3)):
+        u = ridge_solve(f, c, lam)
+        for i in range(3):
+            assert relerr(u[i], exact.to_float(exact.ridge(f[i], c[i], lam[i]))) < 3e-12, (lam, i)
+
+
+def test_beyond_cond_1e8_the_solve_is_the_svd_one():
+    """cond(F) = 1e9: the Gram matrix's condition bound times eps is above 1/2, so no refinement can converge and
+    the row is solved by ``numpy.linalg.pinv`` (measured: both 1.5e-8 and 2.3e-8 from exact, as cond eps says)."""
+    rng = np.random.default_rng(3)
+    f = np.stack([exact.conditioned((9, 12), 1e9, rng) for _ in range(2)])
+    c = rng.standard_normal((2, 9))
+    u = ridge_solve(f, c, np.zeros(2))
+    for i in range(2):
+        np.testing.assert_allclose(u[i], -(np.linalg.pinv(f[i]) @ c[i]), rtol=1e-12, atol=1e-12 * np.abs(u[i]).max())
+        assert relerr(u[i], exact.to_float(exact.ridge(f[i], c[i], 0))) < 1e9 * 1e-15
+
+
+def test_the_burst_allowance_of_an_average_budget_caps_every_slot():
+    """Without a warm start the queue starts empty, so slot 0 is priced at gamma alone; the per-slot cap in force is
+    then bucket_slots times the average budget (here 2 x -3 dBW): followers whose free solution spends more are
+    put on it (here all four), the others would keep their free solution."""
+    avg = 10 ** -0.3
+    setup_free, obs = case({"scope": "per_follower", "average_dbw": None})
+    free = np.sum(SemanticPolicy(setup_free.ctx).decide(obs).u ** 2, 1)
+    setup, _ = case({"scope": "per_follower", "average_dbw": -3.0, "queue_warm_start": False, "bucket_slots": 2.0})
+    spent = np.sum(SemanticPolicy(setup.ctx).decide(obs).u ** 2, 1)
+    binds = free > 2 * avg
+    assert binds.any()
+    np.testing.assert_allclose(spent[binds], 2 * avg, rtol=1e-9)
+    np.testing.assert_allclose(spent[~binds], free[~binds], rtol=1e-9)
+
+
+def test_ignoring_the_csi_error_takes_the_estimate_as_the_channel():
+    """``csi_error = 'ignore'`` with pilot CSI: F = B_m Hhat_m (kappa 1) and no CSI-error price."""
+    setup, obs = case({"scope": "per_follower", "average_dbw": None})
+    sc = setup.scenario
+    import dataclasses
+
+    leader = dataclasses.replace(sc.leader, semantic=dataclasses.replace(sc.leader.semantic, csi_error="ignore"))
+    pol = SemanticPolicy(dataclasses.replace(setup.ctx, leader=leader))
+    assert setup.ctx.csi.kappa < 1.0
+    f, _ = pol.problem(obs)
+    np.testing.assert_array_equal(f, setup.model.b @ obs.hhat)
+    assert pol.err_var == 0.0
+    account = SemanticPolicy(setup.ctx)
+    np.testing.assert_allclose(account.problem(obs)[0], setup.ctx.csi.kappa * (setup.model.b @ obs.hhat), rtol=1e-15)
