@@ -24,3 +24,15 @@ def test_a_design_price_below_one_is_bracketed_to_two_percent():
     assert 0.0 < sol.price < 1.0
     assert sum(stationary_power(sol, s_mat, plant)) <= budget < power(plant, sol.price / 1.03)
     np.testing.assert_allclose(s_mat, affine_term(sol, plant.a, plant.target_gain), rtol=1e-12)
+
+
+def test_the_riccati_solver_names_what_is_wrong_with_its_input():
+    import pytest
+
+    plant = small_plant()
+    with pytest.raises(ValueError, match=r"^delivery probability 0.0 not in \(0, 1\]$"):
+        solve_channel_averaged_riccati(plant.a, plant.b_avg, plant.b, 0.0, 1.0, 0.0)
+    with pytest.raises(ValueError, match=r"^delivery probability 1.5 not in \(0, 1\]$"):
+        solve_channel_averaged_riccati(plant.a, plant.b_avg, plant.b, 0.0, 1.0, 1.5)
+    with pytest.raises(ValueError, match=r"expected \(9M, 9M\), \(M, 9, 9\), \(M, 9, 9\)$"):
+        solve_channel_averaged_riccati(plant.a, plant.b_avg, plant.b[:1], 0.0, 1.0)

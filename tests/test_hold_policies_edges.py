@@ -97,3 +97,19 @@ def test_the_reference_policy_sends_every_slot_by_default_with_boolean_deltas():
         ctx.leader, baselines=dataclasses.replace(ctx.leader.baselines, period=2)))
     silent = ReferencePolicy(ctx2).decide(observation(ctx2, 1, 40))
     assert silent.delta.dtype == bool and not silent.delta.any()
+
+
+def test_the_default_horizon_is_two_seconds_of_slots_and_the_settings_pick_the_problem():
+    """``hold_horizon`` unset: ceil(2 s / slot) slots, at least 1, at most 1000, 40 without a slot length; and
+    ``csi_error = 'ignore'`` / ``loss_aware = false`` make kappa 1, the CSI error 0, p_d 1."""
+    from groundstation.policies.semantic_hold import horizon_slots
+
+    ctx = hold_context()
+    sem = dataclasses.replace(ctx.leader.semantic, hold_horizon=None)
+    base = dataclasses.replace(ctx, leader=dataclasses.replace(ctx.leader, semantic=sem))
+    for slot_s, slots in ((0.02, 100), (0.05, 40), (0.3, 7), (2.0, 1), (5.0, 1), (0.001, 1000), (0.0, 40)):
+        assert horizon_slots(dataclasses.replace(base, slot_s=slot_s)) == slots, slot_s
+    assert HoldSemanticPolicy(ctx).kappa == ctx.csi.kappa < 1.0 and HoldSemanticPolicy(ctx).p_d < 1.0
+    sem2 = dataclasses.replace(ctx.leader.semantic, csi_error="ignore", loss_aware=False)
+    pol = HoldSemanticPolicy(dataclasses.replace(ctx, leader=dataclasses.replace(ctx.leader, semantic=sem2)))
+    assert (pol.kappa, pol.err_var, pol.p_d) == (1.0, 0.0, 1.0)
