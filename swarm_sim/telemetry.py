@@ -171,7 +171,7 @@ def distance_sensor(now: float, s: Snapshot) -> Msg:
     down axis to flat ground at the home's altitude), in cm, orientation PITCH_270 (down), type LASER, quality and
     covariance unknown (0).  Measured on PX4 SITL: 10 Hz on the API link; 0 on the ground; against SIH's ground
     truth in flight (a calibration flight's ULog, 8416 samples above 0.5 m) +0.005 m, std 0.013 m."""
-    w, x, y, _ = (float(c) for c in s.quaternion)
+    _, x, y, _ = (float(c) for c in s.quaternion)
     cos_tilt = 1.0 - 2.0 * (x * x + y * y)  # body z against NED down (the DCM's (3, 3))
     height = -float(s.truth[2])
     d_cm = height / cos_tilt * 100.0 if cos_tilt > 0.0 and math.isfinite(height) else math.inf

@@ -12,11 +12,9 @@ import math
 import numpy as np
 import pytest
 
-import exact
-from groundstation.policies.semantic import EigenRidge, SemanticPolicy
+from groundstation.policies.semantic import SemanticPolicy
+from test_numerics_edges import assert_capped_price_polished
 from test_semantic_total_cap import case, direct_ridge, prices
-
-EXTENDED = np.finfo(np.longdouble).eps < 1e-17
 
 
 def free_total(obs):
@@ -62,15 +60,4 @@ def test_the_capped_price_is_polished_at_any_scale_of_f():
     """As ``test_numerics_edges.py``'s polished case with F scaled by 1e3 (s_max = 1e6): whether the closed form is
     accurate enough is judged relative to s_max, and the polished price meets the cap to 1e-10 of the exact power
     (the closed form alone is off by about 1e-6..1e-4 here, as at scale 1)."""
-    rng = np.random.default_rng(11)
-    cond = 1e6 if EXTENDED else 1e3
-    f = np.stack([exact.conditioned((9, 12), cond, rng, scale=1e3) for _ in range(3)])
-    c = rng.standard_normal((3, 9)) * 1e-4
-    lam = np.full(3, 1e-8)
-    free = np.array([float(exact.dot(*(2 * [exact.ridge(f[i], c[i], lam[i])]))) for i in range(3)])
-    cap = free * np.array([0.999, 0.9, 0.5])
-    assert np.all(cap < 1.0)
-    nu = EigenRidge(f, c).nu_for_cap(lam, cap)
-    for i in range(3):
-        ue = exact.ridge(f[i], c[i], nu[i])
-        assert abs(float(exact.dot(ue, ue)) / cap[i] - 1.0) < 1e-10, i
+    assert_capped_price_polished(f_scale=1e3, c_scale=1e-4, lam=1e-8)

@@ -35,15 +35,22 @@ def test_the_capped_price_below_one_watt_is_polished_where_the_closed_form_is_no
     """cond(F) = 1e6 (1e3 where long double is double), caps between half and all of the free power, all below 1 W:
     the eigenbasis closed form alone is off by about 1e-6..1e-4 in power here (measured: 4.9e-5, 1.1e-5, 1.3e-6),
     the polished price meets the cap to 1e-10 of the exact power."""
+    assert_capped_price_polished(f_scale=1.0, c_scale=1e-7, lam=1e-14)  # free power about 1e-2 W
+
+
+def assert_capped_price_polished(f_scale: float, c_scale: float, lam: float) -> None:
+    """Three rows, F (9 x 12) of cond 1e6 (1e3 where long double is double) times ``f_scale``, c of size
+    ``c_scale``, caps of 0.999, 0.9 and 0.5 of the exact free power (all below 1 W): the capped price of
+    ``EigenRidge.nu_for_cap`` meets each cap to 1e-10 of the exact power."""
     rng = np.random.default_rng(11)
     cond = 1e6 if EXTENDED else 1e3
-    f = np.stack([exact.conditioned((9, 12), cond, rng) for _ in range(3)])
-    c = rng.standard_normal((3, 9)) * 1e-7  # free power about 1e-2 W
-    lam = np.full(3, 1e-14)
-    free = np.array([float(exact.dot(*(2 * [exact.ridge(f[i], c[i], lam[i])]))) for i in range(3)])
+    f = np.stack([exact.conditioned((9, 12), cond, rng, scale=f_scale) for _ in range(3)])
+    c = rng.standard_normal((3, 9)) * c_scale
+    lams = np.full(3, lam)
+    free = np.array([float(exact.dot(*(2 * [exact.ridge(f[i], c[i], lams[i])]))) for i in range(3)])
     cap = free * np.array([0.999, 0.9, 0.5])
     assert np.all(cap < 1.0)
-    nu = EigenRidge(f, c).nu_for_cap(lam, cap)
+    nu = EigenRidge(f, c).nu_for_cap(lams, cap)
     for i in range(3):
         ue = exact.ridge(f[i], c[i], nu[i])
         assert abs(float(exact.dot(ue, ue)) / cap[i] - 1.0) < 1e-10, i
