@@ -291,15 +291,14 @@ def test_processes_started_by_hand_with_swarm_secrets_complete_and_keep_a_rogue_
     import subprocess
     import sys
 
-    from net_helpers import sim_ports
-    from swarm_sim.host import free_tcp_port
+    from net_helpers import sim_ports, zenoh_mesh
 
     out = subprocess.run([sys.executable, "-m", "groundstation.cli", "secrets", str(tmp_path / "secrets")],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     sets = shlex.split(out.stdout.splitlines()[2])
     lead, foll = sim_ports(4), sim_ports(4)
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    (ep, _, _), (leader_zenoh, link_zenoh, sim_zenoh) = zenoh_mesh(3)  # (docs/deploy.md's recipe)
     table = merge(RUN, {"run": {"slots": 200}, "zenoh": {"prefix": f"test/byhand-{os.getpid()}"},
                         "sim": {"api_remote_base": lead["api_remote_base"], "api_local_base": lead["api_local_base"],
                                 "gcs_link": False},
@@ -307,13 +306,12 @@ def test_processes_started_by_hand_with_swarm_secrets_complete_and_keep_a_rogue_
                                  "follower_local_base": foll["api_local_base"]}})
     path = tmp_path / "run.toml"
     path.write_text(toml_table(table))
-    peer = ["--set", f'zenoh.connect=["{ep}"]', "--set", 'zenoh.listen=["tcp/127.0.0.1:0"]']
     procs = {"leader": Proc(swarm("leader", str(path), "--out", str(tmp_path / "out"), "--no-plots", *sets,
-                                  "--set", f'zenoh.listen=["{ep}"]'), tmp_path / "leader.log"),
-             "link": Proc(swarm("link", str(path), *sets, *peer), tmp_path / "link.log"),
+                                  *leader_zenoh), tmp_path / "leader.log"),
+             "link": Proc(swarm("link", str(path), *sets, *link_zenoh), tmp_path / "link.log"),
              "sim": Proc(swarm("sim", str(path), "--distributed", "--quiet", *sets,
                                "--set", f"sim.api_remote_base={foll['api_remote_base']}",
-                               "--set", f"sim.api_local_base={foll['api_local_base']}", *peer), tmp_path / "sim.log")}
+                               "--set", f"sim.api_local_base={foll['api_local_base']}", *sim_zenoh), tmp_path / "sim.log")}
     try:
         with _rogue([ep]) as rogue:
             seen = _watch(rogue, 3.0)

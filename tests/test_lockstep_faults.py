@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 
 from test_distributed import launch, launched_pids, read_out, wait_slots, write_scenario
-from net_helpers import Proc, assert_no_orphans, sim_ports, swarm
-from swarm_sim.host import free_tcp_port
+from net_helpers import Proc, assert_no_orphans, sim_ports, swarm, zenoh_mesh
 
 SLOTS = 300
 TIMEOUT_S = 2.0
@@ -167,21 +166,20 @@ def test_without_a_launcher_a_dead_leader_or_emulator_stops_the_others_at_once(t
     kill -9 of the leader or the emulator: the processes left see its liveliness token go and stop at once,
     naming it, long before the lockstep timeout (30 s); the results folder keeps the slots so far."""
     lead, foll = sim_ports(4), sim_ports(4)
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    _, (leader_zenoh, link_zenoh, sim_zenoh) = zenoh_mesh(3)  # (docs/deploy.md's recipe)
     path = write_scenario(tmp_path, {"run": {"slots": 2000, "lockstep_timeout_s": 30.0},
                                      "sim": {"api_remote_base": lead["api_remote_base"],
                                              "api_local_base": lead["api_local_base"], "gcs_link": False},
                                      "link": {"follower_remote_base": foll["api_remote_base"],
                                               "follower_local_base": foll["api_local_base"]},
                                      "zenoh": {"prefix": f"test/alone-{os.getpid()}-{victim}"}})
-    peer = ["--set", f'zenoh.connect=["{ep}"]', "--set", 'zenoh.listen=["tcp/127.0.0.1:0"]']
     out = tmp_path / "out"
     procs = {"leader": Proc(swarm("leader", str(path), "--out", str(out), "--no-plots",
-                                  "--set", f'zenoh.listen=["{ep}"]'), tmp_path / "leader.log"),
-             "link": Proc(swarm("link", str(path), *peer), tmp_path / "link.log"),
+                                  *leader_zenoh), tmp_path / "leader.log"),
+             "link": Proc(swarm("link", str(path), *link_zenoh), tmp_path / "link.log"),
              "sim": Proc(swarm("sim", str(path), "--distributed", "--quiet",
                                "--set", f"sim.api_remote_base={foll['api_remote_base']}",
-                               "--set", f"sim.api_local_base={foll['api_local_base']}", *peer), tmp_path / "sim.log")}
+                               "--set", f"sim.api_local_base={foll['api_local_base']}", *sim_zenoh), tmp_path / "sim.log")}
     try:
         deadline = time.monotonic() + 120
         while "progress 200/2000" not in procs["leader"].output():
