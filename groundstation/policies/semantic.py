@@ -72,7 +72,11 @@ class EigenRidge:
         self.f, self.c = f, c
         s, q = np.linalg.eigh(f @ np.swapaxes(f, 1, 2))
         self.s_max = np.max(s, axis=1)
-        s = np.where(s > _EIG_RTOL * self.s_max[:, None], s, 0.0)
+        kept = s > _EIG_RTOL * self.s_max[:, None]
+        #: Rows with an eigenvalue set to zero (rank-deficient F, or cond(F) above about 3e6): the closed forms
+        #: leave out those directions, which can hold most of ||u||^2 at a small price where F is not singular.
+        self.cut = np.any(~kept, axis=1)
+        s = np.where(kept, s, 0.0)
         self.s, self.q = s, q
         self.s_min = np.min(np.where(s > 0, s, np.inf), axis=1)
         self.chat = bmtv(q, c)  # Q^T c
@@ -99,12 +103,25 @@ class EigenRidge:
         """``u(nu)`` by the accurate solve (:func:`ridge_solve`)."""
         return ridge_solve(self.f, self.c, nu)
 
-    def nu_for_cap(self, nu0: np.ndarray, cap: np.ndarray, max_iter: int = 100) -> np.ndarray:
-        """Smallest ``nu >= nu0`` with ``||u(nu)||^2 <= cap`` (Newton on ``1/||u||``, monotone from below)."""
+    def nu_for_cap(self, nu0: np.ndarray, cap: np.ndarray, max_iter: int = 100,
+                   over: np.ndarray | None = None) -> np.ndarray:
+        """Smallest ``nu >= nu0`` with ``||u(nu)||^2 <= cap`` (Newton on ``1/||u||``, monotone from below).
+
+        ``over`` (K,) bool: the rows whose accurate power at ``nu0`` is above the cap, where the caller has it
+        (otherwise it is computed for the rows where the closed form can miss it, :attr:`cut`).  Where the
+        closed form leaves out directions, the price is checked, and where needed found, on the accurate power
+        (:meth:`_bracket`), so that the returned price meets the cap."""
         nu0 = np.asarray(nu0, dtype=float)
         nu = nu0.copy()
         cap = np.broadcast_to(cap, nu.shape)
         active = self.power(nu) > cap
+        if over is None:
+            over = active.copy()
+            i = np.nonzero(self.cut & ~active & (cap > 0))[0]
+            if i.size:
+                u = ridge_solve(self.f[i], self.c[i], nu0[i])
+                over[i] = rowdot(u, u) > cap[i]
+        blind = over & ~active & (cap > 0)  # above the cap, which the closed form does not see
         bound = active.copy()
         target = 1.0 / np.sqrt(np.where(cap > 0, cap, 1.0))
         for _ in range(max_iter):
@@ -122,8 +139,48 @@ class EigenRidge:
             step = self._newton_step(nu, rowdot(u, u), target, i)
             nu[i] = np.maximum(nu[i] + step, nu0[i])
             loose[i] = np.abs(step) > 1e-14 * nu[i]
+        check = np.nonzero((bound | blind) & self.cut & (cap > 0))[0]
+        if check.size:  # the closed form's derivative misses the cut directions too: is the cap met, tightly?
+            u = ridge_solve(self.f[check], self.c[check], nu[check])
+            p = rowdot(u, u)
+            bad = (np.abs(p / cap[check] - 1.0) > 1e-12) | blind[check]
+            if np.any(bad):
+                j, above = check[bad], (p > cap[check])[bad] | blind[check][bad]
+                # above the cap: the root is beyond this price; below it: between nu0 (above the cap) and here
+                nu[j] = self._bracket(j, np.where(above, np.where(blind[j], nu0[j], nu[j]), nu0[j]), cap[j],
+                                      np.where(above, np.nan, nu[j]))
         zero_cap = cap <= 0
         return np.where(zero_cap, np.inf, nu)
+
+    def _bracket(self, i: np.ndarray, lo: np.ndarray, cap: np.ndarray, hi: np.ndarray, max_iter: int = 200
+                 ) -> np.ndarray:
+        """Rows ``i``, whose accurate power at ``lo`` is above ``cap``: the smallest price with accurate power
+        at most ``cap``, to 1e-13 relative, by bisection (geometric once ``lo > 0``) on the accurate solve.
+        ``hi``: a price known to meet the cap, or NaN (then found by steps of x16).
+
+        Returns the upper end of the bracket, whose accurate power is at most the cap."""
+        def power(nu):
+            u = ridge_solve(self.f[i], self.c[i], nu)
+            return rowdot(u, u)
+
+        lo = lo.astype(float).copy()
+        hi = np.where(np.isnan(hi), np.maximum(lo, np.finfo(float).eps * self.s_max[i]) * 16.0, hi)
+        for _ in range(400):  # (the power falls like 1/nu^2 above s_max: a cap > 0 is reached)
+            up = power(hi) > cap
+            if not np.any(up):
+                break
+            lo = np.where(up, hi, lo)
+            hi = np.where(up, hi * 16.0, hi)
+        for _ in range(max_iter):
+            open_ = hi - lo > 1e-13 * hi
+            if not np.any(open_):
+                break
+            mid = np.where(lo > 0, np.sqrt(lo * hi), hi / 16.0)
+            mid = np.where((mid > lo) & (mid < hi), mid, 0.5 * (lo + hi))
+            above = power(mid) > cap
+            lo = np.where(open_ & above, mid, lo)
+            hi = np.where(open_ & ~above, mid, hi)
+        return hi
 
     def _newton_step(self, nu, p, target, i=slice(None)):
         """Newton's step on ``phi(nu) = 1/||u(nu)|| - 1/sqrt(cap)`` at power p (derivative from the closed form)."""
@@ -193,7 +250,7 @@ class SemanticPolicy:
             over = power > cap
             if np.any(over):
                 er = EigenRidge(f[over], c[over])
-                nu_over = er.nu_for_cap(lam[over], np.full(int(over.sum()), cap))
+                nu_over = er.nu_for_cap(lam[over], np.full(int(over.sum()), cap), over=np.ones(int(over.sum()), bool))
                 finite = np.isfinite(nu_over)
                 u[over] = np.where(finite[:, None], er.u(np.where(finite, nu_over, lam[over])), 0.0)
                 nu = lam.copy()
@@ -233,10 +290,28 @@ class SemanticPolicy:
             d = self._serve(gain)
             return d, float(np.sum(np.where(d, p, 0.0))), nu
 
-        if evaluate(0.0)[1] <= cap:
-            d, _, nu = evaluate(0.0)
-            return d, er.u(nu), 0.0
-        lo, hi = 0.0, 1.0
+        def accurate(mu: float):  # the same on the accurate solve: where the closed forms left directions out
+            nu = lam + mu / self.p_d
+            u = er.u(nu)
+            p = rowdot(u, u)
+            d = self._serve(self.p_d * (rowdot(bmv(f, u), bmv(f, u)) + nu * p))  # (ridge_gain at lam = nu)
+            return d, float(np.sum(np.where(d, p, 0.0))), u
+
+        lo, hi = self._bisect(evaluate, cap, 0.0)
+        d, _, nu = evaluate(hi)
+        u = er.u(nu)
+        if np.any(er.cut) and np.sum(np.where(d, rowdot(u, u), 0.0)) > cap * (1.0 + 1e-12):
+            lo, hi = self._bisect(accurate, cap, hi)  # (the closed forms' price is a lower bound here)
+            d, _, u = accurate(hi)
+        return d, u, hi
+
+    @staticmethod
+    def _bisect(evaluate, cap: float, lo: float) -> tuple[float, float]:
+        """The smallest multiplier above ``lo`` whose served power (``evaluate(mu)[1]``) is at most ``cap``, by
+        bracketing (x4) and bisection: returns the bracket (lo, hi), or (lo, lo) if ``lo`` meets the cap."""
+        if evaluate(lo)[1] <= cap:
+            return lo, lo
+        hi = max(2.0 * lo, 1.0)
         while evaluate(hi)[1] > cap:
             lo, hi = hi, hi * 4.0
             if hi > 1e300:  # pragma: no cover - cap > 0 is always reachable
@@ -249,8 +324,7 @@ class SemanticPolicy:
                 lo = mid
             else:
                 hi = mid
-        d, _, nu = evaluate(hi)
-        return d, er.u(nu), hi
+        return lo, hi
 
     def _charge(self, power: np.ndarray) -> None:
         avg = self.budget.average_w
