@@ -44,7 +44,7 @@ def _velocity_and_rates(tlog: Path, target_velocity, windows) -> tuple[float, fl
     velocity from the body-frame one with the quaternion, as the leader does)."""
     from pymavlink import mavutil
 
-    from groundstation.leader_core import _body_to_ned
+    from groundstation.leader.core import _body_to_ned
 
     log = mavutil.mavlink_connection(str(tlog))
     v_err, w_sq = [], []

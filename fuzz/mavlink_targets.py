@@ -227,7 +227,7 @@ class LeaderTarget:
 
     def __init__(self):
         from groundstation.engine import policy_context
-        from groundstation.leader_core import LeaderCore
+        from groundstation.leader.core import LeaderCore
         from swarm_sim.host import build_host
         from swarm_sim.paper_model import paper_setup
 

@@ -251,7 +251,7 @@ def test_watch_ignores_vehicles_out_of_the_run():
 
 # -- STATUSTEXT ------------------------------------------------------------------------------------------
 def test_statustext_chunks_are_joined_and_kept():
-    from groundstation.leader_core import FollowerView, _statustext
+    from groundstation.leader.core import FollowerView, _statustext
 
     v = FollowerView(2)
     _statustext(v, msg("STATUSTEXT", severity=2, text=b"Preflight Fail: No connection to the GCS", id=0,
@@ -269,9 +269,9 @@ def test_shared_frame_offsets_put_each_vehicle_on_its_own_ground_and_anchor_at_t
     origin or sim.home_alt_m; north/east from follower 1's home (anchor first_vehicle) or sim.home_*."""
     import dataclasses
 
-    from groundstation import leader_flight
+    from groundstation.leader import flight as leader_flight
     from groundstation.engine import policy_context
-    from groundstation.leader_core import LeaderCore
+    from groundstation.leader.core import LeaderCore
     from net_helpers import ROOT
     from swarm_scenario.load import load_scenario
     from swarm_sim.geo import ned_to_geodetic

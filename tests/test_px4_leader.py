@@ -142,7 +142,7 @@ def test_in_process_flight_semantic_tracks_and_beats_silence():
 
 
 def test_state_from_local_position_and_attitude_without_odometry():
-    from groundstation.leader_core import LeaderCore
+    from groundstation.leader.core import LeaderCore
 
     sc = formation()
     ps = paper_setup(sc)
@@ -164,7 +164,7 @@ def test_state_from_local_position_and_attitude_without_odometry():
 def test_odometry_velocity_is_read_in_its_child_frame():
     """PX4 main sends ODOMETRY's velocity in LOCAL_NED (measured, docs/px4-reference.md section 11); MAVLink's
     default child frame BODY_FRD has it in the body frame.  Yawed 90 degrees east, body forward is east."""
-    from groundstation.leader_core import LeaderCore
+    from groundstation.leader.core import LeaderCore
 
     sc = formation()
     ps = paper_setup(sc)

@@ -21,7 +21,7 @@ from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import PaperModel
 from swarm_sim.physics import rotate_to_body
 
-from .policies import Decision, Observation, make_policy
+from ..policies import Decision, Observation, make_policy
 
 POSITION_ONLY = 0x0C00 | 0b111111000  # x, y, z used; velocity, acceleration, yaw, yaw rate ignored
 ALL_NINE = 0x0C00  # the paper model's nine fields; yaw and yaw rate ignored

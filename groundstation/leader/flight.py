@@ -24,7 +24,7 @@ from mavwire import px4
 from mavwire.codec import mav
 from swarm_sim.geo import geodetic_to_ned
 
-from .leader_core import KEEPALIVE_STAMP, POSITION_ONLY
+from .core import KEEPALIVE_STAMP, POSITION_ONLY
 
 GPS_AND_PREARM = mav.MAV_SYS_STATUS_SENSOR_GPS | mav.MAV_SYS_STATUS_PREARM_CHECK
 
