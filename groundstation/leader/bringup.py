@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 import time
 
-
 from link import fabric
 from mavwire import px4
 from mavwire.codec import mav

@@ -6,7 +6,6 @@ import sys
 import time
 from pathlib import Path
 
-
 from link import fabric
 from swarm_scenario.schema import Scenario
 

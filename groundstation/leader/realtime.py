@@ -10,7 +10,6 @@ import numpy as np
 from link import fabric
 
 
-
 class RealtimeRun:
     """The real-time run mode (a mixin of :class:`~.process.LeaderProcess`)."""
 
