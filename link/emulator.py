@@ -60,7 +60,7 @@ from mavwire.codec import Codec, Msg, mav
 from mavwire.vehicle_frame import VehicleFrame
 from mavwire.signing import Signing, SigningStats, for_role
 from swarm_scenario.schema import Scenario
-from swarm_sim.paper_model import paper_setup
+from swarm_scenario.draws import scenario_draws
 
 from . import fabric, presence
 from .phases import Phases
@@ -422,7 +422,7 @@ class Emulator:
         self.board.wait_until(lambda: self.board.get("start", 0) is not None, timeout=max(timeout, 600.0),
                               what="start from the leader", slot=0)
         self.started = True
-        setup = paper_setup(sc, streams=("fading", "pilot_noise", "channel_noise", "loss_uniform"))
+        draws = scenario_draws(sc, streams=("fading", "pilot_noise", "channel_noise", "loss_uniform"))
         radio = SlotRadio(sc.channel, m_count, hold=sc.swarm.model != "paper")
         who = {"leader": "slot report from the leader"}
         ph = self.phases
@@ -435,7 +435,7 @@ class Emulator:
                     del self._pending[key]
                 for mm in [mm for mm, back in self._lost.items() if back is not None and t >= back]:
                     del self._lost[mm]  # taken back: its setpoints are the radio's again
-            d = {n: setup.draws.take(n, t) for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform")}
+            d = {n: draws.take(n, t) for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform")}
             hhat = radio.begin(d["fading"], d["pilot_noise"], d["channel_noise"], d["loss_uniform"])
             sent = [("csi", fabric.encode_csi(t, hhat))] + sent  # what a late peer may still need
             self._pubs["csi"].put(sent[0][1])
@@ -594,7 +594,7 @@ class RealtimeRadio:
 
     def run(self, slots: int) -> None:
         emu = self.emu
-        setup = paper_setup(emu.sc, streams=("fading", "pilot_noise", "channel_noise", "loss_uniform"))
+        draws = scenario_draws(emu.sc, streams=("fading", "pilot_noise", "channel_noise", "loss_uniform"))
         # an emulator (re)started into a running run joins at the current slot; the slots it missed are
         # drawn and discarded, so that every slot's channel is the one the first emulator would have drawn
         late = time.time() - self.t0  # more than a second: restarted (a slow start only begins late)
@@ -604,7 +604,7 @@ class RealtimeRadio:
         for t in range(slots):
             if t < first:
                 for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform"):
-                    setup.draws.take(n, t)
+                    draws.take(n, t)
                 continue
             boundary = self.t0 + t * self.slot_s
             delay = boundary - time.time()
@@ -612,7 +612,7 @@ class RealtimeRadio:
                 time.sleep(delay)
             if emu.board.aborted is not None:
                 raise fabric.Aborted(emu.board.aborted)
-            d = [setup.draws.take(n, t) for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform")]
+            d = [draws.take(n, t) for n in ("fading", "pilot_noise", "channel_noise", "loss_uniform")]
             if self.slot >= 0:
                 self._close_slot()
             with self.lock:

@@ -221,20 +221,14 @@ def paper_setup(scenario, source: str = "scenario", streams=None) -> PaperSetup:
     same A, B, x(0), r(0) and per-slot draws.  ``streams`` limits a seeded source to the slot streams a
     process needs (all by default).
     """
-    from swarm_scenario.draws import SLOT_STREAMS, SeededDraws
-    from swarm_scenario.trace import check_compatible, read_trace
+    from swarm_scenario.draws import scenario_draws
 
-    sw, ch = scenario.swarm, scenario.channel
+    sw = scenario.swarm
+    draws = scenario_draws(scenario, streams)
+    md = draws.model()
     if scenario.replay.trace is not None:
-        trace = read_trace(scenario.replay.trace)
-        check_compatible(trace, sw.followers, ch.n_t, scenario.run.slots, trace.path)  # (--replay: name the trace)
-        draws = trace.draws()
-        md = draws.model()
         x0, r0 = np.array(md.x0), np.array(md.r0)
     else:
-        draws = SeededDraws(scenario.run.seed, sw.followers, ch.n_t, streams=SLOT_STREAMS if streams is None
-                            else tuple(streams))
-        md = draws.model()
         x0, r0 = initial_state(sw, scenario.sim.spacing_m)
     slot_s = scenario.run.slot_ms / 1000.0
     if sw.matrices is not None:

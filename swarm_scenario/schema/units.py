@@ -5,7 +5,6 @@ import math
 import re
 
 
-
 #: Receive antennas per follower: the nine fields of SET_POSITION_TARGET_LOCAL_NED.
 N_R = 9
 #: State dimension per follower: position, velocity, angular rate (3 each).
