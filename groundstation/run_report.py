@@ -23,6 +23,7 @@ from __future__ import annotations
 import json
 import os
 import socket
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +33,9 @@ from swarm_scenario.validate import ScenarioError
 
 from .metrics import SlotLog
 from .results import SLOTS_HEADER, TABLES, _process_start, summary_json
+
+#: ``swarm run``'s exit status for a diverged run (:func:`warn` names it; ``groundstation.cli`` returns it).
+EXIT_DIVERGED = 4
 
 
 @dataclass
@@ -268,3 +272,56 @@ def write_rebuilt(st: FolderState) -> Path:
 
 
 __all__ = ["FolderState", "inspect", "headline", "read_log", "rebuild_summary", "write_rebuilt", "TABLES"]
+
+
+# -- the console text of a run's summary (summary.json: engine.make_summary) -------------------------------
+def number(v, fmt: str = ".4g") -> str:
+    """A summary number (summary.json has null where a diverged run left NaN)."""
+    return "n/a" if v is None else format(v, fmt)
+
+
+def print_summary(s: dict, out=None) -> None:
+    out = out or sys.stdout
+    print(f"scenario {s['scenario']}  policy {s['policy']}  seed {s['seed']}  M {s['followers']}  N_t {s['n_t']}",
+          file=out)
+    if s["status"] == "diverged":
+        d = s["divergence"]
+        g = d["growth_db_per_slot"]
+        print(f"  DIVERGED at slot {d['at_slot']} (error cost > {d['threshold']:.3g})"
+              + (f", growing {g:+.3f} dB/slot" if g is not None else ""), file=out)
+    else:
+        avg = s["average_error_cost"]
+        print(f"  {s['status']}: {s['slots_completed']} slots, average error cost "
+              + (f"{avg:.6g}" if avg is not None else "n/a"), file=out)
+    p = s["power"]
+    print(f"  transmission rate {number(s['transmission_rate_mean'], '.3f')}, average power {number(p['average_w'])} W"
+          + (f" ({p['average_dbw']:.2f} dBW)" if p["average_dbw"] is not None else "")
+          + f", peak {number(p['peak_w'])} W", file=out)
+    t3 = s["theorem3"]
+    if t3["value_max"] is not None:
+        print(f"  Theorem 3 value in [{t3['value_min']:.3g}, {t3['value_max']:.3g}] vs 1/alpha = "
+              f"{t3['inverse_alpha']:.3g}: condition held in {t3['slots_condition_held']} slots"
+              + (" (it cannot for M >= 2: docs/paper-notes.md)" if s["followers"] >= 2 else ""), file=out)
+
+
+def print_run_references(scenario, summary: dict) -> None:
+    """``run.references``: always-transmit and idle on the same draws, beside the run (:mod:`.references`)."""
+    if scenario.run.references and summary["status"] in ("completed", "diverged"):
+        from .references import print_references, run_references
+
+        print_references(summary, run_references(scenario))
+
+
+def warn(s: dict, out=None) -> None:
+    """What the console summary must not let pass quietly: a diverged run, real-time slots that missed their
+    deadline (stderr)."""
+    out = out or sys.stderr
+    if s.get("status") == "diverged":
+        d = s.get("divergence") or {}
+        print(f"warning: the run diverged at slot {d.get('at_slot')} (error cost above {number(d.get('threshold'), '.3g')}):"
+              f" it stopped there (exit status {EXIT_DIVERGED})", file=out)
+    timing = s.get("timing") or {}
+    missed, n = int(timing.get("deadline_misses") or 0), int(s.get("slots_completed") or 0)
+    if missed:
+        print(f"warning: {missed} of {n} slots missed their deadline (the leader's decision went out after the slot"
+              " ended)" + ("; run.slot_ms is too short for this machine" if missed * 10 > n else ""), file=out)

@@ -1,0 +1,6 @@
+"""``python -m groundstation.cli``: the ``swarm`` command."""
+import sys
+
+from . import main
+
+sys.exit(main())

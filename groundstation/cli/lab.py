@@ -1,0 +1,147 @@
+"""``swarm sweep``, ``swarm compare`` and ``swarm report``: sweeps and trade-offs, matched-power comparisons,
+and the reports of finished sweeps and runs."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from swarm_scenario.validate import ScenarioError
+
+from ..run_report import print_summary as _print_summary
+from .common import EXIT_INTERRUPTED, _overrides
+
+
+def cmd_sweep(args) -> int:
+    from swarm_scenario.load import file_kind
+
+    from ..results import default_folder
+    from ..sweep import build_points, execute
+
+    if file_kind(args.sweep) == "tradeoff":
+        return _tradeoff(args)
+    sw, points = build_points(args.sweep, _overrides(args), seeds=args.seeds)
+    folder = Path(args.out) if args.out else default_folder(args.results_root, sw.name)
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    print(f"sweep {sw.name}: {len(points)} runs ({len(sw.values)} values x {len(sw.policies)} policies x "
+          f"{len(points) // max(1, len(sw.values) * len(sw.policies))} seeds), {jobs} jobs -> {folder}")
+    rows, complete = execute(points, folder, jobs, progress=not args.quiet)
+    _report(sw, rows, folder, complete)
+    return 0 if complete else EXIT_INTERRUPTED
+
+
+def _tradeoff(args) -> int:
+    from .. import tradeoff
+    from ..results import default_folder
+    from ..sweep import execute
+
+    cfg, points = tradeoff.build_points(args.sweep, _overrides(args), seeds=args.seeds)
+    folder = Path(args.out) if args.out else default_folder(args.results_root, cfg.name)
+    jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
+    print(f"trade-off {cfg.name}: {len(points)} runs ({len(cfg.series)} series), {jobs} jobs -> {folder}")
+    rows, complete = execute(points, folder, jobs, progress=not args.quiet, fields=tradeoff.FIELDS)
+    print(tradeoff.report(cfg, rows, folder, complete))
+    print(f"csv:    {folder / 'sweep.csv'}, {folder / 'fronts.csv'}")
+    print(f"figure: {folder / (cfg.name + '.png')}")
+    return 0 if complete else EXIT_INTERRUPTED
+
+
+def _report(sw, rows: list[dict], folder: Path, complete: bool) -> None:
+    from .. import claims as claims_mod
+    from ..plots import plot_sweep
+    from swarm_scenario.files import atomic_write
+    from ..sweep import aggregate
+
+    agg = aggregate(rows)
+    verdicts = claims_mod.check(sw.parameter, rows)
+    png = plot_sweep(agg, sw.parameter, sw.title, sw.xlabel, sw.logx, folder / f"{sw.name}.png")
+    report = claims_mod.markdown(sw.parameter, sw.xlabel, agg, verdicts)
+    if not complete:
+        report = "**PARTIAL: the sweep was interrupted; these rows are what finished.**\n\n" + report
+    atomic_write(folder / "report.md", report)
+    atomic_write(folder / "claims.json", json.dumps(verdicts, indent=2) + "\n")
+    print(report)
+    print(f"csv:    {folder / 'sweep.csv'}")
+    print(f"figure: {png}")
+    print(f"report: {folder / 'report.md'}")
+
+
+def cmd_report(args) -> int:
+    from swarm_scenario.load import file_kind, load_sweep, load_tradeoff
+
+    from ..sweep import read_rows
+
+    if args.folder is None:  # one path: a run's results folder
+        return _run_report(args, Path(args.sweep))
+    if args.write or args.json:
+        raise ScenarioError([("--write" if args.write else "--json", "", "only for a run's results folder "
+                              "(swarm report FOLDER), not a sweep's")])
+    folder = Path(args.folder)
+    from ..run_report import read_json
+
+    rows = read_rows(folder / "sweep.csv")
+    status = folder / "status.json"
+    complete = bool((read_json(status) or {}).get("complete", False)) if os.path.lexists(status) else True
+    if file_kind(args.sweep) == "tradeoff":
+        from .. import tradeoff
+
+        print(tradeoff.report(load_tradeoff(args.sweep)[0].tradeoff, rows, folder, complete))
+        return 0
+    sweep_file, _ = load_sweep(args.sweep)
+    _report(sweep_file.sweep, rows, folder, complete)
+    return 0
+
+
+def _run_report(args, folder: Path) -> int:
+    """``swarm report FOLDER``: finished, running, died, failed or unknown; the summary, rebuilt if need be."""
+    from .. import run_report
+    from ..results import finite
+
+    st = run_report.inspect(folder)
+    if args.json:
+        print(json.dumps({"state": st.state, "slots": st.slots, "rebuilt": st.rebuilt, "notes": st.notes,
+                          "summary": finite(st.summary)}, indent=2, sort_keys=True, allow_nan=False))
+    else:
+        print(f"{folder}: {run_report.headline(st)}")
+        for note in st.notes:
+            print(f"  note: {note}")
+        if st.summary is not None:
+            if st.rebuilt:
+                print("  summary rebuilt from the rows on disk (power to the 9 digits of power.csv):")
+            try:
+                _print_summary(st.summary)
+            except (KeyError, TypeError, ValueError) as exc:
+                print(f"  note: summary.json is not a whole run summary ({type(exc).__name__}: {exc})")
+    if args.write:
+        print(f"summary: {run_report.write_rebuilt(st)}")
+    if st.state == "finished" and (st.summary or {}).get("status") == "failed":
+        return 1  # (the help's "exit status 1 for a failed run": finished, but not as a run should)
+    return 0 if st.state in ("finished", "running") else 1
+
+
+def cmd_compare(args) -> int:
+    import time
+
+    from .. import matched
+    from ..results import default_folder
+
+    rivals = [r.strip() for r in args.rivals.split(",") if r.strip()]
+    matched.check_names(args.reference, rivals)
+    if not 0.0 < args.tolerance <= 0.5:
+        raise ScenarioError([("--tolerance", str(args.tolerance), "must be in (0, 0.5]")])
+    if args.report and not args.out:
+        raise ScenarioError([("--report", "", "needs --out FOLDER (the comparison's folder)")])
+    folder = Path(args.out) if args.out else default_folder(args.results_root, f"compare-{Path(args.sweep).stem}")
+    if args.report:
+        out = matched.report_from_folder(args.sweep, args.reference, rivals, folder, args.tolerance,
+                                         _overrides(args), args.seeds)
+    else:
+        t0 = time.perf_counter()
+        out = matched.run_comparison(args.sweep, args.reference, rivals, folder, overrides=_overrides(args),
+                                     seeds=args.seeds, tolerance=args.tolerance,
+                                     jobs=args.jobs if args.jobs is not None else 1, progress=not args.quiet)
+        print(f"wall time {time.perf_counter() - t0:.0f} s")
+    print(out["report"])
+    print(f"csv:    {folder / 'runs.csv'}, {folder / 'matched.csv'}")
+    print(f"report: {folder / 'report.md'}")
+    return 0
