@@ -24,6 +24,9 @@ from . import csi as csi_mod
 from . import radio
 from .loss import LossProcess
 
+#: The nine SET_POSITION_TARGET_LOCAL_NED fields, in the order of the radio's vectors (s, u, received u).
+FIELDS = ("x", "y", "z", "vx", "vy", "vz", "afx", "afy", "afz")
+
 
 @dataclass(frozen=True)
 class Delivery:
