@@ -57,7 +57,8 @@ import numpy as np
 from mavwire import envelope, px4, txvector
 from mavwire.codec import Codec, Msg, mav
 from mavwire.vehicle_frame import VehicleFrame
-from mavwire.signing import Signing, SigningStats, for_role
+from mavwire.signing import Signing, SigningStats
+from mavwire.signing_roles import for_role
 from swarm_scenario.schema import Scenario
 from swarm_scenario.draws import scenario_draws
 

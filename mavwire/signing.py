@@ -176,24 +176,3 @@ class Signing:
         """Whether a delivered message came from a key holder (or signing is not required): only such a
         sender may re-point a link (a UDP peer) at itself."""
         return not self.require or msg.get_signed()
-
-
-def for_role(cfg, key: bytes, role: str, follower: int | None = None, clock=time.time) -> Signing:
-    """The :class:`Signing` of one endpoint of a scenario (``cfg``: its ``[signing]`` section).
-
-    ``role``: ``"follower"`` (follower ``follower``, 1-based: PX4's unsigned messages allowed),
-    ``"leader"`` (RADIO_STATUS allowed unsigned, as QGroundControl), ``"emulator"`` (nothing unsigned).
-    """
-    from .codec import message_id
-
-    if role == "follower":
-        ids = cfg.follower_link_id
-        link_id = ids[follower - 1] if isinstance(ids, tuple) else ids
-        allowed = {message_id(n) for n in cfg.unsigned_messages}
-    elif role == "leader":
-        link_id, allowed = cfg.leader_link_id, {message_id("RADIO_STATUS")}
-    elif role == "emulator":
-        link_id, allowed = cfg.emulator_link_id, set()
-    else:
-        raise ValueError(f"unknown signing role {role!r}")
-    return Signing(key, link_id, require=cfg.require_signed, unsigned_ok=allowed, clock=clock)

@@ -130,7 +130,7 @@ def build_host(scenario: Scenario, followers: list[int], now: float = 0.0, neigh
                key: bytes | None = None) -> SwarmHost:
     """The host of the given followers (1-based) of a scenario, with the scenario's physics; with ``key``
     (``[signing]`` enabled) each follower signs and verifies with its own :class:`~mavwire.signing.Signing`."""
-    from mavwire.signing import for_role
+    from mavwire.signing_roles import for_role
 
     sw = scenario.swarm
     cores = [VehicleCore(VehicleConfig.for_follower(m, sw, scenario.sim, scenario.run.seed), now,

@@ -11,8 +11,9 @@ import pytest
 
 from conftest import scenario
 from mavwire.codec import Codec, Msg, mav, message_id
-from mavwire.signing import (EPOCH_2015, NEW_STREAM_WINDOW, TICKS_PER_S, Signing, for_role, parse_trailer,
+from mavwire.signing import (EPOCH_2015, NEW_STREAM_WINDOW, TICKS_PER_S, Signing, parse_trailer,
                              timestamp_of)
+from mavwire.signing_roles import for_role
 from swarm_scenario.signing_key import load_key
 from swarm_scenario.validate import ScenarioError
 from swarm_sim.host import build_host

@@ -19,7 +19,8 @@ from link import fabric, presence
 from link.phases import Phases
 from mavwire.codec import Codec, mav
 from mavwire.peer import CONFLICT, MOVED, address_text
-from mavwire.signing import Signing, for_role
+from mavwire.signing import Signing
+from mavwire.signing_roles import for_role
 from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import paper_setup
 
