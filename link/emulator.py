@@ -60,7 +60,7 @@ from mavwire.vehicle_frame import VehicleFrame
 from mavwire.signing import Signing, SigningStats
 from mavwire.signing_roles import for_role
 from swarm_scenario.schema import Scenario
-from swarm_scenario.draws import scenario_draws
+from swarm_scenario.draw_source import scenario_draws
 
 from . import fabric, presence
 from .phases import Phases

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from swarm_scenario.draws import scenario_draws
+from swarm_scenario.draw_source import scenario_draws
 
 from . import fabric
 from .slot_radio import FIELDS, SlotRadio

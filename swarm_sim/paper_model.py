@@ -221,7 +221,7 @@ def paper_setup(scenario, source: str = "scenario", streams=None) -> PaperSetup:
     same A, B, x(0), r(0) and per-slot draws.  ``streams`` limits a seeded source to the slot streams a
     process needs (all by default).
     """
-    from swarm_scenario.draws import scenario_draws
+    from swarm_scenario.draw_source import scenario_draws
 
     sw = scenario.swarm
     draws = scenario_draws(scenario, streams)
