@@ -39,12 +39,13 @@ def test_bernoulli_loses_iff_u1_is_below_p():
 
 def test_gilbert_elliott_transitions_are_strict_and_from_column_0():
     """U0 exactly p_gb keeps a good link good, exactly p_bg keeps a bad link bad; U1 exactly loss[state] delivers."""
-    proc = LossProcess(GE, 4)
-    proc.bad[:] = [False, False, True, True]
-    u = np.array([[0.1, 0.05], [0.0999, 0.5], [0.3, 0.6], [0.2999, 0.05]])
+    proc = LossProcess(GE, 6)
+    proc.bad[:] = [False, False, True, True, True, False]
+    # the last two: U1 below the transition probabilities, U0 above: no transition (column 0 decides)
+    u = np.array([[0.1, 0.05], [0.0999, 0.5], [0.3, 0.6], [0.2999, 0.05], [0.9, 0.1], [0.9, 0.01]])
     lost = proc.step(u)
-    assert proc.bad.tolist() == [False, True, True, False]
-    assert lost.tolist() == [False, True, False, False]
+    assert proc.bad.tolist() == [False, True, True, False, True, False]
+    assert lost.tolist() == [False, True, False, False, True, True]
     assert proc.lost(u, idx=[1, 3]).tolist() == [True, False]
 
 
@@ -67,7 +68,7 @@ def test_snr_outage_loses_below_its_threshold():
     proc = LossProcess(SnrOutageLoss(threshold_db=10.0), 3)
     u = np.zeros((3, 2))
     assert proc.step(u, np.array([9.999, 10.0, 10.001])).tolist() == [True, False, False]
-    with pytest.raises(ValueError, match="snr_outage loss needs the slot's received SNR"):
+    with pytest.raises(ValueError, match=r"^snr_outage loss needs the slot's received SNR$"):
         proc.lost(u)
 
 
@@ -80,5 +81,5 @@ def test_no_loss_loses_nothing_in_the_shape_asked():
 
 
 def test_an_unknown_loss_model_is_refused():
-    with pytest.raises(TypeError, match="unknown loss model"):
+    with pytest.raises(TypeError, match=r"^unknown loss model <object object at"):
         LossProcess(object(), 2).lost(np.zeros((2, 2)))
