@@ -112,3 +112,11 @@ def test_q_is_one_over_m_at_any_scale_of_a_spread_error(scale):
     e = scale * np.random.default_rng(11).standard_normal((3, 9))
     q, _, _ = PaperPolicy(setup.ctx).reduced_terms(observation(setup, e))
     np.testing.assert_allclose(q, 1.0 / 3.0, rtol=1e-14)
+
+
+def test_on_target_q_is_zero():
+    """e = 0: q_m = e^T S_m^+ e = 0 (e has no component outside range(F_m): the Sherman-Morrison case, s = 0), and
+    the trigger and the input are 0."""
+    setup = setup_of(3, 12, 5)
+    q, trigger, fpe = PaperPolicy(setup.ctx).reduced_terms(observation(setup, np.zeros((3, 9))))
+    assert q.tolist() == [0.0, 0.0, 0.0] and trigger.tolist() == [0.0, 0.0, 0.0] and not fpe.any()
