@@ -1,0 +1,122 @@
+"""groundstation.engine.run: what it hands to the log, the radio and the flying plant (survivors of the mutation
+pass of issue 17; the slot loop itself is checked in test_engine_run.py).
+
+Oracles: the definitions of the engine's and the metrics' docstrings (the cost of slot t is ||x(t) - r(t)||^2, the
+initial one included; Theorem 3's value of one follower, ``||I - M_1||_2``: 0 when a rank-9 follower is served, 1
+when it is not, from ``stability.theorem3_value``'s formula), the followers' zero-order hold (a follower that got no
+frame flies its last setpoint; ``SlotRadio``: vehicles get no noise-only frames), the quadrotor plant of
+``swarm_sim.quadrotor_plant`` driven here by hand, and the clock read around the call.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+
+from conftest import scenario
+from groundstation.engine import prepare, run, save_trace
+from groundstation.policies import Decision
+from groundstation.policies.semantic_hold import initial_hold
+from swarm_sim.quadrotor_plant import QuadrotorPlant
+
+QUIET = {"swarm": {"followers": 2, "plant_noise_var": 0.0}, "run": {"slots": 4},
+         "channel": {"csi": "perfect", "noise_var": 0.0, "noise_only_when_received": True, "loss": {"kind": "none"}},
+         "leader": {"policy": "idle", "power": {"average_dbw": None}}}
+
+
+class Scripted:
+    """Sends ``u`` to follower 0 in the slots listed, nothing else; records the states it is shown."""
+
+    name = "scripted"
+
+    def __init__(self, m, n_t, slots=(), u=None):
+        self.m, self.n_t, self.slots, self.seen = m, n_t, set(slots), []
+        self.u = np.ones(n_t) if u is None else u
+
+    def decide(self, obs):
+        self.seen.append(obs.x.copy())
+        delta = np.zeros(self.m, dtype=bool)
+        u = np.zeros((self.m, self.n_t))
+        if obs.slot in self.slots:
+            delta[0], u[0] = True, self.u
+        return Decision(delta, u)
+
+
+def test_the_initial_cost_is_the_squared_distance_to_the_target():
+    """cost(0) = ||x(0) - r(0)||^2 (x0 = 0.01, r0 = 1 per coordinate in conftest.SMALL: x - r, not x + r, squared,
+    not doubled or cubed), and the divergence threshold is built on it."""
+    sc = scenario({"run": {"slots": 3}})
+    res = run(sc)
+    x0, r0 = res.setup.x0, res.setup.r0
+    expected = float(np.sum((x0 - r0) ** 2))
+    assert not np.allclose(x0 - r0, x0 + r0) and expected > 1.0
+    assert res.log.cost[0] == expected and res.summary["initial_error_cost"] == expected
+    assert res.log.threshold == sc.run.divergence_factor * expected
+
+
+def test_the_timings_are_durations_of_this_call():
+    """policy_design_s and wall_time_s are differences of the clock: both within the time the call took."""
+    sc = scenario({"run": {"slots": 5}})
+    before = time.perf_counter()
+    res = run(sc)
+    took = time.perf_counter() - before
+    s = res.summary
+    assert 0.0 <= s["policy_design_s"] <= took
+    assert 0.0 < s["wall_time_s"] == res.wall_time_s <= took
+
+
+def test_each_slot_logs_the_theorem3_value_of_its_decision():
+    """One follower with N_t = 12 >= 9 (rank 9): served, ||I - M_1|| = 0; silent, ||I|| = 1."""
+    sc = scenario({**QUIET, "swarm": {**QUIET["swarm"], "followers": 1}, "run": {"slots": 5}})
+    pol = Scripted(1, sc.channel.n_t, slots=(1, 3), u=np.full(sc.channel.n_t, 0.01))
+    res = run(sc, policy=pol)
+    assert res.log.delta[:, 0].tolist() == [0, 1, 0, 1, 0]
+    assert res.log.theorem3.tolist() == [1.0, 0.0, 1.0, 0.0, 1.0]
+
+
+def test_followers_that_hold_get_no_noise_only_frames():
+    """Reception noise in every slot (noise_only_when_received = false) reaches only receivers that output
+    something without a frame; followers that hold (fly) keep their start setpoint through silent slots:
+    x(t+1) = A x(t) + B held(0), exactly as without noise."""
+    sc = scenario({**QUIET, "channel": {**QUIET["channel"], "noise_var": 0.5, "noise_only_when_received": False,
+                                        "csi": "pilot"}})
+    setup = prepare(sc)
+    setup = dataclasses.replace(setup, model=dataclasses.replace(setup.model, hold_input=True))
+    pol = Scripted(2, sc.channel.n_t)  # never transmits
+    run(sc, setup=setup, policy=pol)
+    held = initial_hold(setup.x0)
+    x = setup.x0.copy()
+    for t in range(3):
+        x = setup.model.a_times(x) + np.einsum("mij,mj->mi", setup.model.b, held)
+        np.testing.assert_allclose(pol.seen[t + 1], x, rtol=1e-6, atol=1e-7)  # float32 wire
+
+
+def test_flying_followers_are_stepped_by_the_quadrotor_plant():
+    """swarm.model = quadrotor: the leader is shown the plant's state (not x0, not the linear model's step), and the
+    plant flies the held setpoint.  Recomputed with a QuadrotorPlant built for the same scenario and start, flown
+    with the start's hover setpoint (initial_hold, nothing sent).  The leader's linear model is the paper family's
+    with the hold (the plant does not depend on it; the hover linearisation would cost a second per test)."""
+    base = {**QUIET, "run": {"slots": 3, "slot_ms": 20}}
+    paper = scenario(base)
+    flying = scenario({**base, "swarm": {**QUIET["swarm"], "model": "quadrotor", "a_spectral_radius": None}})
+    setup = prepare(paper)
+    setup = dataclasses.replace(setup, scenario=flying, model=dataclasses.replace(setup.model, hold_input=True))
+    pol = Scripted(2, flying.channel.n_t)
+    res = run(flying, setup=setup, policy=pol)
+    plant = QuadrotorPlant.for_scenario(flying, setup.x0)
+    held = initial_hold(setup.x0)
+    states = [plant.state()] + [plant.step(held, np.zeros(2, dtype=bool)) for _ in range(3)]
+    r = setup.r0.copy()
+    for t in range(3):
+        np.testing.assert_allclose(pol.seen[t], states[t], rtol=1e-6, atol=1e-6)  # float32 wire
+        r = setup.model.target_step(r)
+        assert res.log.cost[t + 1] == pytest.approx(float(np.sum((states[t + 1] - r) ** 2)), rel=1e-12)
+    assert not np.allclose(states[1], setup.model.a_times(states[0]) + np.einsum("mij,mj->mi", setup.model.b, held))
+
+
+def test_saving_an_unrecorded_run_says_how_to_record_it(tmp_path):
+    res = run(scenario({"run": {"slots": 2}}))
+    with pytest.raises(ValueError, match=r"^this run was not recorded \(run it with record=True\)$"):
+        save_trace(res, tmp_path / "no.npz")
