@@ -95,10 +95,12 @@ def test_followers_that_hold_get_no_noise_only_frames():
 
 def test_flying_followers_are_stepped_by_the_quadrotor_plant():
     """swarm.model = quadrotor: the leader is shown the plant's state (not x0, not the linear model's step), and the
-    plant flies the held setpoint.  Recomputed with a QuadrotorPlant built for the same scenario and start, flown
-    with the start's hover setpoint (initial_hold, nothing sent).  The leader's linear model is the paper family's
-    with the hold (the plant does not depend on it; the hover linearisation would cost a second per test)."""
-    base = {**QUIET, "run": {"slots": 3, "slot_ms": 20}}
+    plant flies the held setpoint in the frame it came in (nothing is sent, so no slot's setpoint is fresh: the
+    ground that the rangefinder readings move, in slot 9 here, is not added to it again).  Recomputed with a
+    QuadrotorPlant built for the same scenario and start, flown with the start's hover setpoint (initial_hold).  The
+    leader's linear model is the paper family's with the hold (the plant does not depend on it; the hover
+    linearisation would cost a second per test)."""
+    base = {**QUIET, "run": {"slots": 12, "slot_ms": 20}}
     paper = scenario(base)
     flying = scenario({**base, "swarm": {**QUIET["swarm"], "model": "quadrotor", "a_spectral_radius": None}})
     setup = prepare(paper)
@@ -107,9 +109,9 @@ def test_flying_followers_are_stepped_by_the_quadrotor_plant():
     res = run(flying, setup=setup, policy=pol)
     plant = QuadrotorPlant.for_scenario(flying, setup.x0)
     held = initial_hold(setup.x0)
-    states = [plant.state()] + [plant.step(held, np.zeros(2, dtype=bool)) for _ in range(3)]
+    states = [plant.state()] + [plant.step(held, np.zeros(2, dtype=bool)) for _ in range(12)]
     r = setup.r0.copy()
-    for t in range(3):
+    for t in range(12):
         np.testing.assert_allclose(pol.seen[t], states[t], rtol=1e-6, atol=1e-6)  # float32 wire
         r = setup.model.target_step(r)
         assert res.log.cost[t + 1] == pytest.approx(float(np.sum((states[t + 1] - r) ** 2)), rel=1e-12)
