@@ -119,6 +119,8 @@ def test_flying_followers_are_stepped_by_the_quadrotor_plant():
 
 
 def test_saving_an_unrecorded_run_says_how_to_record_it(tmp_path):
-    res = run(scenario({"run": {"slots": 2}}))
-    with pytest.raises(ValueError, match=r"^this run was not recorded \(run it with record=True\)$"):
-        save_trace(res, tmp_path / "no.npz")
+    """Neither run() nor prepare() records by default (a recording keeps every slot's draws)."""
+    sc = scenario({"run": {"slots": 2}})
+    for res in (run(sc), run(sc, setup=prepare(sc))):
+        with pytest.raises(ValueError, match=r"^this run was not recorded \(run it with record=True\)$"):
+            save_trace(res, tmp_path / "no.npz")
