@@ -16,9 +16,10 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from groundstation.engine import prepare, run, save_trace
+from groundstation.engine import policy_context, prepare, run, save_trace
 from groundstation.policies import Decision
 from groundstation.policies.semantic_hold import initial_hold
+from swarm_scenario.validate import ScenarioError
 from swarm_sim.quadrotor_plant import QuadrotorPlant
 
 QUIET = {"swarm": {"followers": 2, "plant_noise_var": 0.0}, "run": {"slots": 4},
@@ -124,3 +125,18 @@ def test_saving_an_unrecorded_run_says_how_to_record_it(tmp_path):
     for res in (run(sc), run(sc, setup=prepare(sc))):
         with pytest.raises(ValueError, match=r"^this run was not recorded \(run it with record=True\)$"):
             save_trace(res, tmp_path / "no.npz")
+
+
+def test_a_policy_context_without_a_loss_process_builds_the_scenarios():
+    """Bernoulli losses with p = 0.25: the delivery probability a policy is told is 1 - p = 0.75."""
+    sc = scenario({"swarm": {"followers": 2}, "channel": {"loss": {"kind": "bernoulli", "p": 0.25}}})
+    assert policy_context(sc, prepare(sc).model).mean_delivery == 0.75
+
+
+def test_a_bad_matrices_file_is_reported_against_the_scenario(tmp_path):
+    """prepare() names where the error is: the scenario (its default source), the key, the file and the reason."""
+    bad = tmp_path / "m.npz"
+    bad.write_text("not an npz")
+    sc = scenario({"swarm": {"matrices": str(bad), "a_spectral_radius": None}})
+    with pytest.raises(ScenarioError, match=r"^scenario: swarm\.matrices: .*m\.npz: .*not a zip archive"):
+        prepare(sc)
