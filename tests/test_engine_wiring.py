@@ -127,10 +127,20 @@ def test_saving_an_unrecorded_run_says_how_to_record_it(tmp_path):
             save_trace(res, tmp_path / "no.npz")
 
 
-def test_a_policy_context_without_a_loss_process_builds_the_scenarios():
-    """Bernoulli losses with p = 0.25: the delivery probability a policy is told is 1 - p = 0.75."""
-    sc = scenario({"swarm": {"followers": 2}, "channel": {"loss": {"kind": "bernoulli", "p": 0.25}}})
-    assert policy_context(sc, prepare(sc).model).mean_delivery == 0.75
+def test_what_a_policy_is_told_about_the_channel():
+    """A radio channel with Bernoulli losses p = 0.25, noise 0.5 and pilot CSI at 20 dBW (100 W): noise 0.5,
+    delivery 1 - p = 0.75 (from the scenario's loss model when no process is given), kappa = 100 / 101 and error
+    variance 1 / 101 (link.csi); a direct medium (real MAVLink fields) has neither noise nor losses nor CSI error.
+    Slots of 40 ms are 0.04 s."""
+    channel = {"loss": {"kind": "bernoulli", "p": 0.25}, "noise_var": 0.5, "csi": "pilot", "pilot_power_dbw": 20.0}
+    sc = scenario({"swarm": {"followers": 2}, "channel": channel, "run": {"slot_ms": 40.0}})
+    ctx = policy_context(sc, prepare(sc).model)
+    assert (ctx.noise_var, ctx.mean_delivery, ctx.slot_s) == (0.5, 0.75, 0.04)
+    assert ctx.csi.kappa == pytest.approx(100 / 101, rel=1e-12)
+    assert ctx.csi.error_var == pytest.approx(1 / 101, rel=1e-12)
+    direct = scenario({"swarm": {"followers": 2}, "channel": {**channel, "medium": "direct", "n_t": 9}})
+    ctx = policy_context(direct, prepare(direct).model)
+    assert (ctx.noise_var, ctx.mean_delivery, ctx.csi.kappa, ctx.csi.error_var) == (0.0, 1.0, 1.0, 0.0)
 
 
 def test_a_bad_matrices_file_is_reported_against_the_scenario(tmp_path):
