@@ -1,11 +1,14 @@
-"""groundstation.engine.run: what it hands to the log, the radio and the flying plant (survivors of the mutation
-pass of issue 17; the slot loop itself is checked in test_engine_run.py).
+"""groundstation.engine: what run() hands to the log, the radio and the flying plant, what prepare() and
+policy_context() tell a policy (survivors of the mutation pass of issue 17; the slot loop itself is checked in
+test_engine_run.py).
 
 Oracles: the definitions of the engine's and the metrics' docstrings (the cost of slot t is ||x(t) - r(t)||^2, the
 initial one included; Theorem 3's value of one follower, ``||I - M_1||_2``: 0 when a rank-9 follower is served, 1
 when it is not, from ``stability.theorem3_value``'s formula), the followers' zero-order hold (a follower that got no
 frame flies its last setpoint; ``SlotRadio``: vehicles get no noise-only frames), the quadrotor plant of
-``swarm_sim.quadrotor_plant`` driven here by hand, and the clock read around the call.
+``swarm_sim.quadrotor_plant`` driven here by hand, the clock read around the call, and the channel statistics
+worked out by hand (Bernoulli delivery 1 - p, link.csi's kappa = P / (P + 1) and error variance 1 / (P + 1) for a
+pilot of P W; a direct medium has neither noise, losses nor CSI error).
 """
 from __future__ import annotations
 
