@@ -228,8 +228,11 @@ def _check_flight(out, slots):
         # a wrong home offset would show here as +-3 m; the vehicle reports its estimate, 0.21 m (std) off the
         # truth east, and wanders 0.3-0.4 m about its setpoint (PX4's estimator error, docs/models.md): 1.5 m
         assert abs(final["position"][1]) < 1.5, (sysid, final)
-    # the sum of the three vehicles' squared errors, with PX4's estimator error: in process over 30 seeds 1.26 mean and
-    # 1.80 at most for 120 slots (an ideal estimator: ~0.3)
+    # the sum of the three vehicles' squared errors, with PX4's estimator error (closed-loop scale, docs/models.md): in
+    # process over seeds 1-30, 120 slots, 1.61 mean and 2.44 at most directly, 1.63 and 2.43 through the emulator's
+    # channel (seed 0, the scenario's: 1.47 and 1.49; an ideal estimator: ~0.3). Through the emulator as processes,
+    # 1.63-1.65 in 4 runs at load average 3-4; once 3.95 at load 9-10 on 2 cores (a full suite beside two mutation runs
+    # and a sweep: the vehicles' real-time physics starved), 2026-12-25
     assert summary["average_error_cost"] < 3.0
     assert summary["transmission_rate_mean"] < 0.6  # measured 0.155
     assert v["keepalives"] > 0
