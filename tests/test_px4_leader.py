@@ -232,7 +232,7 @@ def _check_flight(out, slots):
     # process over seeds 1-30, 120 slots, 1.61 mean and 2.44 at most directly, 1.63 and 2.43 through the emulator's
     # channel (seed 0, the scenario's: 1.47 and 1.49; an ideal estimator: ~0.3). Through the emulator as processes,
     # 1.63-1.65 in 4 runs at load average 3-4; once 3.95 at load 9-10 on 2 cores (a full suite beside two mutation runs
-    # and a sweep: the vehicles' real-time physics starved), 2026-12-25
+    # and a sweep; 1 stale slot, 1 deadline miss; the cause was not traced), 2026-12-25
     assert summary["average_error_cost"] < 3.0
     assert summary["transmission_rate_mean"] < 0.6  # measured 0.155
     assert v["keepalives"] > 0
