@@ -297,11 +297,11 @@ class SemanticPolicy:
             d = self._serve(self.p_d * (rowdot(bmv(f, u), bmv(f, u)) + nu * p))  # (ridge_gain at lam = nu)
             return d, float(np.sum(np.where(d, p, 0.0))), u
 
-        lo, hi = self._bisect(evaluate, cap, 0.0)
+        _, hi = self._bisect(evaluate, cap, 0.0)
         d, _, nu = evaluate(hi)
         u = er.u(nu)
         if np.any(er.cut) and np.sum(np.where(d, rowdot(u, u), 0.0)) > cap * (1.0 + 1e-12):
-            lo, hi = self._bisect(accurate, cap, hi)  # (the closed forms' price is a lower bound here)
+            _, hi = self._bisect(accurate, cap, hi)  # (the closed forms' price is a lower bound here)
             d, _, u = accurate(hi)
         return d, u, hi
 
