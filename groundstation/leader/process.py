@@ -10,9 +10,9 @@ from link import fabric
 from swarm_scenario.schema import Scenario
 
 from . import flight as leader_flight
-from .flight import SetupError
 from .base import LeaderBase
 from .bringup import BringUp
+from .flight import SetupError
 from .lockstep import LockstepRun
 from .realtime import RealtimeRun
 from .vehicles import VehicleRun
