@@ -121,7 +121,7 @@ class EigenRidge:
             if i.size:
                 u = ridge_solve(self.f[i], self.c[i], nu0[i])
                 over[i] = rowdot(u, u) > cap[i]
-        blind = over & ~active & (cap > 0)  # above the cap, which the closed form does not see
+        blind = over & ~active & (cap > 0) & self.cut  # above the cap, which the closed form does not see
         bound = active.copy()
         target = 1.0 / np.sqrt(np.where(cap > 0, cap, 1.0))
         for _ in range(max_iter):
@@ -139,16 +139,16 @@ class EigenRidge:
             step = self._newton_step(nu, rowdot(u, u), target, i)
             nu[i] = np.maximum(nu[i] + step, nu0[i])
             loose[i] = np.abs(step) > 1e-14 * nu[i]
-        check = np.nonzero((bound | blind) & self.cut & (cap > 0))[0]
+        above, below = blind.copy(), np.zeros_like(blind)  # (a blind row is above the cap at nu = nu0)
+        check = np.nonzero(bound & self.cut & (cap > 0))[0]
         if check.size:  # the closed form's derivative misses the cut directions too: is the cap met, tightly?
             u = ridge_solve(self.f[check], self.c[check], nu[check])
             p = rowdot(u, u)
-            bad = (np.abs(p / cap[check] - 1.0) > 1e-12) | blind[check]
-            if np.any(bad):
-                j, above = check[bad], (p > cap[check])[bad] | blind[check][bad]
-                # above the cap: the root is beyond this price; below it: between nu0 (above the cap) and here
-                nu[j] = self._bracket(j, np.where(above, np.where(blind[j], nu0[j], nu[j]), nu0[j]), cap[j],
-                                      np.where(above, np.nan, nu[j]))
+            off = np.abs(p / cap[check] - 1.0) > 1e-12
+            above[check], below[check] = off & (p > cap[check]), off & (p <= cap[check])
+        j = np.nonzero(above | below)[0]
+        if j.size:  # above the cap: the root is beyond this price; below it: between nu0 (above the cap) and here
+            nu[j] = self._bracket(j, np.where(above[j], nu[j], nu0[j]), cap[j], np.where(above[j], np.nan, nu[j]))
         zero_cap = cap <= 0
         return np.where(zero_cap, np.inf, nu)
 
@@ -250,7 +250,8 @@ class SemanticPolicy:
             over = power > cap
             if np.any(over):
                 er = EigenRidge(f[over], c[over])
-                nu_over = er.nu_for_cap(lam[over], np.full(int(over.sum()), cap), over=np.ones(int(over.sum()), bool))
+                k = int(over.sum())
+                nu_over = er.nu_for_cap(lam[over], np.full(k, cap), over=np.ones(k, bool))  # (all of them are)
                 finite = np.isfinite(nu_over)
                 u[over] = np.where(finite[:, None], er.u(np.where(finite, nu_over, lam[over])), 0.0)
                 nu = lam.copy()
@@ -294,7 +295,7 @@ class SemanticPolicy:
             nu = lam + mu / self.p_d
             u = er.u(nu)
             p = rowdot(u, u)
-            d = self._serve(self.p_d * (rowdot(bmv(f, u), bmv(f, u)) + nu * p))  # (ridge_gain at lam = nu)
+            d = self._serve(self.p_d * ridge_gain(bmv(f, u), p, nu, nu))  # (the gain at the price with mu)
             return d, float(np.sum(np.where(d, p, 0.0))), u
 
         _, hi = self._bisect(evaluate, cap, 0.0)
