@@ -27,19 +27,23 @@ def sim_ports(followers: int) -> dict:
     return {"api_remote_base": b, "api_local_base": b + 100, "gcs_local_base": b + 200, "gcs_remote_port": b + 300}
 
 
-def zenoh_mesh(n: int) -> tuple[list[str], list[list[str]]]:
-    """docs/deploy.md's recipe for processes started one by one: process i (in start order) listens on an
-    endpoint of its own and connects to every one started before it; returns the endpoints and each process's
-    ``--set`` options.
-    (Connected to the first one only, the others are left to Zenoh's gossip to find each other, which tries a
-    link once: one run in three of four local processes never linked the emulator and the simulator.)"""
+def mesh_options(ends: list[str]) -> list[list[str]]:
+    """docs/deploy.md's recipe for processes started one by one: process i (in start order) listens on ``ends[i]``
+    and connects to every one started before it (connected to the first one only, the others are left to Zenoh's
+    gossip to find each other, which tries a link once: one run in three of four local processes never linked
+    the emulator and the simulator).  Returns each process's ``--set`` options."""
     import json
 
+    return [["--set", f"zenoh.listen={json.dumps([e])}"]
+            + (["--set", f"zenoh.connect={json.dumps(ends[:i])}"] if i else []) for i, e in enumerate(ends)]
+
+
+def zenoh_mesh(n: int) -> tuple[list[str], list[list[str]]]:
+    """:func:`mesh_options` for ``n`` processes on free loopback TCP ports: the endpoints and the options."""
     from swarm_sim.host import free_tcp_ports
 
     ends = [f"tcp/127.0.0.1:{p}" for p in free_tcp_ports(n, random.Random(os.getpid() ^ time.time_ns()))]
-    return ends, [["--set", f"zenoh.listen={json.dumps([e])}"]
-                  + (["--set", f"zenoh.connect={json.dumps(ends[:i])}"] if i else []) for i, e in enumerate(ends)]
+    return ends, mesh_options(ends)
 
 
 def toml_table(table: dict) -> str:

@@ -21,7 +21,7 @@ import pytest
 
 from conftest import SMALL, scenario
 from groundstation.engine import run
-from net_helpers import ROOT, make_pki, toml_table
+from net_helpers import ROOT, make_pki, mesh_options, toml_table
 from swarm_scenario.load import merge
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0 or shutil.which("ip") is None,
@@ -68,10 +68,8 @@ def mesh(ns: dict, proto: str = "tcp") -> tuple[list[str], ...]:
     before it, so all six links are asked for explicitly (and retried until they come up): a link left to
     gossip is tried once, and under load a TLS handshake that times out then never comes (seen in CI: the
     emulator's halves never linked, nothing crossed for 30 s).  The ports are the test's namespaces' own."""
-    ends = [f"{proto}/{ns['ip_L']}:27447", f"{proto}/{ns['ip_L']}:27448", f"{proto}/{ns['ip_F']}:27449",
-            f"{proto}/{ns['ip_F']}:27450"]
-    return tuple(["--set", f"zenoh.listen={json.dumps([e])}", *(["--set", f"zenoh.connect={json.dumps(ends[:i])}"]
-                                                               if i else [])] for i, e in enumerate(ends))
+    return tuple(mesh_options([f"{proto}/{ns['ip_L']}:27447", f"{proto}/{ns['ip_L']}:27448",
+                               f"{proto}/{ns['ip_F']}:27449", f"{proto}/{ns['ip_F']}:27450"]))
 
 
 def stop_all(procs: list[subprocess.Popen]) -> None:
