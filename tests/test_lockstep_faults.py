@@ -182,7 +182,13 @@ def test_without_a_launcher_a_dead_leader_or_emulator_stops_the_others_at_once(t
                                "--set", f"sim.api_local_base={foll['api_local_base']}", *sim_zenoh), tmp_path / "sim.log")}
     try:
         deadline = time.monotonic() + 120
-        while "progress 200/2000" not in procs["leader"].output():
+        def rows_on_disk() -> int:  # (header, row 0: then one row per completed slot)
+            csv_path = out / "slots.csv"
+            return len(csv_path.read_text().splitlines()) - 2 if csv_path.exists() else 0
+
+        # "progress 200/2000" is printed once slot 199 is decided; the slot is complete once the state after it is
+        # in, which a kill at once can prevent (seen: 199 completed): wait for 200 completed slots on disk too
+        while "progress 200/2000" not in procs["leader"].output() or rows_on_disk() < 200:
             assert time.monotonic() < deadline and all(p.alive() for p in procs.values()), \
                 "\n".join(f"--- {n}\n{p.output()}" for n, p in procs.items())
             time.sleep(0.05)
