@@ -1,6 +1,6 @@
 """Per-slot time of the leader policies in two source trees, measured side by side (interleaved).
 
-    python bench/compare_trees.py --before /path/to/old/tree [--after .] [--ms 12,50,100] [--slots 200] [--rounds 5]
+    python bench/compare_trees.py --before /path/to/old/tree [--after .] [--ms 12,50,100] [--slots 200] [--rounds 5] [--policies a,b]
 
 Two worker processes, one per tree (``PYTHONPATH`` set to it), build the same scenario as
 ``bench/policy_scaling.py`` (feasible family, N_t = 12, pilot CSI, 8 dBW total) and the same
@@ -81,7 +81,13 @@ def main() -> int:
     ap.add_argument("--ms", default="12,50,100", help="comma-separated M values")
     ap.add_argument("--slots", type=int, default=200, help="timed slots per policy and round")
     ap.add_argument("--rounds", type=int, default=5, help="rounds per tree (the fastest counts)")
+    ap.add_argument("--policies", default=",".join(POLICIES),
+                    help="comma-separated subset of: " + ", ".join(POLICIES) + " (default: all)")
     a = ap.parse_args()
+    chosen = [v.strip() for v in a.policies.split(",") if v.strip()]
+    unknown = [v for v in chosen if v not in POLICIES]
+    if unknown:
+        ap.error(f"--policies: unknown {', '.join(unknown)} (choose from {', '.join(POLICIES)})")
     trees = {"before": str(Path(a.before).resolve()), "after": str(Path(a.after).resolve())}
     procs = {}
     for tag, tree in trees.items():
@@ -93,7 +99,7 @@ def main() -> int:
     print("|---|---|---|---|---|")
     try:
         for m in [int(v) for v in a.ms.split(",")]:
-            for name in POLICIES:
+            for name in chosen:
                 if name == "semantic_riccati" and m > 50:
                     continue  # its design is cubic in 9M
                 best = {tag: float("inf") for tag in procs}

@@ -60,7 +60,34 @@ def pinv_apply(mat: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
     Minimum-norm least squares; accurate to about 1e-12 relative up to cond = 1e7 (module docstring).
     """
+    if len(mat) and mat.shape[1] < mat.shape[2]:
+        out = _wide_well_conditioned(mat, rhs)
+        if out is not None:
+            return out
     return ridge_solve(mat, -rhs, 0.0)
+
+
+def _wide_well_conditioned(f: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+    """``F^T (F F^T)^-1 y`` if every ``F F^T`` of the stack is provably well conditioned, else None.
+
+    The common case of :func:`pinv_apply` (a random 9 x N_t CSI estimate: the bound below exceeds
+    :data:`KAPPA_DIRECT` in about 4e-4 of rows), with the least work: one Gram product, one batched inverse,
+    the bound ``kappa_2(G) <= tr(G) tr(G^-1)`` in one call and its check in two.  The result is the one
+    :func:`ridge_solve` gives such a stack (the same operations in the same order); any other stack (a bound
+    above :data:`KAPPA_DIRECT`, below 1 or NaN, a singular matrix) is left to it.
+    """
+    ft = np.swapaxes(f, 1, 2)
+    gram = f @ ft
+    try:
+        ginv = np.linalg.inv(gram)
+    except np.linalg.LinAlgError:
+        return None
+    kappa = np.einsum("kii,kjj->k", gram, ginv)
+    if not (np.maximum.reduce(kappa) <= KAPPA_DIRECT and np.minimum.reduce(kappa) >= 1.0):
+        return None
+    if y.ndim == 2:
+        return (ft @ (ginv @ y[..., None]))[..., 0]
+    return ft @ (ginv @ y)
 
 
 def ridge_solve(f: np.ndarray, c: np.ndarray, lam) -> np.ndarray:
@@ -104,10 +131,25 @@ def _gram(f, c, lam, wide):
             out[j] = -(ft[j] @ np.linalg.solve(gram[j], c[j])) if wide else -np.linalg.solve(gram[j], ft[j] @ c[j])
             i = np.nonzero(~direct)[0]
             f, ft, gram, c, lam, frob2 = f[i], ft[i], gram[i], c[i], lam[i], frob2[i]
-    ginv, ok = _inverse(gram)
-    # kappa_2(G) <= tr(G) tr(G^-1) for symmetric positive definite G (at most d^2 times too large)
-    kappa = (frob2 + d * lam) * ginv.reshape(len(ginv), -1)[:, ::d + 1].sum(axis=1)
-    u = _refine(_GramSystem(f, ft, ginv, c, lam, wide), kappa, ok, lambda j: _svd_solve(f[j], c[j], lam[j]))
+    try:
+        ginv = np.linalg.inv(gram)
+    except np.linalg.LinAlgError:  # a singular matrix in the stack
+        ginv = None
+    if ginv is not None:
+        # kappa_2(G) <= tr(G) tr(G^-1) for symmetric positive definite G (at most d^2 times too large)
+        kappa = (frob2 + d * lam) * ginv.reshape(len(ginv), -1)[:, ::d + 1].sum(axis=1)
+        system = _GramSystem(f, ft, ginv, c, lam, wide)
+        # the common case, every row well conditioned: solved with G^-1, nothing to refine or fall back on
+        # (a NaN bound fails both comparisons; a finite trace of G^-1 bounds every entry of it)
+        if kappa.max() <= KAPPA_DIRECT and kappa.min() >= 1.0:
+            u = system.solve()[0]
+        else:
+            ok = np.isfinite(ginv).all(axis=(1, 2))
+            u = _refine(system, kappa, ok, lambda j: _svd_solve(f[j], c[j], lam[j]))
+    else:
+        ginv, ok = _inverse(gram)
+        kappa = (frob2 + d * lam) * ginv.reshape(len(ginv), -1)[:, ::d + 1].sum(axis=1)
+        u = _refine(_GramSystem(f, ft, ginv, c, lam, wide), kappa, ok, lambda j: _svd_solve(f[j], c[j], lam[j]))
     if isinstance(i, slice):
         return u
     out[i] = u

@@ -76,3 +76,49 @@ def test_ignoring_the_csi_error_takes_the_estimate_as_the_channel():
     assert pol.err_var == 0.0
     account = SemanticPolicy(setup.ctx)
     np.testing.assert_allclose(account.problem(obs)[0], setup.ctx.csi.kappa * (setup.model.b @ obs.hhat), rtol=1e-15)
+
+
+def test_pinv_apply_takes_its_short_path_only_where_it_gives_ridge_solves_result():
+    """``pinv_apply`` on a stack of well-conditioned wide matrices (its short path) returns exactly, bit for bit,
+    what the general solve returns; a stack with one row at cond(F) = 1e5 (bound above 1e4) or one singular row
+    leaves the short path, and each row is still exact (rationals) or the pseudo-inverse's."""
+    from swarm_scenario.batched import _wide_well_conditioned, pinv_apply
+
+    rng = np.random.default_rng(5)
+    f = rng.standard_normal((20, 9, 12))
+    y = rng.standard_normal((20, 9, 2))
+    assert _wide_well_conditioned(f, y) is not None
+    assert np.array_equal(pinv_apply(f, y), ridge_solve(f, -y, 0.0))
+    assert np.array_equal(pinv_apply(f, y[..., 0]), ridge_solve(f, -y[..., 0], 0.0))
+    cond = 1e5 if EXTENDED else 1e3
+    mixed = np.concatenate([f[:2], exact.conditioned((9, 12), cond, rng)[None]])
+    assert _wide_well_conditioned(mixed, y[:3, :, 0]) is None
+    x = pinv_apply(mixed, y[:3, :, 0])
+    for i in range(3):
+        assert relerr(x[i], exact.to_float(exact.ridge(mixed[i], -y[i, :, 0], 0))) < 3e-12, i
+    singular = f[:2].copy()
+    singular[1, 8] = singular[1, 0]
+    assert _wide_well_conditioned(singular, y[:2, :, 0]) is None
+    np.testing.assert_allclose(pinv_apply(singular, y[:2, :, 0])[1], np.linalg.pinv(singular[1]) @ y[1, :, 0],
+                               rtol=1e-10)
+
+
+def test_the_eigenbasis_closed_form_serves_only_the_rows_its_bound_trusts():
+    """``EigenRidge.u``: where the closed form is trusted (no direction cut, ``eps s_max / (s_min + nu)`` below
+    1e-13) it is within 1e-12 of the exact solution; a row at cond(F) = 1e7 with a vanishing price is not trusted
+    and comes from the accurate solve, also within 3e-12 of exact (the closed form there is not: measured 8e-2)."""
+    from groundstation.policies.semantic import EigenRidge
+
+    rng = np.random.default_rng(8)
+    cond = 1e7 if EXTENDED else 1e3
+    f = np.stack([rng.standard_normal((9, 12)), rng.standard_normal((9, 12)), exact.conditioned((9, 12), cond, rng)])
+    c = rng.standard_normal((3, 9))
+    nu = np.array([0.5, 3.0, 1e-12])
+    er = EigenRidge(f, c)
+    u = er.u(nu)
+    for i in range(3):
+        assert relerr(u[i], exact.to_float(exact.ridge(f[i], c[i], nu[i]))) < 3e-12, i
+    closed = -np.einsum("ij,i->j", f[2], er.q[2] @ (er._ratio(nu)[2] * er.chat[2]))
+    if EXTENDED:
+        assert relerr(closed, exact.to_float(exact.ridge(f[2], c[2], nu[2]))) > 1e-9  # (why the bound is needed)
+    assert np.array_equal(u[:2], EigenRidge(f[:2], c[:2]).u(nu[:2]))  # (each row as it would be alone)

@@ -81,17 +81,21 @@ class PaperPolicy:
         m_count = self.ctx.followers
         e = error(obs)
         f = self.ctx.model.b @ obs.hhat  # B_m Hhat_m (M, 9, N_t)
-        pe = self.pi_blocks * e
-        rhs = np.stack([pe, e], axis=-1)
+        rhs = np.empty(e.shape + (2,))
+        pe = np.multiply(self.pi_blocks, e, out=rhs[..., 0])
+        rhs[..., 1] = e
         both = pinv_apply(obs.hhat, self.b_solver.solve(rhs)) if self.b_solver is not None else pinv_apply(f, rhs)
         fpe, fe = both[..., 0], both[..., 1]
         e_sq = rowdot(e, e)
         total = e_sq.sum()
         in_block_residual = e - bmv(f, fe)
         # the other blocks' share of ||e||^2, summed directly (total - e_sq would cancel where one block dominates)
-        before = np.concatenate([[0.0], np.cumsum(e_sq)[:-1]])
-        after = np.concatenate([np.cumsum(e_sq[::-1])[::-1][1:], [0.0]])
-        outside = before + after + rowdot(in_block_residual, in_block_residual)
+        outside = np.zeros(m_count)  # before block m, then after it (each a plain running sum)
+        np.cumsum(e_sq[:-1], out=outside[1:])
+        after = np.zeros(m_count)
+        np.cumsum(e_sq[:0:-1], out=after[-2::-1])
+        outside += after
+        outside += rowdot(in_block_residual, in_block_residual)
         q = np.full(m_count, 1.0 / m_count)
         inside = ~(outside > OUTSIDE_RTOL * total)
         if np.any(inside) and self.gamma > 0.0:

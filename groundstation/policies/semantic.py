@@ -37,6 +37,7 @@ from .base import Budget, Decision, Observation, PolicyContext, predicted_error
 
 #: Eigenvalues of F F^T below this (relative to the largest) count as zero.
 _EIG_RTOL = 1e-13
+_EPS = np.finfo(float).eps
 #: Closed forms in the eigenbasis are trusted where their error bound ``eps s_max / (s_min + nu)`` is below this;
 #: elsewhere :meth:`EigenRidge.nu_for_cap` polishes ``nu`` with the accurate solve.
 _CLOSED_FORM_TOL = 1e-13
@@ -83,8 +84,8 @@ class EigenRidge:
         self.chat2 = self.chat ** 2
 
     def _ratio(self, nu: np.ndarray) -> np.ndarray:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(self.s > 0, 1.0 / (self.s + nu[:, None]), 0.0)
+        """``1 / (s_i + nu)`` for the kept eigenvalues, 0 for the others (no division by them: no warning)."""
+        return np.divide(1.0, self.s + nu[:, None], out=np.zeros_like(self.s), where=self.s > 0)
 
     def power(self, nu: np.ndarray) -> np.ndarray:
         w = self._ratio(nu)
@@ -100,8 +101,18 @@ class EigenRidge:
         return np.sum(self.s * self.chat2 * self._ratio(nu), axis=1)
 
     def u(self, nu: np.ndarray) -> np.ndarray:
-        """``u(nu)`` by the accurate solve (:func:`ridge_solve`)."""
-        return ridge_solve(self.f, self.c, nu)
+        """``u(nu)``: the closed form ``-F^T Q diag(1 / (s + nu)) Q^T c`` where it is accurate (no direction cut,
+        error bound ``eps s_max / (s_min + nu)`` below :data:`_CLOSED_FORM_TOL`, tighter than the direct solve's
+        ``kappa eps``), the accurate solve (:func:`ridge_solve`) in the other rows."""
+        trusted = ~self.cut & (_EPS * self.s_max / (self.s_min + nu) <= _CLOSED_FORM_TOL)
+        if trusted.all():
+            return -bmtv(self.f, bmv(self.q, self._ratio(nu) * self.chat))
+        out = np.empty((len(nu), self.f.shape[2]))
+        i, j = np.nonzero(~trusted)[0], np.nonzero(trusted)[0]
+        out[i] = ridge_solve(self.f[i], self.c[i], nu[i])
+        if j.size:
+            out[j] = -bmtv(self.f[j], bmv(self.q[j], self._ratio(nu)[j] * self.chat[j]))
+        return out
 
     def nu_for_cap(self, nu0: np.ndarray, cap: np.ndarray, max_iter: int = 100,
                    over: np.ndarray | None = None) -> np.ndarray:
@@ -127,16 +138,17 @@ class EigenRidge:
         for _ in range(max_iter):
             if not np.any(active):
                 break
-            step = np.where(active, self._newton_step(nu, self.power(nu), target), 0.0)
+            w = self._ratio(nu)
+            step = np.where(active, self._newton_step(w, np.sum(self.s * self.chat2 * w * w, axis=1), target), 0.0)
             nu = nu + step
             active = active & (np.abs(step) > 1e-15 * np.maximum(nu, 1e-300))
-        loose = bound & (cap > 0) & (np.finfo(float).eps * self.s_max / (self.s_min + nu) > _CLOSED_FORM_TOL)
+        loose = bound & (cap > 0) & (_EPS * self.s_max / (self.s_min + nu) > _CLOSED_FORM_TOL)
         for _ in range(3):  # where the closed form is not accurate enough: Newton on the accurate power
             if not np.any(loose):
                 break
             i = np.nonzero(loose)[0]
             u = ridge_solve(self.f[i], self.c[i], nu[i])
-            step = self._newton_step(nu, rowdot(u, u), target, i)
+            step = self._newton_step(self._ratio(nu)[i], rowdot(u, u), target, i)
             nu[i] = np.maximum(nu[i] + step, nu0[i])
             loose[i] = np.abs(step) > 1e-14 * nu[i]
         above, below = blind.copy(), np.zeros_like(blind)  # (a blind row is above the cap at nu = nu0)
@@ -164,7 +176,7 @@ class EigenRidge:
             return rowdot(u, u)
 
         lo = lo.astype(float).copy()
-        hi = np.where(np.isnan(hi), np.maximum(lo, np.finfo(float).eps * self.s_max[i]) * 16.0, hi)
+        hi = np.where(np.isnan(hi), np.maximum(lo, _EPS * self.s_max[i]) * 16.0, hi)
         for _ in range(400):  # (the power falls like 1/nu^2 above s_max: a cap > 0 is reached)
             up = power(hi) > cap
             if not np.any(up):
@@ -182,9 +194,9 @@ class EigenRidge:
             hi = np.where(open_ & ~above, mid, hi)
         return hi
 
-    def _newton_step(self, nu, p, target, i=slice(None)):
-        """Newton's step on ``phi(nu) = 1/||u(nu)|| - 1/sqrt(cap)`` at power p (derivative from the closed form)."""
-        w = self._ratio(nu)[i]
+    def _newton_step(self, w, p, target, i=slice(None)):
+        """Newton's step on ``phi(nu) = 1/||u(nu)|| - 1/sqrt(cap)`` at power p (derivative from the closed form);
+        ``w`` = :meth:`_ratio` at nu of rows ``i``."""
         dp = np.sum(self.s[i] * self.chat2[i] * w * w * w, axis=1)  # = -(1/2) d p / d nu
         norm = np.sqrt(p)
         return -(1.0 / norm - target[i]) / (dp / (norm ** 3))
