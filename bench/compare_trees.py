@@ -28,7 +28,7 @@ def worker() -> None:
 
     import numpy as np
 
-    from groundstation.engine import prepare
+    from groundstation.lab.engine import prepare
     from groundstation.policies import Observation, make_policy
     from groundstation.policies.paper import PaperPolicy
     from link.csi import estimate

@@ -3,7 +3,7 @@
     python bench/formation_reference.py --seeds 20 --slots 1200 --jobs 2     # ~5 min on 2 cores
 
 configs/px4/formation.toml (direct) and configs/px4/formation_mimo.toml (through the channel emulator) flown in
-process (``groundstation.engine``: the SIH airframe, PX4's estimator error scaled to PX4's closed loop, heights from
+process (``groundstation.lab.engine``: the SIH airframe, PX4's estimator error scaled to PX4's closed loop, heights from
 the rangefinder, the emulator's radio) for ``run.seed`` = 0 .. seeds - 1 at ``run.slots = --slots``.  Written to
 docs/data/px4_formation_reference.json; tests/test_px4_real.py sets each PX4 flight against the mean there (issue
 11: within 1.5x), and tests/test_formation_reference.py recomputes two seeds of each so that the file cannot
@@ -30,7 +30,7 @@ OUT = ROOT / "docs" / "data" / "px4_formation_reference.json"
 
 def cost(path: str, slots: int, seed: int) -> float:
     """The in-process average error cost of one seed of a scenario at ``slots`` slots."""
-    from groundstation import engine
+    from groundstation.lab import engine
     from swarm_scenario.load import load_scenario
 
     sc = load_scenario(ROOT / path)

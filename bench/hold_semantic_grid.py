@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 
-from groundstation import engine
+from groundstation.lab import engine
 from swarm_scenario.load import load_scenario
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from groundstation.engine import run  # noqa: E402
+from groundstation.lab.engine import run  # noqa: E402
 from groundstation.launcher import run_distributed  # noqa: E402
 from swarm_scenario.load import dump_toml, load_scenario, merge  # noqa: E402
 from bench.feasible import FEASIBLE  # noqa: E402

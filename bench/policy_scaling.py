@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from groundstation.engine import prepare  # noqa: E402
+from groundstation.lab.engine import prepare  # noqa: E402
 from groundstation.policies import Observation, make_policy  # noqa: E402
 from groundstation.policies.paper import PaperPolicy  # noqa: E402
 from link.csi import estimate  # noqa: E402

@@ -4,9 +4,9 @@
 
 The same scenario (the feasible family, semantic policy) runs ``--repeats`` times each way, alternating:
 
-- ``end``: :func:`groundstation.engine.run`, then :func:`groundstation.results.write_results` (every
+- ``end``: :func:`groundstation.lab.engine.run`, then :func:`groundstation.record.results.write_results` (every
   file written once, at the end: what runs did before durable results);
-- ``stream``: the engine with a :class:`groundstation.results.ResultsStream` (rows appended every
+- ``stream``: the engine with a :class:`groundstation.record.results.ResultsStream` (rows appended every
   ``--flush-slots`` slots, ``status.json`` after every block), then ``finish``.
 
 Plots are off in both (they cost the same either way).  Printed: the best and the median wall time of
@@ -25,8 +25,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from groundstation.engine import run  # noqa: E402
-from groundstation.results import ResultsStream, write_results  # noqa: E402
+from groundstation.lab.engine import run  # noqa: E402
+from groundstation.record.results import ResultsStream, write_results  # noqa: E402
 from swarm_scenario.load import merge, scenario_from_table  # noqa: E402
 from bench.feasible import FEASIBLE  # noqa: E402
 

@@ -148,8 +148,8 @@ def _progress(log: Path) -> int:
 def run_live(inputs: int = 100_000, seed: int = 0, followers: int = 2, slots: int = 30_000, finish_at: float = 0.7,
              max_rate: float = 4000.0, workdir: str | None = None, progress=print) -> LiveReport:
     """Fuzz a whole unsigned run's UDP ports (module docstring); returns the report."""
-    from groundstation.engine import run as run_engine
-    from groundstation.results import write_results
+    from groundstation.lab.engine import run as run_engine
+    from groundstation.record.results import write_results
     from mavwire.codec import Codec
     from swarm_scenario.load import dump_toml, scenario_from_table
 

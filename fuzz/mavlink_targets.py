@@ -226,7 +226,7 @@ class LeaderTarget:
     name = "leader"
 
     def __init__(self):
-        from groundstation.engine import policy_context
+        from groundstation.policies.context import policy_context
         from groundstation.leader.core import LeaderCore
         from swarm_sim.host import build_host
         from swarm_sim.paper_model import paper_setup

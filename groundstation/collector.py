@@ -4,9 +4,9 @@ Per slot t it needs: the leader's delta (``P/clock/leader``), the radio's report
 radiated power, losses) and the true state of every follower after the slot (``P/states``,
 float64, published by the simulators).  It records slots in order as they complete, so what it holds
 at any moment is a valid prefix of the run; :meth:`Collector.result` turns it into the same
-``RunResult`` (per-slot log and summary) that :func:`groundstation.engine.run` returns.
+``RunResult`` (per-slot log and summary) that :func:`groundstation.lab.engine.run` returns.
 
-With a :class:`~groundstation.results.ResultsStream` it also writes the slots to the results folder as
+With a :class:`~groundstation.record.results.ResultsStream` it also writes the slots to the results folder as
 they complete (whoever owns the collector finishes the stream).  In real time a slot's row waits for
 the leader's timing report of that slot (``P/timing``), at most :data:`TIMING_HOLD` slots; a report that
 comes later still lands in the log, and the tables are then rewritten whole at the end.
@@ -28,8 +28,8 @@ from link import fabric
 from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import PaperModel
 
-from .metrics import SlotLog
-from .stability import generic_ranks, theorem3_value
+from .record.metrics import SlotLog
+from .record.stability import generic_ranks, theorem3_value
 
 #: Real time: how many recorded slots may wait for their timing report before their rows are written anyway.
 TIMING_HOLD = 50
@@ -252,7 +252,7 @@ class Collector:
         return False
 
     def result(self, status: str, engine: str = "distributed") -> DistributedResult:
-        from .engine import make_summary
+        from .record.summary import make_summary
 
         with self._lock:
             wall = time.perf_counter() - self.started_at

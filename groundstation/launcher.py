@@ -8,7 +8,7 @@ The launcher
 2. starts ``swarm sim --distributed`` (all followers in one process, or one each), ``swarm link`` and
    ``swarm leader`` as child processes in their own sessions;
 3. gathers the run's metrics from Zenoh (:class:`~groundstation.collector.Collector`), writes them to
-   the results folder as slots complete (:class:`~groundstation.results.ResultsStream`) and shows progress;
+   the results folder as slots complete (:class:`~groundstation.record.results.ResultsStream`) and shows progress;
 4. when the leader is done - or any child fails (in lockstep with ``run.lockstep_drop_followers`` a follower
    process that dies does not: the leader goes on without it), or Ctrl-C / SIGTERM arrives - stops every child it
    started (SIGTERM, then SIGKILL after a grace period, by PID) and completes the results folder of the
@@ -55,7 +55,7 @@ from swarm_sim.runner import terminate
 
 from . import secrets
 from .collector import Collector
-from .results import ResultsStream, default_folder
+from .record.results import ResultsStream, default_folder
 
 
 @dataclass

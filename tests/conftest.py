@@ -41,7 +41,7 @@ def scenario(extra: dict | None = None, base: dict | None = None):
 def free_power(policy: str, slots: int) -> tuple:
     """Per-follower average power of :data:`SMALL` run by ``policy`` without a budget: a budget below every entry
     binds for every follower."""
-    from groundstation.engine import run
+    from groundstation.lab.engine import run
 
     res = run(scenario({"leader": {"policy": policy, "power": {"average_dbw": None}}, "run": {"slots": slots}}))
     return tuple(res.summary["power"]["per_follower_average_w"])

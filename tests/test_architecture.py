@@ -107,6 +107,36 @@ def test_no_import_loops():
     assert not loops, loops
 
 
+#: Inside groundstation, the rooms: a room may import those before it, never those after it (the command line
+#: and the launcher, which start everything, import anything).
+ROOMS = ("groundstation.policies", "groundstation.record", "groundstation.lab")
+#: What flies: the leader process and what it runs with; none of it imports the lab.
+FLIGHT = ("groundstation.leader", "groundstation.collector", "groundstation.connections",
+          "groundstation.flight_watch", "groundstation.secrets")
+
+
+def _room(name: str) -> int | None:
+    return next((i for i, r in enumerate(ROOMS) if name == r or name.startswith(r + ".")), None)
+
+
+def test_the_rooms_of_groundstation_import_in_order_and_the_leader_never_imports_the_lab():
+    """policies, then record, then lab; the leader and the modules it flies with import policies and record, not
+    the lab (issue 18: the lab is its own package, and the leader keeps only what it needs to fly)."""
+    bad = []
+    for name, targets in graph().items():
+        here = _room(name)
+        flies = any(name == f or name.startswith(f + ".") for f in FLIGHT)
+        for t in sorted(targets):
+            there = _room(t)
+            if there is None:
+                continue
+            if here is not None and there > here:
+                bad.append(f"{name} imports {t} (a later room)")
+            elif flies and ROOMS[there] == "groundstation.lab":
+                bad.append(f"{name} imports {t} (the leader needs no lab)")
+    assert not bad, "\n".join(bad)
+
+
 def test_the_scanner_sees_a_loop_and_an_upward_import(tmp_path, monkeypatch):
     """The checks above can fail: two modules that import each other (one lazily), and mavwire importing
     groundstation, are both found."""

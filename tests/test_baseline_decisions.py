@@ -6,7 +6,7 @@ import pytest
 import scipy.linalg
 
 from conftest import scenario
-from groundstation.engine import prepare
+from groundstation.lab.engine import prepare
 from groundstation.policies import Observation
 from groundstation.policies.baselines import PidPolicy, _StateTrigger, pid_coefficients
 from groundstation.policies.csi_lqr import CsiLqrPolicy

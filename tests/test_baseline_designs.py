@@ -13,7 +13,7 @@ import pytest
 import scipy.linalg
 
 from conftest import scenario
-from groundstation.engine import prepare
+from groundstation.lab.engine import prepare
 from groundstation.policies import Observation
 from groundstation.policies.baselines import static_channel
 from groundstation.policies.csi_lqr import CsiLqrPolicy

@@ -6,13 +6,13 @@ import pytest
 import scipy.linalg
 
 from conftest import scenario
-from groundstation.engine import prepare, run
+from groundstation.lab.engine import prepare, run
 from groundstation.policies import Decision, Observation, make_policy
 from groundstation.policies.base import Budget
 from groundstation.policies.baselines import (LqrPolicy, PidPolicy, _StateTrigger, lqr_gain, pid_coefficients,
                                               static_channel)
 from groundstation.policies.power import PowerLimiter
-from groundstation.stability import theorem3_value
+from groundstation.record.stability import theorem3_value
 
 
 @pytest.mark.parametrize("poles", [(0.5, 0.4, 0.3), (0.0, 0.0, 0.0), (0.9, -0.2, 0.1)])

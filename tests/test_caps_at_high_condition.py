@@ -14,7 +14,7 @@ import pytest
 
 import exact
 from conftest import scenario
-from groundstation.engine import prepare
+from groundstation.lab.engine import prepare
 from groundstation.policies.semantic import EigenRidge, SemanticPolicy
 from swarm_scenario.batched import ridge_solve, rowdot
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import SMALL, scenario
-from groundstation.engine import run
+from groundstation.lab.engine import run
 from net_helpers import Proc, assert_no_orphans, pid_alive, swarm, toml_table
 from swarm_scenario.load import merge
 
@@ -107,7 +107,7 @@ def test_tlogs_read_with_pymavlink(tmp_path):
 
 
 def test_replaying_a_trace_distributed_matches_the_engine(tmp_path):
-    from groundstation.engine import save_trace
+    from groundstation.lab.engine import save_trace
 
     trace = tmp_path / "t.npz"
     rec = run(scenario({"run": {"slots": 40}}, base=RUN), record=True)

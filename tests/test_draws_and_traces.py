@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from groundstation.engine import run, save_trace
+from groundstation.lab.engine import run, save_trace
 from swarm_scenario.draws import SLOT_STREAMS, SeededDraws, SlotStream, stream_generator
 from swarm_scenario.trace import read_trace
 from swarm_scenario.validate import ScenarioError

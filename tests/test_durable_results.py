@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 
 from conftest import SMALL, scenario
-from groundstation.engine import make_summary, run
-from groundstation.results import ResultsStream, write_results
-from groundstation.run_report import inspect, read_log
+from groundstation.lab.engine import run
+from groundstation.record.summary import make_summary
+from groundstation.record.results import ResultsStream, write_results
+from groundstation.record.report import inspect, read_log
 from net_helpers import ROOT, Proc, pid_alive, sim_ports, swarm, toml_table
 from swarm_scenario.load import merge, read_toml
 from swarm_scenario.validate import ScenarioError
@@ -386,7 +387,7 @@ def test_report_on_a_running_run_and_on_folders_that_are_not_runs(tmp_path):
         r = report(out)
         assert r.returncode == 0 and r.stdout.split(": ", 1)[1].startswith("running"), r.stdout
         with pytest.raises(ScenarioError, match="not written: the folder is running"):
-            from groundstation.run_report import write_rebuilt
+            from groundstation.record.report import write_rebuilt
 
             write_rebuilt(inspect(out))
     finally:

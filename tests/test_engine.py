@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from groundstation.engine import run
-from groundstation.results import write_results
+from groundstation.lab.engine import run
+from groundstation.record.results import write_results
 from swarm_sim.paper_model import spectral_radius
 
 PRINTED = {
@@ -90,7 +90,7 @@ def test_received_noise_only_when_a_frame_arrives():
 
 # -- the slot log's rules, hand-worked (issue 17) ----------------------------------------------------------------
 def _log(initial, factor=10.0, slots=10, m=2):
-    from groundstation.metrics import SlotLog
+    from groundstation.record.metrics import SlotLog
 
     return SlotLog(slots, m, initial, factor)
 

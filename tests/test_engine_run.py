@@ -1,5 +1,5 @@
 """The engine's slot loop and summary, checked from the outside: what the policy is shown, what the followers get,
-what the summary and a recorded trace say (groundstation/engine.py)."""
+what the summary and a recorded trace say (groundstation/lab/engine.py)."""
 from __future__ import annotations
 
 import dataclasses
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from groundstation.engine import make_summary, prepare, run, save_trace, with_overrides
+from groundstation.lab.engine import prepare, run, save_trace, with_overrides
+from groundstation.record.summary import make_summary
 from groundstation.policies import Decision
 from swarm_scenario.trace import read_trace
 

@@ -1,4 +1,4 @@
-"""groundstation.engine: what run() hands to the log, the radio and the flying plant, what prepare() and
+"""groundstation.lab.engine: what run() hands to the log, the radio and the flying plant, what prepare() and
 policy_context() tell a policy (survivors of the mutation pass of issue 17; the slot loop itself is checked in
 test_engine_run.py).
 
@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from groundstation.engine import policy_context, prepare, run, save_trace
+from groundstation.lab.engine import prepare, run, save_trace
+from groundstation.policies.context import policy_context
 from groundstation.policies import Decision
 from groundstation.policies.semantic_hold import initial_hold
 from swarm_scenario.validate import ScenarioError

@@ -270,7 +270,7 @@ def test_shared_frame_offsets_put_each_vehicle_on_its_own_ground_and_anchor_at_t
     import dataclasses
 
     from groundstation.leader import flight as leader_flight
-    from groundstation.engine import policy_context
+    from groundstation.policies.context import policy_context
     from groundstation.leader.core import LeaderCore
     from net_helpers import ROOT
     from swarm_scenario.load import load_scenario

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from conftest import SMALL, scenario
-from groundstation.engine import run as run_engine
+from groundstation.lab.engine import run as run_engine
 from mavwire.codec import Codec, Msg, mav
 from net_helpers import Proc, free_udp_block, pid_alive, swarm, toml_table
 from swarm_scenario.load import merge

@@ -1,4 +1,4 @@
-"""groundstation.metrics: the slot log and the run summary, every field against values worked out by hand.
+"""groundstation.record.metrics: the slot log and the run summary, every field against values worked out by hand.
 
 A 4-slot log of 2 followers (costs, deltas, losses, powers, Theorem 3 values and real-time timings chosen so that
 every average, rate, percentile and budget flag is a round number), and the summary's edge cases.
@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from groundstation.metrics import GROWTH_WINDOW, SlotLog, db_slope
+from groundstation.record.metrics import GROWTH_WINDOW, SlotLog, db_slope
 
 NO_BUDGET = {"scope": "total", "average_w": None, "peak_w": None}
 

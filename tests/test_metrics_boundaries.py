@@ -1,4 +1,4 @@
-"""groundstation.metrics at its boundaries (survivors of the mutation pass of issue 17; the fields themselves are in
+"""groundstation.record.metrics at its boundaries (survivors of the mutation pass of issue 17; the fields themselves are in
 test_metrics.py).
 
 Oracles: the module docstring (a run is stopped when its cost *exceeds* the threshold; the growth rate is the
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from groundstation.metrics import _TOL, SlotLog
+from groundstation.record.metrics import _TOL, SlotLog
 
 Z1 = np.zeros(1)
 

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from conftest import SMALL, scenario
-from groundstation.engine import run
+from groundstation.lab.engine import run
 from net_helpers import ROOT, make_pki, mesh_options, toml_table
 from swarm_scenario.load import merge
 

@@ -17,7 +17,7 @@ import pytest
 
 import exact
 from conftest import scenario
-from groundstation.engine import prepare
+from groundstation.lab.engine import prepare
 from groundstation.policies import Observation
 from groundstation.policies.paper import PaperPolicy
 from groundstation.policies.semantic import EigenRidge, SemanticPolicy, ridge_gain
@@ -268,7 +268,7 @@ def test_theorem_2_reduced_form_is_exact_on_printed_scenario_states(gamma):
     15 slots), against the exact formula ``u_m = -(1/M) (B_m Hhat_m)^+ [Pi e]_m`` in rationals (q_m = 1/M exactly
     for M >= 2).  The dense 9M x 9M oracle is not the reference here: it is 6e-7 off at gamma = 1 on these
     states (docs/policies.md)."""
-    from groundstation.engine import run
+    from groundstation.lab.engine import run
     from swarm_scenario.load import load_scenario
 
     sc = load_scenario("configs/paper/fig2_printed.toml", ["swarm.followers=3", "run.slots=16", "leader.policy=paper",

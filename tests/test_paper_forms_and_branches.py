@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from groundstation.engine import prepare
+from groundstation.lab.engine import prepare
 from groundstation.policies import Observation
 from groundstation.policies.paper import PaperPolicy, theorem1_alpha
 

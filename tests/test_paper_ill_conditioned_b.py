@@ -16,7 +16,7 @@ import pytest
 
 import exact
 from conftest import scenario
-from groundstation.engine import prepare
+from groundstation.lab.engine import prepare
 from groundstation.policies import Observation
 from groundstation.policies.paper import PaperPolicy
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from groundstation.engine import prepare
+from groundstation.lab.engine import prepare
 from groundstation.policies import Limited, Observation, make_policy
 from groundstation.policies.semantic_hold import HoldSemanticPolicy, KeepAlive, ReferencePolicy
 

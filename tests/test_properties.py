@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from conftest import scenario
-from groundstation.engine import prepare, run, save_trace
+from groundstation.lab.engine import prepare, run, save_trace
 from groundstation.policies import Observation
 from groundstation.policies.semantic import EigenRidge, SemanticPolicy, ridge_solve
 from link.csi import csi_stats, pilot_estimate

@@ -9,10 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from groundstation import engine
 from groundstation.connections import parse_url
+from groundstation.lab import engine
 from groundstation.leader import split_frames
 from groundstation.policies import Decision, Observation, make_policy
+from groundstation.policies.context import policy_context
 from groundstation.policies.semantic_hold import HoldSemanticPolicy, KeepAlive, horizon_slots
 from mavwire.codec import Codec, Msg, mav
 from net_helpers import ROOT, Proc, sim_ports, swarm, toml_table
@@ -73,12 +74,12 @@ def test_keepalive_for_followers_without_hold_sends_zero():
 
 def test_make_policy_adds_keepalive_for_flying_followers_only():
     sc = formation()
-    pol = make_policy(engine.policy_context(sc, paper_setup(sc).model))
+    pol = make_policy(policy_context(sc, paper_setup(sc).model))
     assert isinstance(pol, KeepAlive) and isinstance(pol.inner, HoldSemanticPolicy)
     assert pol.n == 10  # 0.5 s of 50 ms slots
     assert horizon_slots(pol.inner.ctx) == 40  # 2 s
     paper = load_scenario(ROOT / "configs" / "quickstart.toml")
-    assert not isinstance(make_policy(engine.policy_context(paper, paper_setup(paper).model)), KeepAlive)
+    assert not isinstance(make_policy(policy_context(paper, paper_setup(paper).model)), KeepAlive)
 
 
 def test_formation_targets_and_constant_velocity_target():
@@ -101,7 +102,7 @@ def test_formation_targets_and_constant_velocity_target():
 def test_hold_semantic_stays_silent_when_the_held_setpoint_is_right():
     sc = formation("swarm.formation_velocity_mps=[0.0, 0.0, 0.0]")
     ps = paper_setup(sc)
-    pol = HoldSemanticPolicy(engine.policy_context(sc, ps.model))
+    pol = HoldSemanticPolicy(policy_context(sc, ps.model))
     x = ps.x0.copy()
     d = pol.decide(Observation(0, x, ps.r0.copy(), np.broadcast_to(np.eye(9), (3, 9, 9)).copy()))
     assert not d.delta.any()  # hovering at a static target: nothing is worth P_on
@@ -146,7 +147,7 @@ def test_state_from_local_position_and_attitude_without_odometry():
 
     sc = formation()
     ps = paper_setup(sc)
-    core = LeaderCore(sc, ps.model, engine.policy_context(sc, ps.model), ps.r0)
+    core = LeaderCore(sc, ps.model, policy_context(sc, ps.model), ps.r0)
     vehicle = Codec(2, 1)
     msgs = Codec(0, 0).decode(vehicle.encode(Msg("LOCAL_POSITION_NED", {
         "time_boot_ms": 10, "x": 1.0, "y": 2.0, "z": -3.0, "vx": 0.5, "vy": -0.5, "vz": 0.1})))
@@ -168,7 +169,7 @@ def test_odometry_velocity_is_read_in_its_child_frame():
 
     sc = formation()
     ps = paper_setup(sc)
-    core = LeaderCore(sc, ps.model, engine.policy_context(sc, ps.model), ps.r0)
+    core = LeaderCore(sc, ps.model, policy_context(sc, ps.model), ps.r0)
     vehicle = Codec(2, 1)
     half = math.sqrt(0.5)
     for child, expect in [(mav.MAV_FRAME_LOCAL_NED, [1.0, 0.0, 0.2]), (mav.MAV_FRAME_BODY_FRD, [0.0, 1.0, 0.2])]:

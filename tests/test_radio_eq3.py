@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from groundstation.engine import prepare, run
+from groundstation.lab.engine import prepare, run
 from groundstation.policies import make_policy
 from link.slot_radio import SlotRadio
 from mavwire import txvector

@@ -9,7 +9,7 @@ import pytest
 import scipy.linalg
 
 from conftest import free_power, scenario
-from groundstation.engine import prepare, run
+from groundstation.lab.engine import prepare, run
 from groundstation.policies import Observation, make_policy
 from groundstation.policies.base import predicted_error
 from groundstation.policies.csi_lqr import CsiLqrPolicy

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from groundstation.engine import prepare
+from groundstation.lab.engine import prepare
 from groundstation.policies import Observation
 from groundstation.policies.semantic_hold import HoldSemanticPolicy, KeepAlive, ReferencePolicy
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import free_power, scenario
-from groundstation.engine import prepare, run
+from groundstation.lab.engine import prepare, run
 from groundstation.policies import Observation
 from groundstation.policies.base import predicted_error
 from groundstation.policies.semantic import EigenRidge, SemanticPolicy, ridge_solve

@@ -17,7 +17,7 @@ import pytest
 
 import groundstation.policies.semantic_riccati as semantic_riccati_mod
 from conftest import scenario
-from groundstation.engine import prepare
+from groundstation.lab.engine import prepare
 from groundstation.policies.riccati import affine_term, riccati_residual
 from groundstation.policies.semantic_riccati import SemanticRiccatiPolicy
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import scenario
-from groundstation.engine import prepare
+from groundstation.lab.engine import prepare
 from groundstation.policies import Observation
 from groundstation.policies.semantic import EigenRidge, SemanticPolicy
 from link.csi import estimate

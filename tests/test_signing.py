@@ -454,7 +454,7 @@ def _secret_free(folder, key: bytes) -> list[str]:
 def test_a_signed_distributed_run_completes_equal_to_the_engine_and_the_key_stays_secret(tmp_path):
     import numpy as np
 
-    from groundstation.engine import run
+    from groundstation.lab.engine import run
     from net_helpers import Proc, swarm
     from test_distributed import RUN, read_out, write_scenario
 

@@ -3,7 +3,7 @@
 Oracles, worked by hand: a Gilbert-Elliott link in its bad state with loss_bad = 1 loses every frame, in its
 good state with loss_good = 0 none (link/loss.py's docstring: the transition from column 0, then lost iff
 U1 < loss[state]); a direct medium (real MAVLink links) loses nothing whatever the loss model (the policies'
-mean delivery is 1 there, ``groundstation.engine.policy_context``) and delivers the fields as sent; the
+mean delivery is 1 there, ``groundstation.policies.context.policy_context``) and delivers the fields as sent; the
 ``Delivery`` fields are boolean flags.  Found untested by the mutation pass of issue 17.
 """
 from __future__ import annotations

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from groundstation import claims
+from groundstation.lab import claims
 from groundstation.cli import main
-from groundstation.sweep import build_points, read_rows
+from groundstation.lab.sweep import build_points, read_rows
 from swarm_scenario.validate import ScenarioError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -126,8 +126,8 @@ def test_run_from_the_shell_prints_where_results_are(tmp_path):
 
 
 def test_references_run_on_the_same_draws_and_always_is_for_semantic_policies():
-    from groundstation.engine import run
-    from groundstation.references import reference_scenario, run_references
+    from groundstation.lab.engine import run
+    from groundstation.lab.references import reference_scenario, run_references
     from swarm_scenario.load import load_scenario
     sc = load_scenario(ROOT / "configs" / "quickstart.toml", ["run.slots=300"])
     refs = dict(run_references(sc))

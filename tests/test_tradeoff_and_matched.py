@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from groundstation import fronts, matched, tradeoff
+from groundstation.lab import fronts, matched, tradeoff
 from groundstation.cli import main
-from groundstation.sweep import read_rows
+from groundstation.lab.sweep import read_rows
 from swarm_scenario.load import load_scenario, load_tradeoff
 from swarm_scenario.validate import ScenarioError
 

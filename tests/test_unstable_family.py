@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.engine import run
+from groundstation.lab.engine import run
 from swarm_scenario.load import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -11,7 +11,7 @@ import signal
 import sys
 
 from swarm_scenario.validate import ScenarioError
-from ..run_report import warn as _warn
+from ..record.report import warn as _warn
 from .common import EXIT_BAD_INPUT, EXIT_DIVERGED, EXIT_INTERRUPTED
 from .parser import build_parser
 

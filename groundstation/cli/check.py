@@ -27,8 +27,8 @@ def _check_file(f: str) -> str:
     from swarm_scenario.load import file_kind, load_scenario
     from swarm_scenario.trace import read_trace
 
-    from .. import tradeoff
-    from ..sweep import build_points
+    from ..lab import tradeoff
+    from ..lab.sweep import build_points
 
     if f.endswith(".npz"):
         t = read_trace(f)
@@ -57,7 +57,7 @@ def _check_points(scenarios: list, source: str, design: bool = False) -> None:
     policy's design (a Riccati equation without a stabilising solution, a baseline's poles)."""
     from swarm_sim.paper_model import paper_setup
 
-    from ..engine import policy_context
+    from ..policies.context import policy_context
     from ..policies import BaselineDesignError, RiccatiDesignError, make_policy
 
     problems, seen = [], set()

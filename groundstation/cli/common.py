@@ -5,7 +5,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..run_report import EXIT_DIVERGED
+from ..record.report import EXIT_DIVERGED
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_DIVERGED", "EXIT_INTERRUPTED", "_overrides", "_progress_printer"]
 

@@ -8,15 +8,15 @@ from pathlib import Path
 
 from swarm_scenario.validate import ScenarioError
 
-from ..run_report import print_summary as _print_summary
+from ..record.report import print_summary as _print_summary
 from .common import EXIT_INTERRUPTED, _overrides
 
 
 def cmd_sweep(args) -> int:
     from swarm_scenario.load import file_kind
 
-    from ..results import default_folder
-    from ..sweep import build_points, execute
+    from ..record.results import default_folder
+    from ..lab.sweep import build_points, execute
 
     if file_kind(args.sweep) == "tradeoff":
         return _tradeoff(args)
@@ -31,9 +31,9 @@ def cmd_sweep(args) -> int:
 
 
 def _tradeoff(args) -> int:
-    from .. import tradeoff
-    from ..results import default_folder
-    from ..sweep import execute
+    from ..lab import tradeoff
+    from ..record.results import default_folder
+    from ..lab.sweep import execute
 
     cfg, points = tradeoff.build_points(args.sweep, _overrides(args), seeds=args.seeds)
     folder = Path(args.out) if args.out else default_folder(args.results_root, cfg.name)
@@ -47,10 +47,10 @@ def _tradeoff(args) -> int:
 
 
 def _report(sw, rows: list[dict], folder: Path, complete: bool) -> None:
-    from .. import claims as claims_mod
-    from ..plots import plot_sweep
+    from ..lab import claims as claims_mod
+    from ..record.plots import plot_sweep
     from swarm_scenario.files import atomic_write
-    from ..sweep import aggregate
+    from ..lab.sweep import aggregate
 
     agg = aggregate(rows)
     verdicts = claims_mod.check(sw.parameter, rows)
@@ -69,7 +69,7 @@ def _report(sw, rows: list[dict], folder: Path, complete: bool) -> None:
 def cmd_report(args) -> int:
     from swarm_scenario.load import file_kind, load_sweep, load_tradeoff
 
-    from ..sweep import read_rows
+    from ..lab.sweep import read_rows
 
     if args.folder is None:  # one path: a run's results folder
         return _run_report(args, Path(args.sweep))
@@ -77,13 +77,13 @@ def cmd_report(args) -> int:
         raise ScenarioError([("--write" if args.write else "--json", "", "only for a run's results folder "
                               "(swarm report FOLDER), not a sweep's")])
     folder = Path(args.folder)
-    from ..run_report import read_json
+    from ..record.report import read_json
 
     rows = read_rows(folder / "sweep.csv")
     status = folder / "status.json"
     complete = bool((read_json(status) or {}).get("complete", False)) if os.path.lexists(status) else True
     if file_kind(args.sweep) == "tradeoff":
-        from .. import tradeoff
+        from ..lab import tradeoff
 
         print(tradeoff.report(load_tradeoff(args.sweep)[0].tradeoff, rows, folder, complete))
         return 0
@@ -94,8 +94,8 @@ def cmd_report(args) -> int:
 
 def _run_report(args, folder: Path) -> int:
     """``swarm report FOLDER``: finished, running, died, failed or unknown; the summary, rebuilt if need be."""
-    from .. import run_report
-    from ..results import finite
+    from ..record import report as run_report
+    from ..record.results import finite
 
     st = run_report.inspect(folder)
     if args.json:
@@ -122,8 +122,8 @@ def _run_report(args, folder: Path) -> int:
 def cmd_compare(args) -> int:
     import time
 
-    from .. import matched
-    from ..results import default_folder
+    from ..lab import matched
+    from ..record.results import default_folder
 
     rivals = [r.strip() for r in args.rivals.split(",") if r.strip()]
     matched.check_names(args.reference, rivals)

@@ -8,15 +8,16 @@ from pathlib import Path
 
 from swarm_scenario.validate import ScenarioError
 
-from ..run_report import print_run_references as _print_references, print_summary as _print_summary, warn as _warn
+from ..lab.references import print_run_references as _print_references
+from ..record.report import print_summary as _print_summary, warn as _warn
 from .common import EXIT_DIVERGED, EXIT_INTERRUPTED, _overrides, _progress_printer
 
 
 def cmd_run(args) -> int:
     from swarm_scenario.load import is_sweep_file, load_scenario
 
-    from ..engine import run, save_trace
-    from ..results import ResultsStream, default_folder
+    from ..lab.engine import run, save_trace
+    from ..record.results import ResultsStream, default_folder
 
     overrides = _overrides(args)
     scenario = load_scenario(args.scenario, overrides)
@@ -82,7 +83,7 @@ def cmd_run(args) -> int:
 def cmd_trace_record(args) -> int:
     from swarm_scenario.load import load_scenario
 
-    from ..engine import run, save_trace
+    from ..lab.engine import run, save_trace
 
     scenario = load_scenario(args.scenario, _overrides(args))
     result = run(scenario, record=True)

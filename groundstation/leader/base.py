@@ -25,7 +25,7 @@ from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import paper_setup
 
 from ..connections import Connection, Routes, default_urls, open_all, plan_peers
-from ..engine import policy_context
+from ..policies.context import policy_context
 from . import flight as leader_flight
 from .core import LeaderCore
 from .tlog import Tlog

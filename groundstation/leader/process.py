@@ -37,7 +37,7 @@ def main(args, scenario: Scenario) -> int:
     from swarm_scenario.signing_key import load_key
 
     from ..collector import Collector
-    from ..results import ResultsStream
+    from ..record.results import ResultsStream
 
     key = load_key(scenario.signing, args.scenario)  # before anything opens: a missing key is a clear error
     flying = leader_flight.flies(scenario)

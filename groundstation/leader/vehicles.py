@@ -32,8 +32,8 @@ class VehicleRun:
         nothing until it is heard again; a vehicle seen out of OFFBOARD is counted (``offboard_lost``).
         """
         from ..flight_watch import FlightWatch
-        from ..metrics import SlotLog
-        from ..stability import generic_ranks, theorem3_value
+        from ..record.metrics import SlotLog
+        from ..record.stability import generic_ranks, theorem3_value
 
         sc = self.sc
         slot_s = sc.run.slot_ms / 1000.0
@@ -230,8 +230,8 @@ class VehicleRun:
     def vehicle_result(self, status: str, log, report: dict | None, wall: float):
         """The results of a run with flying vehicles (what the leader measured itself)."""
         from ..collector import DistributedResult, DistributedSetup
-        from ..engine import make_summary
-        from ..metrics import SlotLog
+        from ..record.summary import make_summary
+        from ..record.metrics import SlotLog
 
         sc = self.sc
         if log is None:  # the run never started: an empty log

@@ -5,7 +5,7 @@ A folder is in one of these states (:func:`inspect`):
 - ``finished``: ``summary.json`` is there; its ``status`` says completed, diverged, interrupted or failed;
 - ``running``: no summary, and ``status.json`` names a process that is still alive on this host;
 - ``died``: no summary, and the process ``status.json`` names is gone (SIGKILL, a crash, a power cut):
-  the CSVs hold the slots up to its last block (:class:`groundstation.results.ResultsStream`);
+  the CSVs hold the slots up to its last block (:class:`groundstation.record.results.ResultsStream`);
 - ``failed``: no summary, ``status.json`` says the run gave up with an error;
 - ``unknown``: no summary, and ``status.json`` names a process on another host (cannot be checked here).
 
@@ -163,7 +163,7 @@ def rebuild_summary(folder: Path, log: SlotLog, status: str, info: dict) -> dict
     from swarm_scenario.load import load_scenario
     from swarm_sim.paper_model import paper_setup
 
-    from .engine import make_summary
+    from .summary import make_summary
 
     sc = load_scenario(str(folder / "scenario.toml"))
     ps = paper_setup(sc, str(folder / "scenario.toml"), streams=())
@@ -274,7 +274,7 @@ def write_rebuilt(st: FolderState) -> Path:
 __all__ = ["FolderState", "inspect", "headline", "read_log", "rebuild_summary", "write_rebuilt", "TABLES"]
 
 
-# -- the console text of a run's summary (summary.json: engine.make_summary) -------------------------------
+# -- the console text of a run's summary (summary.json: summary.make_summary) -------------------------------
 def number(v, fmt: str = ".4g") -> str:
     """A summary number (summary.json has null where a diverged run left NaN)."""
     return "n/a" if v is None else format(v, fmt)
@@ -302,14 +302,6 @@ def print_summary(s: dict, out=None) -> None:
         print(f"  Theorem 3 value in [{t3['value_min']:.3g}, {t3['value_max']:.3g}] vs 1/alpha = "
               f"{t3['inverse_alpha']:.3g}: condition held in {t3['slots_condition_held']} slots"
               + (" (it cannot for M >= 2: docs/paper-notes.md)" if s["followers"] >= 2 else ""), file=out)
-
-
-def print_run_references(scenario, summary: dict) -> None:
-    """``run.references``: always-transmit and idle on the same draws, beside the run (:mod:`.references`)."""
-    if scenario.run.references and summary["status"] in ("completed", "diverged"):
-        from .references import print_references, run_references
-
-        print_references(summary, run_references(scenario))
 
 
 def warn(s: dict, out=None) -> None:

@@ -123,7 +123,7 @@ def _verdict(with_: int, against: int, total: int) -> str:
 
 
 def describe(cell: dict) -> str:
-    """One aggregated cell (see :func:`groundstation.sweep.aggregate`) as text."""
+    """One aggregated cell (see :func:`groundstation.lab.sweep.aggregate`) as text."""
     if cell["diverged"]:
         g = cell["mean_growth_db_per_slot"]
         return f"diverged {cell['diverged']}/{cell['seeds']} ({g:+.3g} dB/slot)" if g is not None else "diverged"

@@ -62,3 +62,10 @@ def print_references(summary: dict, refs: list[tuple[str, dict]], out=sys.stdout
           f"   {'power':>12s}", file=out)
     for label, s in rows:
         print(f"    {label:{width}s}   {_cells(s)}", file=out)
+
+
+def print_run_references(scenario: Scenario, summary: dict) -> None:
+    """``run.references``: always-transmit and idle on the same draws, beside the run (when it completed or
+    diverged)."""
+    if scenario.run.references and summary["status"] in ("completed", "diverged"):
+        print_references(summary, run_references(scenario))

@@ -126,7 +126,7 @@ def markdown(cfg: TradeoffConfig, fr: dict[str, list[dict]], targets: list[dict]
 
 def report(cfg: TradeoffConfig, rows: list[dict], folder: Path, complete: bool) -> str:
     """Write fronts.csv, the figure, report.md and claims.json; returns the report text."""
-    from .plots import plot_fronts
+    from ..record.plots import plot_fronts
 
     fr = fronts_mod.fronts(rows)
     fr = {s.label: fr[s.label] for s in cfg.series if s.label in fr}  # the file's order

@@ -23,7 +23,7 @@ after a block, at most every ``run.flush_s`` seconds (its ``slots_completed`` ma
 ``status.json``: the final tables are byte for byte what :func:`write_results` writes at the end of
 the same run.  A process killed outright (SIGKILL, a crash) leaves the rows up to its last block and a
 ``status.json`` that still says running; ``swarm report FOLDER`` tells that apart from a run still
-going and rebuilds the summary from the rows (:mod:`groundstation.run_report`).
+going and rebuilds the summary from the rows (:mod:`groundstation.record.report`).
 
 ``scenario.toml``, ``summary.json`` and ``status.json`` are written atomically (a temporary file in
 the folder, then ``os.replace``); so are the CSVs by :func:`write_results`.

@@ -28,19 +28,18 @@ from typing import Callable
 
 import numpy as np
 
-from link import csi as csi_mod
 from link.loss import LossProcess
 from link.slot_radio import SlotRadio
 from swarm_scenario.draws import RecordingDraws
 from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import PaperModel, paper_setup
 
-from .metrics import SlotLog
-from .policies import Observation, PolicyContext, make_policy
-from .policies.base import Budget
-from .policies.paper import theorem1_alpha
-from .policies.semantic_hold import initial_hold
-from .stability import generic_ranks, theorem3_value
+from ..record.metrics import SlotLog
+from ..policies import Observation, PolicyContext, make_policy
+from ..policies.context import policy_context
+from ..policies.semantic_hold import initial_hold
+from ..record.stability import generic_ranks, theorem3_value
+from ..record.summary import make_summary
 
 
 @dataclass
@@ -68,24 +67,6 @@ def prepare(scenario: Scenario, *, record: bool = False, source: str = "scenario
                  loss, ps.trace_path)
 
 
-def policy_context(scenario: Scenario, model: PaperModel, loss: LossProcess | None = None,
-                   r0: np.ndarray | None = None) -> PolicyContext:
-    """What a policy knows: the model, the channel's statistics and the leader's configuration."""
-    ch = scenario.channel
-    loss = loss or LossProcess(ch.loss, scenario.swarm.followers)
-    return PolicyContext(
-        model=model,
-        n_t=ch.n_t,
-        noise_var=0.0 if ch.medium == "direct" else ch.noise_var,
-        noise_only_when_received=ch.noise_only_when_received,
-        csi=csi_mod.csi_stats(ch),
-        mean_delivery=1.0 if ch.medium == "direct" else loss.mean_delivery(),
-        leader=scenario.leader,
-        slot_s=scenario.run.slot_ms / 1000.0,
-        r0=r0,
-    )
-
-
 @dataclass
 class RunResult:
     """The outcome of a run: its per-slot log, summary and (if recorded) the draws."""
@@ -101,7 +82,7 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
         stop=None) -> RunResult:
     """Run a scenario in process.  Ctrl-C ends it early with a valid partial result.
 
-    ``stream`` (a :class:`groundstation.results.ResultsStream`) gets the slot log when the run starts and
+    ``stream`` (a :class:`groundstation.record.results.ResultsStream`) gets the slot log when the run starts and
     every slot as it is recorded, so the results folder fills as the run goes; the caller finishes it.
     ``stop`` (a ``threading.Event``): once set, the run ends before its next slot, as interrupted (what
     ``swarm run --in-process`` does on SIGINT and SIGTERM).
@@ -160,28 +141,6 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
     wall = time.perf_counter() - start
     summary = make_summary(cfg, model, log, status, wall, design_s, policy, setup.trace_path)
     return RunResult(setup, log, summary, wall)
-
-
-def make_summary(cfg: Scenario, model: PaperModel, log: SlotLog, status: str, wall: float, design_s: float,
-                 policy=None, trace_path: str | None = None, engine: str = "in-process") -> dict:
-    """The run summary (summary.json) of a finished or stopped run."""
-    alpha = theorem1_alpha(model.dense_a(), model.target_gain)
-    summary = log.summary(status, Budget.from_config(cfg.leader.power).as_dict(), 1.0 / alpha, alpha)
-    summary.update({
-        "scenario": cfg.run.name,
-        "policy": cfg.leader.policy,
-        "seed": cfg.run.seed,
-        "followers": model.followers,
-        "n_t": cfg.channel.n_t,
-        "engine": engine,
-        "replayed_trace": trace_path,
-        "wall_time_s": wall,
-        "policy_design_s": design_s,
-        "slots_per_second": log.completed / wall if wall > 0 else None,
-    })
-    if policy is not None and hasattr(policy, "queue"):
-        summary["power"]["virtual_queue_final"] = [float(v) for v in np.atleast_1d(policy.queue)]
-    return summary
 
 
 def _f32(a: np.ndarray) -> np.ndarray:
