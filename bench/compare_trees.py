@@ -28,7 +28,10 @@ def worker() -> None:
 
     import numpy as np
 
-    from groundstation.lab.engine import prepare
+    try:
+        from groundstation.lab.engine import prepare
+    except ImportError:  # a tree from before issue 18 (the engine at groundstation/engine.py)
+        from groundstation.engine import prepare
     from groundstation.policies import Observation, make_policy
     from groundstation.policies.paper import PaperPolicy
     from link.csi import estimate
