@@ -34,10 +34,10 @@ from swarm_scenario.draws import RecordingDraws
 from swarm_scenario.schema import Scenario
 from swarm_sim.paper_model import PaperModel, paper_setup
 
-from ..record.metrics import SlotLog
 from ..policies import Observation, PolicyContext, make_policy
 from ..policies.context import policy_context
 from ..policies.semantic_hold import initial_hold
+from ..record.metrics import SlotLog
 from ..record.stability import generic_ranks, theorem3_value
 from ..record.summary import make_summary
 

@@ -230,8 +230,8 @@ class VehicleRun:
     def vehicle_result(self, status: str, log, report: dict | None, wall: float):
         """The results of a run with flying vehicles (what the leader measured itself)."""
         from ..collector import DistributedResult, DistributedSetup
-        from ..record.summary import make_summary
         from ..record.metrics import SlotLog
+        from ..record.summary import make_summary
 
         sc = self.sc
         if log is None:  # the run never started: an empty log
