@@ -132,24 +132,19 @@ def _gram(f, c, lam, wide):
             i = np.nonzero(~direct)[0]
             f, ft, gram, c, lam, frob2 = f[i], ft[i], gram[i], c[i], lam[i], frob2[i]
     try:
-        ginv = np.linalg.inv(gram)
-    except np.linalg.LinAlgError:  # a singular matrix in the stack
-        ginv = None
-    if ginv is not None:
-        # kappa_2(G) <= tr(G) tr(G^-1) for symmetric positive definite G (at most d^2 times too large)
-        kappa = (frob2 + d * lam) * ginv.reshape(len(ginv), -1)[:, ::d + 1].sum(axis=1)
-        system = _GramSystem(f, ft, ginv, c, lam, wide)
-        # the common case, every row well conditioned: solved with G^-1, nothing to refine or fall back on
-        # (a NaN bound fails both comparisons; a finite trace of G^-1 bounds every entry of it)
-        if kappa.max() <= KAPPA_DIRECT and kappa.min() >= 1.0:
-            u = system.solve()[0]
-        else:
-            ok = np.isfinite(ginv).all(axis=(1, 2))
-            u = _refine(system, kappa, ok, lambda j: _svd_solve(f[j], c[j], lam[j]))
-    else:
+        ginv, ok = np.linalg.inv(gram), None
+    except np.linalg.LinAlgError:  # a singular matrix in the stack: invert one by one
         ginv, ok = _inverse(gram)
-        kappa = (frob2 + d * lam) * ginv.reshape(len(ginv), -1)[:, ::d + 1].sum(axis=1)
-        u = _refine(_GramSystem(f, ft, ginv, c, lam, wide), kappa, ok, lambda j: _svd_solve(f[j], c[j], lam[j]))
+    # kappa_2(G) <= tr(G) tr(G^-1) for symmetric positive definite G (at most d^2 times too large)
+    kappa = (frob2 + d * lam) * ginv.reshape(len(ginv), -1)[:, ::d + 1].sum(axis=1)
+    system = _GramSystem(f, ft, ginv, c, lam, wide)
+    # the common case, every row well conditioned: solved with G^-1, nothing to refine or fall back on
+    # (a NaN bound fails both comparisons; a finite trace of G^-1 bounds every entry of it)
+    if ok is None and kappa.max() <= KAPPA_DIRECT and kappa.min() >= 1.0:
+        u = system.solve()[0]
+    else:
+        ok = np.isfinite(ginv).all(axis=(1, 2)) if ok is None else ok
+        u = _refine(system, kappa, ok, lambda j: _svd_solve(f[j], c[j], lam[j]))
     if isinstance(i, slice):
         return u
     out[i] = u
