@@ -35,13 +35,18 @@ def rows(cond: float, seed: int, n: int = 3):
 
 @pytest.mark.parametrize("cond", [1e7, 1e8])
 @pytest.mark.parametrize("told", [True, False])
-def test_the_capped_price_meets_the_cap_where_the_closed_form_loses_directions(cond, told):
+@pytest.mark.parametrize("watts", ["many", "below_one"])
+def test_the_capped_price_meets_the_cap_where_the_closed_form_loses_directions(cond, told, watts):
     """Caps at 0.999, 0.9 and 0.5 of the exact free power at price 1e-14: the returned price meets each cap to
     1e-10 of the exact power and is the smallest that does (1e-9 below it, the exact power is above the cap),
-    whether the caller says which rows are over (``over``, as ``decide`` does) or not."""
+    whether the caller says which rows are over (``over``, as ``decide`` does) or not; with caps of many watts and
+    with caps below 1 W (c scaled down: nothing in the search may treat 1 W as special)."""
     f, c = rows(cond, 5)
     lam = np.full(3, 1e-14)
+    if watts == "below_one":  # (free powers of 6e11-5e13 W at this price, measured: scaled to at most 1e-2 W)
+        c = c / (10.0 * np.sqrt(max(exact_power(f[i], c[i], lam[i]) for i in range(3))))
     free = np.array([exact_power(f[i], c[i], lam[i]) for i in range(3)])
+    assert (free.max() < 1.0) == (watts == "below_one")
     cap = free * np.array([0.999, 0.9, 0.5])
     er = EigenRidge(f, c)
     assert er.cut.all() and np.all(er.power(lam) < cap)  # the case: the closed form sees no excess at all

@@ -7,6 +7,7 @@ Oracles: exact rationals (:mod:`exact`), ``numpy.linalg.pinv``, the cap itself, 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import exact
 from groundstation.policies.semantic import SemanticPolicy
@@ -122,3 +123,39 @@ def test_the_eigenbasis_closed_form_serves_only_the_rows_its_bound_trusts():
     if EXTENDED:
         assert relerr(closed, exact.to_float(exact.ridge(f[2], c[2], nu[2]))) > 1e-9  # (why the bound is needed)
     assert np.array_equal(u[:2], EigenRidge(f[:2], c[:2]).u(nu[:2]))  # (each row as it would be alone)
+
+
+@pytest.mark.skipif(not EXTENDED, reason="the accurate solve needs long double wider than double here")
+def test_the_closed_form_is_not_trusted_on_an_uncut_ill_conditioned_row():
+    """cond(F) = 1e6 keeps every eigenvalue (1e-12 of the largest, above the cut of 1e-13), so the row is not cut;
+    at a vanishing price the closed form's bound ``eps s_max / (s_min + nu)`` is about 2e-4, so ``u`` must come
+    from the accurate solve: within 3e-12 of the exact solution."""
+    from groundstation.policies.semantic import EigenRidge
+
+    rng = np.random.default_rng(9)
+    f = exact.conditioned((9, 12), 1e6, rng)[None]
+    c = rng.standard_normal((1, 9))
+    nu = np.array([1e-14])
+    er = EigenRidge(f, c)
+    assert not er.cut[0]
+    assert relerr(er.u(nu)[0], exact.to_float(exact.ridge(f[0], c[0], nu[0]))) < 3e-12
+
+
+def test_the_closed_forms_of_a_rank_deficient_row_at_price_zero_are_the_pseudo_inverses():
+    """A rank-deficient F (two equal rows: one zero eigenvalue of F F^T) at price 0: the closed-form power is
+    ``||F^+ c||^2`` and the residual ``||c - F F^+ c||^2``, finite (the zero eigenvalue is left out, never divided
+    by)."""
+    from groundstation.policies.semantic import EigenRidge
+
+    rng = np.random.default_rng(10)
+    f = rng.standard_normal((1, 9, 12))
+    f[0, 8] = f[0, 0]
+    c = rng.standard_normal((1, 9))
+    er = EigenRidge(f, c)
+    assert er.cut[0]
+    u = np.linalg.pinv(f[0]) @ c[0]
+    with np.errstate(all="raise"):
+        p, r = er.power(np.zeros(1)), er.residual(np.zeros(1))
+    np.testing.assert_allclose(p[0], u @ u, rtol=1e-10)
+    np.testing.assert_allclose(r[0], np.sum((c[0] - f[0] @ u) ** 2), rtol=1e-8)
+
