@@ -100,3 +100,21 @@ def test_a_capped_followers_trigger_weighs_the_gain_of_the_capped_input():
     pol3 = SemanticPolicy(setup.ctx)
     pol3.tx_cost = 1.001 * gain
     assert not pol3.decide(obs).delta.any()
+
+
+def test_the_total_caps_multiplier_is_the_price_times_the_delivery_probability():
+    """Total cap binding with losses (p_d = 0.8): each served follower's u is the ridge solution at
+    ``lam_m + mu / p_d`` for the multiplier mu that ``_total_cap`` returns (its definition: the multiplier prices the
+    expected power, the price per radiated watt is mu / p_d), read back from u by stationarity."""
+    from test_semantic_total_cap import case, prices
+
+    from groundstation.policies.semantic import SemanticPolicy
+
+    setup, obs = case({"scope": "total", "average_dbw": None, "peak_dbw": -6.0})
+    pol = SemanticPolicy(setup.ctx)
+    assert pol.p_d == pytest.approx(0.8)
+    f, c = pol.problem(obs)
+    lam = pol.err_var * pol.err_weight + pol.price() / pol.p_d
+    d, u, mu = pol._total_cap(f, c, lam, 10 ** -0.6)
+    assert d.any() and mu > 0
+    np.testing.assert_allclose(prices(f[d], c[d], u[d]) - lam[d], mu / pol.p_d, rtol=1e-6)

@@ -128,12 +128,12 @@ def test_the_eigenbasis_closed_form_serves_only_the_rows_its_bound_trusts():
 @pytest.mark.skipif(not EXTENDED, reason="the accurate solve needs long double wider than double here")
 def test_the_closed_form_is_not_trusted_on_an_uncut_ill_conditioned_row():
     """cond(F) = 1e6 keeps every eigenvalue (1e-12 of the largest, above the cut of 1e-13), so the row is not cut;
-    at a vanishing price the closed form's bound ``eps s_max / (s_min + nu)`` is about 2e-4, so ``u`` must come
-    from the accurate solve: within 3e-12 of the exact solution."""
+    at a vanishing price the closed form's bound ``eps s_max / (s_min + nu)`` is about 2e-4 (its error, measured: 2e-5),
+    so ``u`` must come from the accurate solve: within 3e-12 of the exact solution."""
     from groundstation.policies.semantic import EigenRidge
 
     rng = np.random.default_rng(9)
-    f = exact.conditioned((9, 12), 1e6, rng)[None]
+    f = 1e3 * exact.conditioned((9, 12), 1e6, rng)[None]  # (s_max = 1e6: the bound's eps s_max is not eps / s_max)
     c = rng.standard_normal((1, 9))
     nu = np.array([1e-14])
     er = EigenRidge(f, c)
