@@ -88,3 +88,30 @@ def test_the_total_cap_is_met_where_the_closed_form_loses_directions():
     total = sum(exact_power(f[i], c[i], nu[i]) for i in range(3))
     assert abs(total / cap - 1.0) < 1e-9, total / cap
     np.testing.assert_allclose(rowdot(u, u).sum(), total, rtol=1e-9)
+
+
+@pytest.mark.parametrize("told", [True, False])
+def test_a_cut_row_whose_root_the_closed_form_trusts_is_still_checked_and_moved_onto_the_cap(told):
+    """cond(F) = 1e7 (the smallest eigenvalue, 1e-14 of the largest, is cut) and a cap whose root price is 5e-3 of
+    the largest eigenvalue: there the closed form's error bound trusts it (no Newton polish on the accurate power),
+    yet the cut direction holds about 1e-11 of the power, so at the closed form's root the exact power is above the
+    cap.  The check after Newton must see it and move the price onto the cap: the exact power at the returned price
+    is at most the cap (to 1e-13) and within 1e-10 of it; caps below 1 W."""
+    f, c = rows(1e7, 11, 1)
+    c = 1e-2 * c
+    lam = np.full(1, 1e-14)
+    nu_star = 5e-3
+    cap = np.array([exact_power(f[0], c[0], nu_star)])
+    assert cap[0] < 1.0
+    er = EigenRidge(f, c)
+    assert er.cut[0] and np.finfo(float).eps * er.s_max[0] / (er.s_min[0] + nu_star) < 1e-13
+    lo, hi = 1e-6, 1.0  # the closed form's own root, by bisection: its exact power is above the cap (the case)
+    for _ in range(200):
+        mid = np.sqrt(lo * hi)
+        lo, hi = (mid, hi) if er.power(np.array([mid]))[0] > cap[0] else (lo, mid)
+    assert exact_power(f[0], c[0], hi) > cap[0] * (1 + 1e-12)
+    u = ridge_solve(f, c, lam)
+    nu = er.nu_for_cap(lam, cap, over=rowdot(u, u) > cap) if told else er.nu_for_cap(lam, cap)
+    p = exact_power(f[0], c[0], nu[0])
+    assert p <= cap[0] * (1 + 1e-13), p / cap[0] - 1
+    assert abs(p / cap[0] - 1.0) < 1e-10
