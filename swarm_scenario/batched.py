@@ -82,8 +82,7 @@ def _wide_well_conditioned(f: np.ndarray, y: np.ndarray) -> np.ndarray | None:
         ginv = np.linalg.inv(gram)
     except np.linalg.LinAlgError:
         return None
-    kappa = np.einsum("kii,kjj->k", gram, ginv)
-    if not (np.maximum.reduce(kappa) <= KAPPA_DIRECT and np.minimum.reduce(kappa) >= 1.0):
+    if not _all_direct(np.einsum("kii,kjj->k", gram, ginv)):
         return None
     if y.ndim == 2:
         return (ft @ (ginv @ y[..., None]))[..., 0]
@@ -140,7 +139,7 @@ def _gram(f, c, lam, wide):
     system = _GramSystem(f, ft, ginv, c, lam, wide)
     # the common case, every row well conditioned: solved with G^-1, nothing to refine or fall back on
     # (a NaN bound fails both comparisons; a finite trace of G^-1 bounds every entry of it)
-    if ok is None and kappa.max() <= KAPPA_DIRECT and kappa.min() >= 1.0:
+    if ok is None and _all_direct(kappa):
         u = system.solve()[0]
     else:
         ok = np.isfinite(ginv).all(axis=(1, 2)) if ok is None else ok
@@ -149,6 +148,12 @@ def _gram(f, c, lam, wide):
         return u
     out[i] = u
     return out
+
+
+def _all_direct(kappa: np.ndarray) -> bool:
+    """Every condition bound in ``[1, KAPPA_DIRECT]``: nothing to refine, nothing to fall back on (a NaN bound fails
+    both comparisons; one below 1 is an inverse that is rounding noise)."""
+    return bool(np.maximum.reduce(kappa) <= KAPPA_DIRECT and np.minimum.reduce(kappa) >= 1.0)
 
 
 def _square(f, c):

@@ -47,10 +47,11 @@ TRENDS = {
 }
 
 
-def _cells(rows: list[dict]) -> dict[str, dict[float, dict[int, dict]]]:
+def by_value_and_seed(rows: list[dict], key: str = "policy") -> dict[str, dict[float, dict[int, dict]]]:
+    """Rows grouped ``{row[key]: {value: {seed: row}}}`` (key: the scheme of a sweep, the series of a trade-off)."""
     out: dict[str, dict[float, dict[int, dict]]] = {}
     for r in rows:
-        out.setdefault(r["policy"], {}).setdefault(r["value"], {})[int(r["seed"])] = r
+        out.setdefault(r[key], {}).setdefault(r["value"], {})[int(r["seed"])] = r
     return out
 
 
@@ -168,7 +169,7 @@ def trend(by_value: dict[float, dict[int, dict]]) -> tuple[float, float | None, 
 
 def check(parameter: str, rows: list[dict]) -> list[dict]:
     """The claims that apply to this sweep, each with a verdict and the comparisons behind it."""
-    cells = _cells(rows)
+    cells = by_value_and_seed(rows)
     out = []
     if parameter in TRENDS:
         direction, text = TRENDS[parameter]

@@ -21,17 +21,10 @@ from __future__ import annotations
 
 import math
 
-from .claims import paired
+from .claims import by_value_and_seed, paired
 
 #: A rate this close outside a front's range is clamped to its end instead of being out of range.
 RATE_SLACK = 0.01
-
-
-def _by(rows: list[dict]) -> dict[str, dict[float, dict[int, dict]]]:
-    out: dict[str, dict[float, dict[int, dict]]] = {}
-    for r in rows:
-        out.setdefault(r["series"], {}).setdefault(r["value"], {})[int(r["seed"])] = r
-    return out
 
 
 def _stable(r: dict) -> bool:
@@ -46,7 +39,7 @@ def _mean(xs):
 def fronts(rows: list[dict]) -> dict[str, list[dict]]:
     """Per series, its points sorted by value: value, policy, parameter, seeds, diverged, rate, error, sd, power."""
     out: dict[str, list[dict]] = {}
-    for label, by_value in _by(rows).items():
+    for label, by_value in by_value_and_seed(rows, "series").items():
         cells = []
         for value, by_seed in sorted(by_value.items()):
             rs = list(by_seed.values())
@@ -131,7 +124,7 @@ def compare_at_equal_rate(cfg, rows: list[dict]) -> list[dict]:
     """Every point of every other series against the ``compare`` series at equal rate (module docstring)."""
     if cfg.compare is None:
         return []
-    by = _by(rows)
+    by = by_value_and_seed(rows, "series")
     if cfg.compare not in by:
         return []
     ours = by[cfg.compare]

@@ -11,6 +11,7 @@ from swarm_sim.paper_model import PaperModel
 
 from .base import PolicyContext
 
+
 def policy_context(scenario: Scenario, model: PaperModel, loss: LossProcess | None = None,
                    r0: np.ndarray | None = None) -> PolicyContext:
     """What a policy knows: the model, the channel's statistics and the leader's configuration."""

@@ -88,8 +88,19 @@ class EigenRidge:
         return np.divide(1.0, self.s + nu[:, None], out=np.zeros_like(self.s), where=self.s > 0)
 
     def power(self, nu: np.ndarray) -> np.ndarray:
-        w = self._ratio(nu)
+        return self._power_at(self._ratio(nu))
+
+    def _power_at(self, w: np.ndarray) -> np.ndarray:
+        """The closed-form power from ``w`` = :meth:`_ratio` at the price."""
         return np.sum(self.s * self.chat2 * w * w, axis=1)
+
+    def _closed_form_error(self, nu: np.ndarray) -> np.ndarray:
+        """The closed forms' relative error bound at price nu: ``eps s_max / (s_min + nu)`` (class docstring)."""
+        return _EPS * self.s_max / (self.s_min + nu)
+
+    def _closed_u(self, nu: np.ndarray, k=slice(None)) -> np.ndarray:
+        """``-F^T Q diag(1 / (s + nu)) Q^T c`` for rows ``k``."""
+        return -bmtv(self.f[k], bmv(self.q[k], self._ratio(nu)[k] * self.chat[k]))
 
     def residual(self, nu: np.ndarray) -> np.ndarray:
         w = self._ratio(nu)
@@ -104,14 +115,14 @@ class EigenRidge:
         """``u(nu)``: the closed form ``-F^T Q diag(1 / (s + nu)) Q^T c`` where it is accurate (no direction cut,
         error bound ``eps s_max / (s_min + nu)`` below :data:`_CLOSED_FORM_TOL`, tighter than the direct solve's
         ``kappa eps``), the accurate solve (:func:`ridge_solve`) in the other rows."""
-        trusted = ~self.cut & (_EPS * self.s_max / (self.s_min + nu) <= _CLOSED_FORM_TOL)
+        trusted = ~self.cut & (self._closed_form_error(nu) <= _CLOSED_FORM_TOL)
         if trusted.all():
-            return -bmtv(self.f, bmv(self.q, self._ratio(nu) * self.chat))
+            return self._closed_u(nu)
         out = np.empty((len(nu), self.f.shape[2]))
         i, j = np.nonzero(~trusted)[0], np.nonzero(trusted)[0]
         out[i] = ridge_solve(self.f[i], self.c[i], nu[i])
         if j.size:
-            out[j] = -bmtv(self.f[j], bmv(self.q[j], self._ratio(nu)[j] * self.chat[j]))
+            out[j] = self._closed_u(nu, j)
         return out
 
     def nu_for_cap(self, nu0: np.ndarray, cap: np.ndarray, max_iter: int = 100,
@@ -139,10 +150,10 @@ class EigenRidge:
             if not np.any(active):
                 break
             w = self._ratio(nu)
-            step = np.where(active, self._newton_step(w, np.sum(self.s * self.chat2 * w * w, axis=1), target), 0.0)
+            step = np.where(active, self._newton_step(w, self._power_at(w), target), 0.0)
             nu = nu + step
             active = active & (np.abs(step) > 1e-15 * np.maximum(nu, 1e-300))
-        loose = bound & (cap > 0) & (_EPS * self.s_max / (self.s_min + nu) > _CLOSED_FORM_TOL)
+        loose = bound & (cap > 0) & (self._closed_form_error(nu) > _CLOSED_FORM_TOL)
         for _ in range(3):  # where the closed form is not accurate enough: Newton on the accurate power
             if not np.any(loose):
                 break
