@@ -59,6 +59,12 @@ class LossProcess:
             return snr < 10.0 ** (cfg.threshold_db / 10.0)
         raise TypeError(f"unknown loss model {cfg!r}")
 
+    def keep(self, rows: np.ndarray) -> "LossProcess":
+        """The same process for the followers ``rows`` only (their channel state carried over)."""
+        out = LossProcess(self.cfg, len(rows))
+        out.bad = self.bad[rows]
+        return out
+
     def mean_delivery(self) -> float:
         cfg = self.cfg
         if isinstance(cfg, BernoulliLoss):

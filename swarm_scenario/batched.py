@@ -122,12 +122,13 @@ def _gram(f, c, lam, wide):
         diag += lam[:, None]
         # kappa_2(G) <= (sigma_1^2 + lam) / lam <= 1 + ||F||_F^2 / lam (never for lam = 0)
         direct = lam + frob2 <= KAPPA_DIRECT * lam
-        if direct.all():
-            return -(ft @ np.linalg.solve(gram, c)) if wide else -np.linalg.solve(gram, ft @ c)
         if direct.any():
-            out = np.empty((k, f.shape[2], c.shape[2]))
-            j = np.nonzero(direct)[0]
-            out[j] = -(ft[j] @ np.linalg.solve(gram[j], c[j])) if wide else -np.linalg.solve(gram[j], ft[j] @ c[j])
+            # every row of the stack, in one call (G >= lam I > 0: none is singular), so that a row's bits do not
+            # depend on which other rows are in the stack (a batch of runs gives each run's rows what they get
+            # alone); the rows that are not direct are then solved again below and replaced
+            out = -(ft @ np.linalg.solve(gram, c)) if wide else -np.linalg.solve(gram, ft @ c)
+            if direct.all():
+                return out
             i = np.nonzero(~direct)[0]
             f, ft, gram, c, lam, frob2 = f[i], ft[i], gram[i], c[i], lam[i], frob2[i]
     try:
@@ -195,6 +196,22 @@ class SquareSolver:
                 last = size
             self.inv_ld = x
         self.bad = np.nonzero(~self.ok)[0]
+
+    @classmethod
+    def stacked(cls, solvers: list["SquareSolver"]) -> "SquareSolver":
+        """One solver for the stacked matrices of several (each matrix keeps what its own solver found: its
+        inverse, refined or not, and its pseudo-inverse fallback), so a row's result does not depend on the stack."""
+        out = cls.__new__(cls)
+        offsets = np.cumsum([0] + [len(s.a) for s in solvers[:-1]])
+        out.a = np.concatenate([s.a for s in solvers])
+        out.inv = np.concatenate([s.inv for s in solvers])
+        out.kappa = np.concatenate([s.kappa for s in solvers])
+        out.ok = np.concatenate([s.ok for s in solvers])
+        out.refined = np.concatenate([s.refined + o for s, o in zip(solvers, offsets)]).astype(int)
+        lds = [s.inv_ld for s in solvers if s.inv_ld is not None]
+        out.inv_ld = np.concatenate(lds) if lds else None
+        out.bad = np.concatenate([s.bad + o for s, o in zip(solvers, offsets)]).astype(int)
+        return out
 
     def solve(self, y: np.ndarray) -> np.ndarray:
         """``a^-1 y`` for ``y`` (K, n) or (K, n, r)."""

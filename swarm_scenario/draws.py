@@ -154,6 +154,59 @@ class SeededDraws:
         self._streams[name].seek(t)
 
 
+class StackedDraws:
+    """The slot draws of several runs of one shape, stacked run after run: row r M + m of every array is follower
+    m of run r, with the values :class:`SeededDraws` of run r's seed gives.  Each distinct seed's streams are drawn
+    once (in chunks of many slots; a chunk of k slots equals k single-slot draws), however many runs share it."""
+
+    def __init__(self, seeds: list[int], followers: int, n_t: int, chunk_values: int = 1 << 18):
+        self.followers = followers
+        distinct = list(dict.fromkeys(seeds))
+        self._which = np.array([distinct.index(s) for s in seeds])  # each run's seed, as an index into distinct
+        self._gens = {n: [stream_generator(s, n) for s in distinct] for n in SLOT_STREAMS}
+        self._shapes = {n: slot_shape(n, followers, n_t) for n in SLOT_STREAMS}
+        self._chunk = max(1, chunk_values // (len(distinct) * followers * N_R * n_t))
+        self._bufs: dict[str, np.ndarray] = {}
+        self._start = 0
+        self._next = 0
+        self._rows()
+
+    def _rows(self) -> None:
+        """Which row of the distinct seeds' draws each row of the stack takes (None: the same rows)."""
+        m = self.followers
+        rows = (self._which[:, None] * m + np.arange(m)).reshape(-1)
+        self._map = None if np.array_equal(rows, np.arange(len(rows))) else rows
+
+    def slot(self, t: int) -> SlotDraws:
+        """Slot ``t`` of every run (slots in order), each array with R M rows."""
+        if t != self._next:
+            raise ValueError(f"stacked draws: slot {t} requested, expected slot {self._next}")
+        if not self._bufs or t >= self._start + self._chunk:
+            self._bufs = {n: self._fill(n) for n in SLOT_STREAMS}
+            self._start = t
+        self._next = t + 1
+        i = t - self._start
+        if self._map is None:
+            return SlotDraws(**{n: self._bufs[n][i] for n in SLOT_STREAMS})
+        return SlotDraws(**{n: self._bufs[n][i][self._map] for n in SLOT_STREAMS})
+
+    def _fill(self, name: str) -> np.ndarray:
+        m, shape, gens = self.followers, self._shapes[name], self._gens[name]
+        buf = np.empty((self._chunk, len(gens) * m, *shape[1:]))
+        for k, gen in enumerate(gens):
+            buf[:, k * m:(k + 1) * m] = _draw(gen, name, (self._chunk, *shape))
+        return buf
+
+    def keep(self, runs: np.ndarray) -> None:
+        """Go on with runs ``runs`` (indices into the current stack, in order) only."""
+        m = self.followers
+        used, self._which = np.unique(self._which[np.asarray(runs)], return_inverse=True)
+        rows = (used[:, None] * m + np.arange(m)).reshape(-1)
+        self._gens = {n: [g[k] for k in used] for n, g in self._gens.items()}
+        self._bufs = {n: b[:, rows] for n, b in self._bufs.items()}
+        self._rows()
+
+
 class RecordingDraws:
     """Wraps a draw source and keeps a copy of everything it hands out, for a trace."""
 

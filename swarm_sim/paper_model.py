@@ -45,20 +45,29 @@ class PaperModel:
     plant_noise_std: float
     target_dt: float = 0.0  # > 0: the target's positions move by target_dt * its velocity entries per slot
     hold_input: bool = False  # followers hold the last received input (ZOH) instead of zero
+    #: The rows hold this many runs of ``followers / runs`` followers each (:func:`stack_models`: row r M + m is
+    #: follower m of run r, each run's ring closes on its own rows); 1 for one run.
+    runs: int = 1
 
     @property
     def followers(self) -> int:
+        """The number of rows: M for one run (R M for stacked runs)."""
         return self.a_self.shape[0]
 
     @property
     def _next(self) -> np.ndarray:
-        """Index of each follower's ring neighbour (m + 1) mod M."""
-        return (np.arange(self.followers) + 1) % self.followers
+        """Index of each follower's ring neighbour (m + 1) mod M (within its run)."""
+        k = self.followers
+        if self.runs == 1:
+            return (np.arange(k) + 1) % k
+        m = k // self.runs
+        idx = np.arange(k)
+        return idx - idx % m + (idx % m + 1) % m
 
     def a_times(self, x: np.ndarray) -> np.ndarray:
         """``A x`` for ``x`` of shape (M, 9), returned as (M, 9)."""
         out = bmv(self.a_self, x)
-        if self.followers > 1:
+        if self.followers > self.runs:
             out += bmv(self.a_next, x[self._next])
         return out
 
@@ -88,6 +97,27 @@ class PaperModel:
         out = np.zeros((STATE_DIM * self.followers, self.b.shape[2]))
         out[STATE_DIM * m: STATE_DIM * (m + 1)] = self.b[m]
         return out
+
+
+def stack_models(models: list[PaperModel]) -> PaperModel:
+    """One model whose rows are the runs' followers, run after run (``runs = len(models)``).
+
+    The runs must share M and every scalar (target, noise, hold); each keeps its own matrices, and
+    :meth:`PaperModel.a_times` and :meth:`PaperModel.step` on the stack give each run's rows the bits they
+    give alone (the same per-row operations)."""
+    first = models[0]
+    for mdl in models[1:]:
+        if (mdl.followers, mdl.target_gain, mdl.plant_noise_std, mdl.target_dt, mdl.hold_input, mdl.runs) != \
+                (first.followers, first.target_gain, first.plant_noise_std, first.target_dt, first.hold_input,
+                 first.runs):
+            raise ValueError("stack_models: the runs differ in M or in a scalar of the model")
+    return dataclasses.replace(
+        first,
+        a_self=np.concatenate([mdl.a_self for mdl in models]),
+        a_next=np.concatenate([mdl.a_next for mdl in models]),
+        b=np.concatenate([mdl.b for mdl in models]),
+        runs=first.runs * len(models),
+    )
 
 
 def dense_ring(a_self: np.ndarray, a_next: np.ndarray) -> np.ndarray:

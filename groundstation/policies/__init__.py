@@ -5,6 +5,10 @@ wrapped so that :class:`~groundstation.policies.power.PowerLimiter` holds them t
 """
 from __future__ import annotations
 
+import dataclasses
+
+import numpy as np
+
 from .base import Budget, Decision, Observation, PolicyContext, no_transmission
 from .baselines import BaselineDesignError, LqrPolicy, PidPolicy
 from .csi_lqr import CsiLqrPolicy
@@ -27,6 +31,13 @@ class IdlePolicy:
     def decide(self, obs: Observation) -> Decision:
         return no_transmission(self.ctx.followers, self.ctx.n_t)
 
+    @classmethod
+    def stacked(cls, policies: list["IdlePolicy"], model) -> "IdlePolicy":
+        return cls(dataclasses.replace(policies[0].ctx, model=model))
+
+    def keep(self, runs, model) -> None:
+        self.ctx = dataclasses.replace(self.ctx, model=model)
+
 
 class Limited:
     """A policy followed by the power limiter."""
@@ -38,6 +49,32 @@ class Limited:
 
     def decide(self, obs: Observation) -> Decision:
         return self.limiter.apply(self.inner.decide(obs))
+
+    def keep(self, runs, model) -> None:
+        m = model.followers // len(runs)
+        self.inner.keep(runs, model)
+        self.limiter.keep(runs, (runs[:, None] * m + np.arange(m)).reshape(-1))
+
+
+def stackable(ctx: PolicyContext) -> bool:
+    """Whether the policy :func:`make_policy` builds for ``ctx`` has a stacked form (:func:`stacked_policy`)."""
+    if ctx.model.hold_input or keepalive_slots(ctx):
+        return False
+    name = ctx.leader.policy
+    return name in ("semantic", "idle", "periodic_pid", "triggered_pid", "triggered_lqr") or (
+        name == "paper" and ctx.leader.paper.form == "reduced")
+
+
+def stacked_policy(policies: list, model):
+    """One policy for the stacked rows of several runs (``model``: their stacked model,
+    :func:`swarm_sim.paper_model.stack_models`), from the policies :func:`make_policy` built for each: each run
+    keeps its own design and state, and the stacked policy's decisions on its rows are, bit for bit, the run's own.
+    It also has ``keep(runs, model)``, to go on with some of the runs only."""
+    first = policies[0]
+    if isinstance(first, Limited):
+        return Limited(stacked_policy([p.inner for p in policies], model),
+                       PowerLimiter.stacked([p.limiter for p in policies]))
+    return type(first).stacked(policies, model)
 
 
 def make_policy(ctx: PolicyContext, name: str | None = None):
@@ -76,4 +113,4 @@ def _make(ctx: PolicyContext, name: str):
     return Limited(inner, limiter) if limiter.active else inner
 
 
-__all__ = ["BaselineDesignError", "Decision", "Observation", "PolicyContext", "RiccatiDesignError", "make_policy"]
+__all__ = ["stackable", "stacked_policy", "BaselineDesignError", "Decision", "Observation", "PolicyContext", "RiccatiDesignError", "make_policy"]

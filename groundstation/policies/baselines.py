@@ -32,6 +32,7 @@ the team-optimal (cooperative game) gain over all followers' inputs; baseline 2'
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -73,14 +74,20 @@ def sigmas(ctx: PolicyContext) -> np.ndarray:
 
 
 class _StateTrigger:
-    """Baselines 2-3: per-follower trigger on the change of the global error since its last transmission."""
+    """Baselines 2-3: per-follower trigger on the change of the global error since its last transmission.
+
+    ``runs``: the rows are that many runs of M followers each (:meth:`stacked`), each run's trigger on its own
+    global error."""
 
     def __init__(self, ctx: PolicyContext):
         self.sigma = sigmas(ctx)
         self.printed = ctx.leader.baselines.trigger_rule == "printed"
-        self.last: np.ndarray | None = None  # (M, 9M) error at each follower's last transmission
+        self.last: np.ndarray | None = None  # (M, 9M) error at each follower's last transmission (R, M, 9M stacked)
+        self.runs: int | None = None  # stacked: how many runs
 
     def __call__(self, e: np.ndarray) -> np.ndarray:
+        if self.runs is not None:
+            return self._stacked(e)
         flat = e.reshape(-1)
         m = self.sigma.shape[0]
         if self.last is None:
@@ -93,6 +100,32 @@ class _StateTrigger:
         delta = change <= level if self.printed else change > level
         self.last[delta] = flat
         return delta
+
+    def _stacked(self, e: np.ndarray) -> np.ndarray:
+        """The same for stacked runs: ``e`` (R M, 9) -> delta (R M,)."""
+        runs, m = self.runs, self.sigma.shape[0]
+        flat = e.reshape(runs, -1)
+        if self.last is None:
+            self.last = np.repeat(flat[:, None, :], m, axis=1)
+            return np.ones(runs * m, dtype=bool)
+        diff = self.last - flat[:, None, :]
+        change = np.sum(diff * diff, axis=-1)
+        level = self.sigma * (flat[:, None, :] @ flat[:, :, None])[:, 0]  # (a stacked dot: each run's flat @ flat)
+        delta = change <= level if self.printed else change > level
+        self.last[delta] = np.broadcast_to(flat[:, None, :], self.last.shape)[delta]
+        return delta.reshape(-1)
+
+    @classmethod
+    def stacked(cls, triggers: list["_StateTrigger"]) -> "_StateTrigger":
+        out = cls.__new__(cls)
+        out.sigma, out.printed, out.runs = triggers[0].sigma, triggers[0].printed, len(triggers)
+        out.last = None if triggers[0].last is None else np.stack([t.last for t in triggers])
+        return out
+
+    def keep(self, runs: np.ndarray) -> None:
+        if self.last is not None:
+            self.last = self.last[runs]
+        self.runs = len(runs)
 
 
 class PidPolicy:
@@ -110,6 +143,28 @@ class PidPolicy:
         self.integral: np.ndarray | None = None
         self.e_prev: np.ndarray | None = None
 
+    @classmethod
+    def stacked(cls, policies: list["PidPolicy"], model) -> "PidPolicy":
+        """One policy for the stacked rows of several runs' policies (before their first slot; ``model``: their
+        stacked model); each run keeps its own gains."""
+        first = policies[0]
+        out = cls.__new__(cls)
+        out.__dict__.update(first.__dict__)
+        out.ctx = dataclasses.replace(first.ctx, model=model)
+        out.bs_pinv = np.concatenate([p.bs_pinv for p in policies])
+        out.trigger = None if first.trigger is None else _StateTrigger.stacked([p.trigger for p in policies])
+        return out
+
+    def keep(self, runs: np.ndarray, model) -> None:
+        m = self.bs_pinv.shape[0] // self.ctx.model.runs
+        rows = (np.asarray(runs)[:, None] * m + np.arange(m)).reshape(-1)
+        self.ctx = dataclasses.replace(self.ctx, model=model)
+        self.bs_pinv = self.bs_pinv[rows]
+        if self.integral is not None:
+            self.integral, self.e_prev = self.integral[rows], self.e_prev[rows]
+        if self.trigger is not None:
+            self.trigger.keep(runs)
+
     def decide(self, obs: Observation) -> Decision:
         e = error(obs)
         if self.integral is None:
@@ -120,7 +175,7 @@ class PidPolicy:
         self.e_prev = e
         u = bmv(self.bs_pinv, v)
         if self.trigger is None:
-            delta = np.full(self.ctx.followers, obs.slot % self.period == 0)
+            delta = np.full(len(e), obs.slot % self.period == 0)
         else:
             delta = self.trigger(e)
         return Decision(delta, np.where(delta[:, None], u, 0.0))
@@ -154,11 +209,38 @@ class LqrPolicy:
             self.ff = -np.linalg.pinv(bs) @ (a - np.kron(np.eye(m), ctx.model.g_matrix()))
         self.trigger = _StateTrigger(ctx)
 
-    def decide(self, obs: Observation) -> Decision:
-        e = error(obs).reshape(-1)
-        u = -self.gain @ e
+    @classmethod
+    def stacked(cls, policies: list["LqrPolicy"], model) -> "LqrPolicy":
+        """One policy for the stacked rows of several runs' policies (before their first slot; ``model``: their
+        stacked model); each run keeps its own gain, applied by a stacked matrix-vector product."""
+        first = policies[0]
+        out = cls.__new__(cls)
+        out.__dict__.update(first.__dict__)
+        out.ctx = dataclasses.replace(first.ctx, model=model)
+        out.gain = np.stack([p.gain for p in policies])
+        out.ff = None if first.ff is None else np.stack([p.ff for p in policies])
+        out.trigger = _StateTrigger.stacked([p.trigger for p in policies])
+        return out
+
+    def keep(self, runs: np.ndarray, model) -> None:
+        self.ctx = dataclasses.replace(self.ctx, model=model)
+        self.gain = self.gain[runs]
         if self.ff is not None:
-            u = u + self.ff @ obs.r.reshape(-1)
-        u = u.reshape(self.ctx.followers, self.ctx.n_t)
-        delta = self.trigger(error(obs))
+            self.ff = self.ff[runs]
+        self.trigger.keep(runs)
+
+    def decide(self, obs: Observation) -> Decision:
+        e = error(obs)
+        if self.gain.ndim == 3:  # stacked runs: (R, M N_t, 9M) gains, a stacked product per run
+            runs = len(self.gain)
+            u = -(self.gain @ e.reshape(runs, -1, 1))
+            if self.ff is not None:
+                u = u + self.ff @ obs.r.reshape(runs, -1, 1)
+            u = u.reshape(-1, self.ctx.n_t)
+        else:
+            u = -self.gain @ e.reshape(-1)
+            if self.ff is not None:
+                u = u + self.ff @ obs.r.reshape(-1)
+            u = u.reshape(self.ctx.followers, self.ctx.n_t)
+        delta = self.trigger(e)
         return Decision(delta, np.where(delta[:, None], u, 0.0))

@@ -21,6 +21,8 @@ exactly; otherwise (Sherman-Morrison on range(F_m)) :math:`q_m = s/(1 + M s)` wi
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from swarm_scenario.batched import SquareSolver, bmtv, bmv, pinv_apply, rowdot
@@ -63,6 +65,34 @@ class PaperPolicy:
         self.gamma = ctx.leader.gamma
         #: accurate solves with the B_m when the reduced form may use them (see :meth:`reduced_terms`), else None
         self.b_solver = SquareSolver(model.b) if ctx.n_t >= model.b.shape[1] else None
+        #: Stacked runs (:meth:`stacked`): the rows are that many runs of M followers each.
+        self.runs = 1
+
+    @classmethod
+    def stacked(cls, policies: list["PaperPolicy"], model) -> "PaperPolicy":
+        """The reduced form for the stacked rows of several runs' policies (``model``: their stacked model); each
+        run keeps its own design (Pi, the solver of its B_m)."""
+        first = policies[0]
+        out = cls.__new__(cls)
+        out.__dict__.update(first.__dict__)
+        out.ctx = dataclasses.replace(first.ctx, model=model)
+        out.pi = None  # (only the dense form, which is not stacked, reads it)
+        out.pi_blocks = np.concatenate([p.pi_blocks for p in policies])
+        out.solvers = [p.b_solver for p in policies]
+        out.b_solver = None if first.b_solver is None else SquareSolver.stacked(out.solvers)
+        out.runs = len(policies)
+        return out
+
+    def keep(self, runs: np.ndarray, model) -> None:
+        """Go on with the runs ``runs`` of the stack only (``model``: their stacked model)."""
+        m = self.ctx.followers // self.runs
+        rows = (np.asarray(runs)[:, None] * m + np.arange(m)).reshape(-1)
+        self.ctx = dataclasses.replace(self.ctx, model=model)
+        self.pi_blocks = self.pi_blocks[rows]
+        self.solvers = [self.solvers[i] for i in runs]
+        if self.b_solver is not None:
+            self.b_solver = SquareSolver.stacked(self.solvers)
+        self.runs = len(runs)
 
     def decide(self, obs: Observation) -> Decision:
         if self.form == "dense":
@@ -78,7 +108,8 @@ class PaperPolicy:
         is that of a Gaussian matrix: both accurate (:mod:`swarm_scenario.batched`) at little more than the
         cost of the Gram matrix of F.
         """
-        m_count = self.ctx.followers
+        runs = self.runs
+        m_count = self.ctx.followers // runs
         e = error(obs)
         f = self.ctx.model.b @ obs.hhat  # B_m Hhat_m (M, 9, N_t)
         rhs = np.empty(e.shape + (2,))
@@ -86,23 +117,23 @@ class PaperPolicy:
         rhs[..., 1] = e
         both = pinv_apply(obs.hhat, self.b_solver.solve(rhs)) if self.b_solver is not None else pinv_apply(f, rhs)
         fpe, fe = both[..., 0], both[..., 1]
-        e_sq = rowdot(e, e)
-        total = e_sq.sum()
+        e_sq = rowdot(e, e).reshape(runs, m_count)  # (one row per run)
+        total = e_sq.sum(axis=1)
         in_block_residual = e - bmv(f, fe)
         # the other blocks' share of ||e||^2, summed directly (total - e_sq would cancel where one block dominates)
-        outside = np.zeros(m_count)  # before block m, then after it (each a plain running sum)
-        np.cumsum(e_sq[:-1], out=outside[1:])
-        after = np.zeros(m_count)
-        np.cumsum(e_sq[:0:-1], out=after[-2::-1])
+        outside = np.zeros((runs, m_count))  # before block m, then after it (each a plain running sum)
+        np.cumsum(e_sq[:, :-1], axis=1, out=outside[:, 1:])
+        after = np.zeros((runs, m_count))
+        np.cumsum(e_sq[:, :0:-1], axis=1, out=after[:, -2::-1])
         outside += after
-        outside += rowdot(in_block_residual, in_block_residual)
-        q = np.full(m_count, 1.0 / m_count)
-        inside = ~(outside > OUTSIDE_RTOL * total)
+        outside = outside.reshape(-1) + rowdot(in_block_residual, in_block_residual)
+        q = np.full(len(e), 1.0 / m_count)
+        inside = ~(outside > OUTSIDE_RTOL * np.repeat(total, m_count))
         if np.any(inside) and self.gamma > 0.0:
             fte = bmtv(f, e)
             s = rowdot(fte, fte) / self.gamma
             q = np.where(inside, s / (1.0 + m_count * s), q)
-        return q, q * float(np.sum(pe * pe)), fpe
+        return q, q * np.repeat((pe * pe).reshape(runs, -1).sum(axis=1), m_count), fpe
 
     def decide_reduced(self, obs: Observation) -> Decision:
         q, trigger, fpe = self.reduced_terms(obs)

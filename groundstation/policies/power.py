@@ -18,13 +18,30 @@ from .base import Budget, Decision
 
 
 class PowerLimiter:
-    """Applies a :class:`Budget` to decisions, slot after slot."""
+    """Applies a :class:`Budget` to decisions, slot after slot.  ``runs``: the rows are that many runs of
+    ``followers / runs`` each (:mod:`groundstation.lab.batch`), a total budget holding each run apart."""
 
-    def __init__(self, budget: Budget, followers: int, bucket_slots: float):
+    def __init__(self, budget: Budget, followers: int, bucket_slots: float, runs: int = 1):
         self.budget = budget
-        n = followers if budget.scope == "per_follower" else 1
+        self.runs = runs
+        n = followers if budget.scope == "per_follower" else runs
         self.depth = None if budget.average_w is None else budget.average_w * bucket_slots
         self.tokens = None if self.depth is None else np.full(n, self.depth)
+
+    @classmethod
+    def stacked(cls, limiters: list["PowerLimiter"]) -> "PowerLimiter":
+        """One limiter for the stacked rows of several runs' limiters (same budget), their tokens carried over."""
+        first = limiters[0]
+        out = cls.__new__(cls)
+        out.budget, out.depth, out.runs = first.budget, first.depth, sum(lim.runs for lim in limiters)
+        out.tokens = None if first.tokens is None else np.concatenate([lim.tokens for lim in limiters])
+        return out
+
+    def keep(self, runs: np.ndarray, rows: np.ndarray) -> None:
+        """Go on with the runs ``runs`` (their rows ``rows``) of the stack only."""
+        if self.tokens is not None:
+            self.tokens = self.tokens[rows if self.budget.scope == "per_follower" else runs]
+        self.runs = len(runs)
 
     @property
     def active(self) -> bool:
@@ -36,17 +53,19 @@ class PowerLimiter:
         u = np.where(decision.delta[:, None], decision.u, 0.0)
         power = rowdot(u, u)
         per_follower = self.budget.scope == "per_follower"
-        allowed = np.full(1 if not per_follower else power.shape[0], np.inf)
+        allowed = np.full(self.runs if not per_follower else power.shape[0], np.inf)
         if self.budget.peak_w is not None:
             allowed = np.minimum(allowed, self.budget.peak_w)
         if self.tokens is not None:
             self.tokens = np.minimum(self.tokens + self.budget.average_w, self.depth)
             allowed = np.minimum(allowed, self.tokens)
-        demand = power if per_follower else np.array([power.sum()])
+        demand = power if per_follower else power.reshape(self.runs, -1).sum(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             scale = np.where(demand > allowed, np.sqrt(allowed / demand), 1.0)
         scale = np.where(np.isfinite(scale), scale, 0.0)
         if self.tokens is not None:
             self.tokens = self.tokens - np.minimum(demand, allowed)
-        u = u * (scale[:, None] if per_follower else scale[0])
+        if not per_follower:
+            scale = scale[0] if self.runs == 1 else np.repeat(scale, len(u) // self.runs)[:, None]
+        u = u * (scale[:, None] if per_follower else scale)
         return Decision(decision.delta, u)

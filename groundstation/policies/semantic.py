@@ -29,6 +29,8 @@ the duality gap).  Details and tests: ``docs/policies.md``.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from swarm_scenario.batched import bmtv, bmv, ridge_solve, rowdot
@@ -223,8 +225,10 @@ class SemanticPolicy:
         cfg = ctx.leader
         self.budget = Budget.from_config(cfg.power)
         self.queue_v = cfg.power.queue_v
-        m = ctx.followers
-        self.queue = np.zeros(m if self.budget.scope == "per_follower" else 1)
+        #: Stacked runs (``ctx.model.runs``, :mod:`groundstation.lab.batch`): the rows are R runs of M followers each
+        #: and a total budget has one queue per run.
+        self.runs = ctx.model.runs
+        self.queue = np.zeros(ctx.followers if self.budget.scope == "per_follower" else self.runs)
         self._warm_pending = self.budget.average_w is not None and cfg.power.queue_warm_start
         caps = [c for c in (self.budget.peak_w,
                             None if self.budget.average_w is None else self.budget.average_w * cfg.power.bucket_slots)
@@ -257,7 +261,7 @@ class SemanticPolicy:
     def price(self) -> np.ndarray:
         """Current price per watt per follower: gamma + Q / V."""
         q = self.queue if self.budget.average_w is not None else np.zeros_like(self.queue)
-        return np.broadcast_to(self.ctx.leader.gamma + q / self.queue_v, (self.ctx.followers,)).copy()
+        return np.repeat(self.ctx.leader.gamma + q / self.queue_v, self.ctx.followers // len(q))
 
     def decide(self, obs: Observation) -> Decision:
         f, c = self.problem(obs)
@@ -282,27 +286,35 @@ class SemanticPolicy:
                 power = rowdot(u, u)
         gain = self.p_d * ridge_gain(bmv(f, u), power, lam, nu)
         delta = self._serve(gain)
-        if cap is not None and self.budget.scope == "total" and np.sum(np.where(delta, power, 0.0)) > cap:
-            delta, u, _ = self._total_cap(f, c, lam, cap)
+        if cap is not None and self.budget.scope == "total":
+            served = self._per_run(np.where(delta, power, 0.0))
+            for k in np.nonzero(served > cap)[0]:
+                rows = self._rows(k)
+                delta[rows], u[rows], _ = self._total_cap(f[rows], c[rows], lam[rows], cap, rows)
         u = np.where(delta[:, None], u, 0.0)
         self._charge(rowdot(u, u))
         return Decision(delta, u)
 
-    def _serve(self, gain: np.ndarray) -> np.ndarray:
-        """delta: the gain beats the activation cost (or every follower, with ``trigger = 'always'``)."""
-        return np.ones(gain.shape, dtype=bool) if self.always else gain > self.tx_cost
+    def _serve(self, gain: np.ndarray, rows=slice(None)) -> np.ndarray:
+        """delta of the followers ``rows``: the gain beats the activation cost (or every follower, with
+        ``trigger = 'always'``)."""
+        if self.always:
+            return np.ones(gain.shape, dtype=bool)
+        return gain > (self.tx_cost[rows] if np.ndim(self.tx_cost) else self.tx_cost)
 
     def _budget_price(self, f, c, lam) -> np.ndarray:
         """Extra price per watt at which this slot alone would spend the average budget (warm start)."""
         avg = self.budget.average_w
         if self.budget.scope == "total":
-            return np.array([self._total_cap(f, c, lam, avg)[2]])
+            return np.array([self._total_cap(f[rows], c[rows], lam[rows], avg, rows)[2]
+                             for rows in map(self._rows, range(self.runs))])
         er = EigenRidge(f, c)
         nu = er.nu_for_cap(lam, np.full(lam.shape, avg))
         return np.where(np.isfinite(nu), (nu - lam) * self.p_d, 0.0)
 
-    def _total_cap(self, f, c, lam, cap):
-        """One extra price mu for all followers: the smallest with total power <= cap (bisection).
+    def _total_cap(self, f, c, lam, cap, rows=slice(None)):
+        """One extra price mu for all followers (of one run: ``rows``): the smallest with total power <= cap
+        (bisection).
 
         Returns (delta, u, mu)."""
         er = EigenRidge(f, c)
@@ -311,14 +323,14 @@ class SemanticPolicy:
             nu = lam + mu / self.p_d
             p = er.power(nu)
             gain = self.p_d * er.lagrangian_gain(nu)  # the gain at the price with the multiplier (no cancellation)
-            d = self._serve(gain)
+            d = self._serve(gain, rows)
             return d, float(np.sum(np.where(d, p, 0.0))), nu
 
         def accurate(mu: float):  # the same on the accurate solve: where the closed forms left directions out
             nu = lam + mu / self.p_d
             u = er.u(nu)
             p = rowdot(u, u)
-            d = self._serve(self.p_d * ridge_gain(bmv(f, u), p, nu, nu))  # (the gain at the price with mu)
+            d = self._serve(self.p_d * ridge_gain(bmv(f, u), p, nu, nu), rows)  # (the gain at the price with mu)
             return d, float(np.sum(np.where(d, p, 0.0))), u
 
         _, hi = self._bisect(evaluate, cap, 0.0)
@@ -354,5 +366,38 @@ class SemanticPolicy:
         avg = self.budget.average_w
         if avg is None:
             return
-        spent = power if self.budget.scope == "per_follower" else np.array([power.sum()])
+        spent = power if self.budget.scope == "per_follower" else self._per_run(power)
         self.queue = np.maximum(self.queue + spent - avg, 0.0)
+
+    # -- stacked runs -----------------------------------------------------------------------------
+    @classmethod
+    def stacked(cls, policies: list["SemanticPolicy"], model) -> "SemanticPolicy":
+        """One policy for the stacked rows of several runs' policies, before their first slot (its design is
+        per row: the same arrays).  Not for subclasses, whose designs are not."""
+        if cls is not SemanticPolicy:
+            raise TypeError(f"{cls.__name__} has no stacked form")
+        return cls(dataclasses.replace(policies[0].ctx, model=model))
+
+    def _rows(self, k: int) -> slice:
+        """The rows of run k of the stack."""
+        m = self.ctx.followers // self.runs
+        return slice(k * m, (k + 1) * m)
+
+    def _per_run(self, v: np.ndarray) -> np.ndarray:
+        """Each run's sum of a per-row quantity (R,)."""
+        return v.reshape(self.runs, -1).sum(axis=1)
+
+    def keep(self, runs: np.ndarray, model) -> None:
+        """Go on with the runs ``runs`` of the stack only; ``model``: their stacked model."""
+        m = self.ctx.followers // self.runs
+        rows = (np.asarray(runs)[:, None] * m + np.arange(m)).reshape(-1)
+        self.queue = self.queue[rows if self.budget.scope == "per_follower" else runs]
+        self.ctx = dataclasses.replace(self.ctx, model=model)
+        self.runs = model.runs
+        self.b_frob2 = self.b_frob2[rows]
+        self.err_weight = self.err_weight[rows]
+        self.tx_cost = self.tx_cost[rows] if np.ndim(self.tx_cost) else self.tx_cost
+
+    def run_queue(self, k: int) -> np.ndarray:
+        """Run k's virtual queue(s)."""
+        return self.queue[self._rows(k)] if self.budget.scope == "per_follower" else self.queue[k:k + 1]

@@ -27,3 +27,13 @@ def theorem3_value(delta: np.ndarray, ranks: np.ndarray) -> float:
     counts = np.sum(delta[:, None] & (idx[None, :] < ranks[:, None]), axis=0)
     inner = np.abs(1.0 - counts / m)
     return 1.0 if m >= 2 else float(np.max(inner))
+
+
+def theorem3_values(delta: np.ndarray, ranks: np.ndarray) -> np.ndarray:
+    """:func:`theorem3_value` of each run of a batch: ``delta`` and ``ranks`` (R, M) -> (R,)."""
+    m = delta.shape[1]
+    if m >= 2:
+        return np.ones(delta.shape[0])
+    idx = np.arange(N_R)
+    counts = np.sum(delta[:, :, None] & (idx[None, None, :] < ranks[:, :, None]), axis=1)
+    return np.max(np.abs(1.0 - counts / m), axis=1)
