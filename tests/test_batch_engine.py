@@ -148,3 +148,20 @@ def test_stackable_names_the_policies_with_a_stacked_form():
         assert stackable(ctx) == (name in ("semantic", "paper", "idle", "periodic_pid", "triggered_pid",
                                            "triggered_lqr")), name
     assert batch.MAX_BATCH >= 8
+
+
+@pytest.mark.parametrize("scope", ["total", "per_follower"])
+def test_runs_that_differ_in_their_budgets_share_one_stacked_policy(scope):
+    """Three budgets x two seeds per policy in one batch: one stacked policy per policy, a budget per run (the
+    caps in force differ and bind: the largest per-slot power of each run is its own cap)."""
+    scs = [load_scenario(UNSTABLE, [f"leader.policy={p}", f"run.seed={s}", f"leader.power.average_dbw={a}",
+                                    f"leader.power.peak_dbw={a + 2}", f"leader.power.scope={scope}", "run.slots=80",
+                                    "leader.p_on=0.5"])
+           for p in ("semantic", "paper", "triggered_pid") for a in (-4, 0, 8) for s in (1, 2)]
+    assert len({batch.leader_group(sc.leader) for sc in scs}) == 3
+    alone = assert_same(scs)
+    for k, a in enumerate((-4, 0, 8)):  # semantic's two runs at budget a: within their cap, and one reaches it
+        cap = 10 ** ((a + 2) / 10)
+        peaks = [float(r.log.power.max() if scope == "per_follower" else r.log.power.sum(axis=1).max())
+                 for r in alone[2 * k:2 * k + 2]]
+        assert max(peaks) <= cap * (1 + 1e-9) and any(np.isclose(p, cap, rtol=1e-9) for p in peaks), (a, peaks)

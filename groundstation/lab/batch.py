@@ -8,8 +8,8 @@ loss state, the model's step, the target) has those rows; what a slot sums over 
 summed per run over its M rows.  The slot is the engine's, step for step.  Runs on one seed see the same draws
 (common random numbers), so each seed's streams are drawn once for all its runs.
 
-The runs are ordered by their leader configuration, and each group of one configuration has one policy, built per
-run as the engine builds it: where the policy has a stacked form (``semantic``, ``paper``'s reduced form, ``idle``,
+The runs are ordered by their leader configuration (:func:`leader_group`: the power budgets' values aside), and
+each group has one policy, built per run as the engine builds it: where the policy has a stacked form (``semantic``, ``paper``'s reduced form, ``idle``,
 with their power limiters) the runs' policies are merged into one that decides for all of the group's rows in one
 call (:class:`Stacked`); any other policy decides per run on its own run's rows (:class:`PerRun`: the same code on
 the same numbers), while the rest of the slot stays batched.
@@ -53,6 +53,15 @@ def batch_key(scenario: Scenario):
         return None
     return repr(dataclasses.replace(scenario, run=dataclasses.replace(scenario.run, seed=0, name=""),
                                     leader=LeaderConfig()))
+
+
+def leader_group(leader: LeaderConfig) -> str:
+    """Runs of one batch whose leaders agree but for the power budgets' values share one policy (the stacked
+    policies keep a budget per run; whether a budget is set at all must agree)."""
+    pw = leader.power
+    blank = dataclasses.replace(pw, average_dbw=None if pw.average_dbw is None else 0.0,
+                                peak_dbw=None if pw.peak_dbw is None else 0.0)
+    return repr(dataclasses.replace(leader, power=blank))
 
 
 def groups(scenarios: list[Scenario], max_batch: int = MAX_BATCH) -> list[list[int]]:
@@ -137,7 +146,7 @@ def run_batch(scenarios: list[Scenario], stop=None) -> list[RunResult]:
         raise ValueError("run_batch: the scenarios differ in more than their seed and leader")
     by_leader: dict[str, list[int]] = {}
     for i, sc in enumerate(scenarios):
-        by_leader.setdefault(repr(sc.leader), []).append(i)
+        by_leader.setdefault(leader_group(sc.leader), []).append(i)
     order = [i for idx in by_leader.values() for i in idx]  # each leader's runs on adjacent rows
     setups = [prepare(scenarios[i]) for i in order]
     results = _Batch(setups, [len(idx) for idx in by_leader.values()]).run(stop)

@@ -25,22 +25,30 @@ class PowerLimiter:
         self.budget = budget
         self.runs = runs
         n = followers if budget.scope == "per_follower" else runs
-        self.depth = None if budget.average_w is None else budget.average_w * bucket_slots
-        self.tokens = None if self.depth is None else np.full(n, self.depth)
+        # per follower (scope per_follower) or per run (total): stacked runs may differ in their budgets
+        self.peak = None if budget.peak_w is None else np.full(n, budget.peak_w)
+        self.average = None if budget.average_w is None else np.full(n, budget.average_w)
+        self.depth = None if self.average is None else self.average * bucket_slots
+        self.tokens = None if self.depth is None else self.depth.copy()
 
     @classmethod
     def stacked(cls, limiters: list["PowerLimiter"]) -> "PowerLimiter":
-        """One limiter for the stacked rows of several runs' limiters (same budget), their tokens carried over."""
+        """One limiter for the stacked rows of several runs' limiters (the same scope; their budgets may differ),
+        their tokens carried over."""
         first = limiters[0]
         out = cls.__new__(cls)
-        out.budget, out.depth, out.runs = first.budget, first.depth, sum(lim.runs for lim in limiters)
-        out.tokens = None if first.tokens is None else np.concatenate([lim.tokens for lim in limiters])
+        out.budget, out.runs = first.budget, sum(lim.runs for lim in limiters)
+        for name in ("peak", "average", "depth", "tokens"):
+            parts = [getattr(lim, name) for lim in limiters]
+            setattr(out, name, None if parts[0] is None else np.concatenate(parts))
         return out
 
     def keep(self, runs: np.ndarray, rows: np.ndarray) -> None:
         """Go on with the runs ``runs`` (their rows ``rows``) of the stack only."""
-        if self.tokens is not None:
-            self.tokens = self.tokens[rows if self.budget.scope == "per_follower" else runs]
+        i = rows if self.budget.scope == "per_follower" else runs
+        for name in ("peak", "average", "depth", "tokens"):
+            v = getattr(self, name)
+            setattr(self, name, None if v is None else v[i])
         self.runs = len(runs)
 
     @property
@@ -54,10 +62,10 @@ class PowerLimiter:
         power = rowdot(u, u)
         per_follower = self.budget.scope == "per_follower"
         allowed = np.full(self.runs if not per_follower else power.shape[0], np.inf)
-        if self.budget.peak_w is not None:
-            allowed = np.minimum(allowed, self.budget.peak_w)
+        if self.peak is not None:
+            allowed = np.minimum(allowed, self.peak)
         if self.tokens is not None:
-            self.tokens = np.minimum(self.tokens + self.budget.average_w, self.depth)
+            self.tokens = np.minimum(self.tokens + self.average, self.depth)
             allowed = np.minimum(allowed, self.tokens)
         demand = power if per_follower else power.reshape(self.runs, -1).sum(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):

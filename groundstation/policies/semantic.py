@@ -235,6 +235,9 @@ class SemanticPolicy:
                 if c is not None]
         #: The per-slot cap in force: the peak budget, or the burst allowance of the average budget.
         self.peak_cap = min(caps) if caps else None
+        #: Per run (R,): the average budget and the cap in force, or None (stacked runs may differ in them).
+        self.avg = None if self.budget.average_w is None else np.full(self.runs, self.budget.average_w)
+        self.cap = None if self.peak_cap is None else np.full(self.runs, self.peak_cap)
         account = cfg.semantic.csi_error == "account"
         self.kappa = ctx.csi.kappa if account else 1.0
         self.err_var = ctx.csi.error_var if account else 0.0
@@ -272,13 +275,14 @@ class SemanticPolicy:
         u = ridge_solve(f, c, lam)
         power = rowdot(u, u)
         nu = lam  # the price at which u is the ridge solution
-        cap = self.peak_cap
+        cap = self.cap
         if cap is not None and self.budget.scope == "per_follower":
-            over = power > cap
+            cap_rows = self._by_row(cap)
+            over = power > cap_rows
             if np.any(over):
                 er = EigenRidge(f[over], c[over])
                 k = int(over.sum())
-                nu_over = er.nu_for_cap(lam[over], np.full(k, cap), over=np.ones(k, bool))  # (all of them are)
+                nu_over = er.nu_for_cap(lam[over], cap_rows[over], over=np.ones(k, bool))  # (all of them are)
                 finite = np.isfinite(nu_over)
                 u[over] = np.where(finite[:, None], er.u(np.where(finite, nu_over, lam[over])), 0.0)
                 nu = lam.copy()
@@ -290,7 +294,7 @@ class SemanticPolicy:
             served = self._per_run(np.where(delta, power, 0.0))
             for k in np.nonzero(served > cap)[0]:
                 rows = self._rows(k)
-                delta[rows], u[rows], _ = self._total_cap(f[rows], c[rows], lam[rows], cap, rows)
+                delta[rows], u[rows], _ = self._total_cap(f[rows], c[rows], lam[rows], float(cap[k]), rows)
         u = np.where(delta[:, None], u, 0.0)
         self._charge(rowdot(u, u))
         return Decision(delta, u)
@@ -304,12 +308,12 @@ class SemanticPolicy:
 
     def _budget_price(self, f, c, lam) -> np.ndarray:
         """Extra price per watt at which this slot alone would spend the average budget (warm start)."""
-        avg = self.budget.average_w
+        avg = self.avg
         if self.budget.scope == "total":
-            return np.array([self._total_cap(f[rows], c[rows], lam[rows], avg, rows)[2]
-                             for rows in map(self._rows, range(self.runs))])
+            return np.array([self._total_cap(f[rows], c[rows], lam[rows], float(avg[k]), rows)[2]
+                             for k, rows in enumerate(map(self._rows, range(self.runs)))])
         er = EigenRidge(f, c)
-        nu = er.nu_for_cap(lam, np.full(lam.shape, avg))
+        nu = er.nu_for_cap(lam, self._by_row(avg))
         return np.where(np.isfinite(nu), (nu - lam) * self.p_d, 0.0)
 
     def _total_cap(self, f, c, lam, cap, rows=slice(None)):
@@ -363,11 +367,14 @@ class SemanticPolicy:
         return lo, hi
 
     def _charge(self, power: np.ndarray) -> None:
-        avg = self.budget.average_w
+        avg = self.avg
         if avg is None:
             return
-        spent = power if self.budget.scope == "per_follower" else self._per_run(power)
-        self.queue = np.maximum(self.queue + spent - avg, 0.0)
+        if self.budget.scope == "per_follower":
+            power, avg = power, self._by_row(avg)
+        else:
+            power = self._per_run(power)
+        self.queue = np.maximum(self.queue + power - avg, 0.0)
 
     # -- stacked runs -----------------------------------------------------------------------------
     @classmethod
@@ -376,12 +383,19 @@ class SemanticPolicy:
         per row: the same arrays).  Not for subclasses, whose designs are not."""
         if cls is not SemanticPolicy:
             raise TypeError(f"{cls.__name__} has no stacked form")
-        return cls(dataclasses.replace(policies[0].ctx, model=model))
+        out = cls(dataclasses.replace(policies[0].ctx, model=model))
+        out.avg = None if out.avg is None else np.concatenate([p.avg for p in policies])
+        out.cap = None if out.cap is None else np.concatenate([p.cap for p in policies])
+        return out
 
     def _rows(self, k: int) -> slice:
         """The rows of run k of the stack."""
         m = self.ctx.followers // self.runs
         return slice(k * m, (k + 1) * m)
+
+    def _by_row(self, v: np.ndarray) -> np.ndarray:
+        """A per-run quantity (R,) on each run's rows (R M,)."""
+        return np.repeat(v, self.ctx.followers // self.runs)
 
     def _per_run(self, v: np.ndarray) -> np.ndarray:
         """Each run's sum of a per-row quantity (R,)."""
@@ -392,6 +406,8 @@ class SemanticPolicy:
         m = self.ctx.followers // self.runs
         rows = (np.asarray(runs)[:, None] * m + np.arange(m)).reshape(-1)
         self.queue = self.queue[rows if self.budget.scope == "per_follower" else runs]
+        self.avg = None if self.avg is None else self.avg[runs]
+        self.cap = None if self.cap is None else self.cap[runs]
         self.ctx = dataclasses.replace(self.ctx, model=model)
         self.runs = model.runs
         self.b_frob2 = self.b_frob2[rows]
