@@ -25,6 +25,7 @@ All functions are pure: arrays in, arrays out.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,7 +55,7 @@ class PaperModel:
         """The number of rows: M for one run (R M for stacked runs)."""
         return self.a_self.shape[0]
 
-    @property
+    @functools.cached_property
     def _next(self) -> np.ndarray:
         """Index of each follower's ring neighbour (m + 1) mod M (within its run)."""
         k = self.followers
