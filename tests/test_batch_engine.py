@@ -134,7 +134,7 @@ def test_what_is_batched_together():
     assert batch_key(scs[0]) == batch_key(scs[3])  # seed and leader aside, alike
     assert batch_key(other[0]) != batch_key(scs[0])
     assert batch_key(flying) is None
-    assert groups(scs + other + [flying] + scs, max_batch=3) == [[0, 1, 2], [3, 6, 7], [4], [5], [8, 9]]
+    assert groups(scs + other + [flying] + scs, max_batch=3) == [[0, 1, 6], [7, 2, 3], [8, 9], [4], [5]]
     with pytest.raises(ValueError, match="differ"):
         run_batch(scs[:1] + other)
 

@@ -43,7 +43,7 @@ from .engine import RunResult, Setup, _f32, _same, prepare, run
 
 #: How many runs one batch holds at most.  Its per-slot arrays and its log grow with it (about 1 MB per run of
 #: 10^4 slots at M = 12); past some tens of runs the per-call overhead that batching removes is small.
-MAX_BATCH = 64
+MAX_BATCH = 32
 
 
 def batch_key(scenario: Scenario):
@@ -65,20 +65,20 @@ def leader_group(leader: LeaderConfig) -> str:
 
 
 def groups(scenarios: list[Scenario], max_batch: int = MAX_BATCH) -> list[list[int]]:
-    """Indices of ``scenarios`` in batches (same :func:`batch_key`, at most ``max_batch`` each), in first-seen
-    order; a scenario without a key is a batch of its own."""
+    """Indices of ``scenarios`` in batches of at most ``max_batch``: those of one :func:`batch_key`, ordered by
+    :func:`leader_group` (so that a batch holds few policies, each deciding for many runs at once, and runs that
+    last alike run together), in first-seen order; a scenario without a key is a batch of its own."""
     by_key: dict = {}
-    out: list[list[int]] = []
     for i, sc in enumerate(scenarios):
         key = batch_key(sc)
-        if key is None:
-            out.append([i])
-            continue
-        current = by_key.get(key)
-        if current is None or len(current) >= max_batch:
-            current = by_key[key] = []
-            out.append(current)
-        current.append(i)
+        by_key.setdefault(i if key is None else key, []).append(i)
+    out: list[list[int]] = []
+    for idx in by_key.values():
+        order = {}
+        for i in idx:
+            order.setdefault(leader_group(scenarios[i].leader), []).append(i)
+        flat = [i for same in order.values() for i in same]
+        out += [flat[k:k + max_batch] for k in range(0, len(flat), max_batch)]
     return out
 
 

@@ -81,7 +81,18 @@ def run_point(point: Point) -> dict:
     """Run one point in this process and reduce its summary to a CSV row."""
     from .engine import run
 
-    s = run(point.scenario).summary
+    return row_of(point, run(point.scenario).summary)
+
+
+def run_batched(points: list[Point]) -> list[dict]:
+    """Run points of one batch (:func:`.batch.groups`) together in this process: their rows, in order."""
+    from .batch import run_batch
+
+    return [row_of(p, r.summary) for p, r in zip(points, run_batch([p.scenario for p in points]))]
+
+
+def row_of(point: Point, s: dict) -> dict:
+    """A point's CSV row from its run's summary."""
     if s["status"] == "interrupted":  # Ctrl-C / SIGTERM in the middle of this run: not a finished row
         raise KeyboardInterrupt
     return {
@@ -163,16 +174,21 @@ def execute(points: list[Point], folder: Path, jobs: int, progress: bool = True,
         bar.update(1)
         bar.set_postfix_str(f"{row.get('series', row['policy'])} @ {row['value']:g}")
 
+    from .batch import groups
+
+    batches = [[points[i] for i in g] for g in groups([p.scenario for p in points])]
     try:
         if jobs <= 1:
-            for p in points:
-                land(run_point(p))
+            for b in batches:
+                for row in run_batched(b):
+                    land(row)
         else:
             with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-                futures = [pool.submit(run_point, p) for p in points]
+                futures = [pool.submit(run_batched, b) for b in batches]
                 try:
                     for fut in as_completed(futures):
-                        land(fut.result())
+                        for row in fut.result():
+                            land(row)
                 except KeyboardInterrupt:
                     for f in futures:
                         f.cancel()
