@@ -165,3 +165,9 @@ def test_runs_that_differ_in_their_budgets_share_one_stacked_policy(scope):
         peaks = [float(r.log.power.max() if scope == "per_follower" else r.log.power.sum(axis=1).max())
                  for r in alone[2 * k:2 * k + 2]]
         assert max(peaks) <= cap * (1 + 1e-9) and any(np.isclose(p, cap, rtol=1e-9) for p in peaks), (a, peaks)
+
+
+def test_a_batch_holds_at_most_max_rows():
+    scs = scenarios(["semantic"], seeds=range(1, 30), extra=("swarm.followers=200",))
+    assert [len(g) for g in groups(scs)] == [10, 10, 9]
+    assert [len(g) for g in groups(scenarios(["semantic"], seeds=range(1, 41)))] == [32, 8]

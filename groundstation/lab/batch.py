@@ -44,6 +44,9 @@ from .engine import RunResult, Setup, _f32, _same, prepare, run
 #: How many runs one batch holds at most.  Its per-slot arrays and its log grow with it (about 1 MB per run of
 #: 10^4 slots at M = 12); past some tens of runs the per-call overhead that batching removes is small.
 MAX_BATCH = 32
+#: ... and at most about this many rows (runs x M): at M = 200 a batch of 10 runs is 2,000 rows, whose per-call
+#: overhead is already small against the arithmetic, and whose logs of 10^4 slots take about 200 MB.
+MAX_ROWS = 2048
 
 
 def batch_key(scenario: Scenario):
@@ -65,7 +68,7 @@ def leader_group(leader: LeaderConfig) -> str:
 
 
 def groups(scenarios: list[Scenario], max_batch: int = MAX_BATCH) -> list[list[int]]:
-    """Indices of ``scenarios`` in batches of at most ``max_batch``: those of one :func:`batch_key`, ordered by
+    """Indices of ``scenarios`` in batches of at most ``max_batch`` (and :data:`MAX_ROWS` rows): those of one :func:`batch_key`, ordered by
     :func:`leader_group` (so that a batch holds few policies, each deciding for many runs at once, and runs that
     last alike run together), in first-seen order; a scenario without a key is a batch of its own."""
     by_key: dict = {}
@@ -78,7 +81,8 @@ def groups(scenarios: list[Scenario], max_batch: int = MAX_BATCH) -> list[list[i
         for i in idx:
             order.setdefault(leader_group(scenarios[i].leader), []).append(i)
         flat = [i for same in order.values() for i in same]
-        out += [flat[k:k + max_batch] for k in range(0, len(flat), max_batch)]
+        size = max(1, min(max_batch, MAX_ROWS // scenarios[idx[0]].swarm.followers))
+        out += [flat[k:k + size] for k in range(0, len(flat), size)]
     return out
 
 
