@@ -1,6 +1,6 @@
 """Slot-runs per second per core of the in-process engine, per run and batched, side by side in one run.
 
-    python bench/sweep_rate.py [--ms 4,12,50,200] [--runs 8] [--slots 400] [--policies semantic,paper,idle]
+    python bench/sweep_rate.py [--ms 4,12,50,200] [--runs 8] [--slots 1000] [--policies semantic,paper,idle]
                                [--rounds 3]
 
 For each M and policy: ``--runs`` seeds of one scenario (configs/paper/fig4_unstable.toml at that M: the
@@ -8,8 +8,11 @@ open-loop-unstable feasible family, N_t = 12, pilot CSI, a total average budget 
 another with :func:`groundstation.lab.engine.run` (per run), and together with
 :func:`groundstation.lab.batch.run_batch` (batched), in one process (one core).  The two are interleaved over
 ``--rounds`` rounds and the median rate of each is printed with their ratio.  Slot-runs are counted as the
-runs' completed slots (a run that diverges stops early, in both).  Every batched run is checked to give what
-it gives alone (the error costs, bit for bit).  The machine is shared and noisy: read the ratios.
+runs' completed slots (a run that diverges stops early, in both), over the time of the slot loops (each run's
+``wall_time_s``; for a batch, its loop): the set-up of a run (its model, the policy's design, the summary's
+norms) is the same work either way and is left out; at M = 200 it is seconds per run.  Every batched run is
+checked to give what it gives alone (the error costs, bit for bit).  The machine is shared and noisy: read the
+ratios.
 """
 from __future__ import annotations
 
@@ -18,7 +21,6 @@ import os
 import platform
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -39,22 +41,20 @@ def scenarios(m: int, policy: str, runs: int, slots: int):
 
 
 def per_run(scs):
-    t0 = time.perf_counter()
     out = [run(sc) for sc in scs]
-    return out, time.perf_counter() - t0
+    return out, sum(r.wall_time_s for r in out)
 
 
 def batched(scs):
-    t0 = time.perf_counter()
     out = run_batch(scs)
-    return out, time.perf_counter() - t0
+    return out, sum(r.wall_time_s for r in out)  # (the runs' shares of the batch's loop)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ms", default="4,12,50,200")
     ap.add_argument("--runs", type=int, default=8)
-    ap.add_argument("--slots", type=int, default=400)
+    ap.add_argument("--slots", type=int, default=1000)
     ap.add_argument("--policies", default="semantic,paper,idle")
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args(argv)
