@@ -7,9 +7,11 @@ from pathlib import Path
 
 from ..record.report import EXIT_DIVERGED
 
-__all__ = ["EXIT_BAD_INPUT", "EXIT_DIVERGED", "EXIT_INTERRUPTED", "_overrides", "_progress_printer"]
+__all__ = ["EXIT_BAD_INPUT", "EXIT_DIVERGED", "EXIT_INTERRUPTED", "EXIT_RUNS_FAILED", "_overrides", "_progress_printer"]
 
 EXIT_BAD_INPUT = 2
+#: A sweep or comparison in which some run raised (the others finished); as ``swarm run``'s 3, failed.
+EXIT_RUNS_FAILED = 3
 EXIT_INTERRUPTED = 130
 
 

@@ -9,14 +9,15 @@ from pathlib import Path
 from swarm_scenario.validate import ScenarioError
 
 from ..record.report import print_summary as _print_summary
-from .common import EXIT_INTERRUPTED, _overrides
+from .common import EXIT_INTERRUPTED, EXIT_RUNS_FAILED, _overrides
 
 
 def cmd_sweep(args) -> int:
     from swarm_scenario.load import file_kind
 
     from ..record.results import default_folder
-    from ..lab.sweep import build_points, execute
+    from ..lab.sweep import build_points
+    from ..lab.runs import execute
 
     if file_kind(args.sweep) == "tradeoff":
         return _tradeoff(args)
@@ -24,40 +25,76 @@ def cmd_sweep(args) -> int:
     folder = Path(args.out) if args.out else default_folder(args.results_root, sw.name)
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     print(f"sweep {sw.name}: {len(points)} runs ({len(sw.values)} values x {len(sw.policies)} policies x "
-          f"{len(points) // max(1, len(sw.values) * len(sw.policies))} seeds), {jobs} jobs -> {folder}")
-    rows, complete = execute(points, folder, jobs, progress=not args.quiet)
-    _report(sw, rows, folder, complete)
-    return 0 if complete else EXIT_INTERRUPTED
+          f"{len(points) // max(1, len(sw.values) * len(sw.policies))} seeds), {_where(args, jobs)} -> {folder}")
+    out = execute(points, folder, jobs, progress=not args.quiet, cluster=_cluster(args), fresh=args.fresh)
+    _report(sw, out, folder)
+    return _exit_status(out)
+
+
+def _cluster(args):
+    """--cluster and --cluster-timeout as :class:`groundstation.lab.runs.Cluster` (None without --cluster)."""
+    from ..lab.runs import Cluster
+
+    if args.cluster is None:
+        return None
+    if not 0 < args.cluster_timeout <= 3600:
+        raise ScenarioError([("--cluster-timeout", str(args.cluster_timeout), "must be in (0, 3600] seconds")])
+    return Cluster(args.cluster, args.cluster_timeout)
+
+
+def _where(args, jobs: int) -> str:
+    return f"on the Dask cluster at {args.cluster}" if args.cluster else f"{jobs} jobs"
+
+
+def failed_note(failed) -> str:
+    from ..lab.runs import failed_note as note
+
+    return note(failed)
+
+
+def _exit_status(out) -> int:
+    """130 for an interrupted sweep, 3 if a run failed (each named on stderr), else 0."""
+    import sys
+
+    for f in out.failed:
+        print(f"error: run failed: {f.label()}: {f.error}", file=sys.stderr)
+    if out.failed:
+        print(f"error: {len(out.failed)} run(s) failed (status.json says which, with tracebacks); the same command "
+              "runs them again and keeps the rest", file=sys.stderr)
+    return EXIT_INTERRUPTED if out.interrupted else EXIT_RUNS_FAILED if out.failed else 0
 
 
 def _tradeoff(args) -> int:
     from ..lab import tradeoff
     from ..record.results import default_folder
-    from ..lab.sweep import execute
+    from ..lab.runs import execute
 
     cfg, points = tradeoff.build_points(args.sweep, _overrides(args), seeds=args.seeds)
     folder = Path(args.out) if args.out else default_folder(args.results_root, cfg.name)
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
-    print(f"trade-off {cfg.name}: {len(points)} runs ({len(cfg.series)} series), {jobs} jobs -> {folder}")
-    rows, complete = execute(points, folder, jobs, progress=not args.quiet, fields=tradeoff.FIELDS)
-    print(tradeoff.report(cfg, rows, folder, complete))
+    print(f"trade-off {cfg.name}: {len(points)} runs ({len(cfg.series)} series), {_where(args, jobs)} -> {folder}")
+    out = execute(points, folder, jobs, progress=not args.quiet, fields=tradeoff.FIELDS, cluster=_cluster(args),
+                  fresh=args.fresh)
+    print(tradeoff.report(cfg, out.rows, folder, not out.interrupted, failed_note(out.failed)))
     print(f"csv:    {folder / 'sweep.csv'}, {folder / 'fronts.csv'}")
     print(f"figure: {folder / (cfg.name + '.png')}")
-    return 0 if complete else EXIT_INTERRUPTED
+    return _exit_status(out)
 
 
-def _report(sw, rows: list[dict], folder: Path, complete: bool) -> None:
+def _report(sw, out, folder: Path) -> None:
     from ..lab import claims as claims_mod
     from ..record.plots import plot_sweep
     from swarm_scenario.files import atomic_write
     from ..lab.sweep import aggregate
 
+    rows = out.rows
     agg = aggregate(rows)
     verdicts = claims_mod.check(sw.parameter, rows)
     png = plot_sweep(agg, sw.parameter, sw.title, sw.xlabel, sw.logx, folder / f"{sw.name}.png")
     report = claims_mod.markdown(sw.parameter, sw.xlabel, agg, verdicts)
-    if not complete:
+    if out.interrupted:
         report = "**PARTIAL: the sweep was interrupted; these rows are what finished.**\n\n" + report
+    report = failed_note(out.failed) + report
     atomic_write(folder / "report.md", report)
     atomic_write(folder / "claims.json", json.dumps(verdicts, indent=2) + "\n")
     print(report)
@@ -79,16 +116,22 @@ def cmd_report(args) -> int:
     folder = Path(args.folder)
     from ..record.report import read_json
 
+    from ..lab.runs import Failure, Outcome
+
     rows = read_rows(folder / "sweep.csv")
     status = folder / "status.json"
-    complete = bool((read_json(status) or {}).get("complete", False)) if os.path.lexists(status) else True
+    st = (read_json(status) or {}) if os.path.lexists(status) else {"complete": True}
+    failed = [Failure({k: v for k, v in f.items() if k not in ("error", "traceback")}, str(f.get("error", "")))
+              for f in st.get("failed", []) if isinstance(f, dict)]
+    out = Outcome(rows, failed, interrupted=not st.get("complete", False) and not failed)
     if file_kind(args.sweep) == "tradeoff":
         from ..lab import tradeoff
 
-        print(tradeoff.report(load_tradeoff(args.sweep)[0].tradeoff, rows, folder, complete))
+        print(tradeoff.report(load_tradeoff(args.sweep)[0].tradeoff, rows, folder, not out.interrupted,
+                              failed_note(out.failed)))
         return 0
     sweep_file, _ = load_sweep(args.sweep)
-    _report(sweep_file.sweep, rows, folder, complete)
+    _report(sweep_file.sweep, out, folder)
     return 0
 
 
@@ -139,9 +182,14 @@ def cmd_compare(args) -> int:
         t0 = time.perf_counter()
         out = matched.run_comparison(args.sweep, args.reference, rivals, folder, overrides=_overrides(args),
                                      seeds=args.seeds, tolerance=args.tolerance,
-                                     jobs=args.jobs if args.jobs is not None else 1, progress=not args.quiet)
+                                     jobs=args.jobs if args.jobs is not None else 1, progress=not args.quiet,
+                                     cluster=_cluster(args), fresh=args.fresh)
         print(f"wall time {time.perf_counter() - t0:.0f} s")
     print(out["report"])
     print(f"csv:    {folder / 'runs.csv'}, {folder / 'matched.csv'}")
     print(f"report: {folder / 'report.md'}")
-    return 0
+    if args.report:
+        return 0
+    from ..lab.runs import Outcome
+
+    return _exit_status(Outcome([], out["failed"], out["interrupted"]))

@@ -21,6 +21,15 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--seed", type=int, help="shorthand for --set run.seed=...")
             sp.add_argument("--slots", type=int, help="shorthand for --set run.slots=...")
 
+    def cluster_flags(sp) -> None:
+        sp.add_argument("--cluster", metavar="ADDRESS",
+                        help="send the runs to the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786; `dask "
+                             "scheduler` and `dask worker ADDRESS` on the hosts, each with this project installed: "
+                             "docs/cluster.md) instead of --jobs local processes; the same rows")
+        sp.add_argument("--cluster-timeout", type=float, default=10.0, metavar="SECONDS",
+                        help="with --cluster: how long to wait for the scheduler to answer, and again for a worker "
+                             "(default 10)")
+
     r = sub.add_parser("run", help="run a scenario: leader, channel emulator and followers as separate processes",
                        description="Run a scenario (TOML): followers (swarm sim), channel emulator (swarm link) and "
                                    "leader (swarm leader) as separate processes on loopback, or with --in-process the "
@@ -46,13 +55,20 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sweep", help="run a sweep or trade-off file: keys over values, several policies and seeds",
                        description="Run every point of a sweep file ([sweep]: one key over values for several "
                                    "policies) or a trade-off file ([tradeoff]: one front per series) in worker "
-                                   "processes; write sweep.csv, a figure, report.md and claims.json (and fronts.csv).")
+                                   "processes or on a Dask cluster (--cluster); write sweep.csv, a figure, report.md and "
+                                   "claims.json (and fronts.csv). Started again with the same command and --out, it "
+                                   "runs only what is missing. Exit status: 0 done, 2 bad input, 3 some run failed "
+                                   "(named on stderr and in status.json; the others finished), 130 interrupted.")
     s.add_argument("sweep", help="sweep file (TOML with a [sweep] or [tradeoff] section)")
     scenario_flags(s, runs=False)
     s.add_argument("--slots", type=int, help="shorthand for --set run.slots=...")
     s.add_argument("--seeds", type=int, help="number of seeds per point (overrides sweep.seeds)")
     s.add_argument("--jobs", type=int, help="worker processes (default: CPU count)")
-    s.add_argument("--out", help="output folder (default: RESULTS_ROOT/<sweep name>-<timestamp>)")
+    cluster_flags(s)
+    s.add_argument("--out", help="output folder (default: RESULTS_ROOT/<sweep name>-<timestamp>); a folder that "
+                                 "holds part of the same sweep is resumed: only the missing runs are made")
+    s.add_argument("--fresh", action="store_true", help="start over in --out: its earlier rows are replaced "
+                                                        "(needed for a folder of another sweep)")
     s.add_argument("--results-root", default="results", help="where default output folders go")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_sweep)
@@ -125,7 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
                                         "of a sweep",
                         description="For every point and seed of a sweep file, run the reference and the rivals, "
                                     "then rerun whichever spent more at the other's measured power until they match "
-                                    "within the tolerance; judge seed-paired (docs/results.md).")
+                                    "within the tolerance; judge seed-paired (docs/results.md). Runs locally or on a "
+                                    "Dask cluster (--cluster); resumes a folder it left unfinished. Exit status: 0 "
+                                    "done, 2 bad input, 3 some run failed, 130 interrupted.")
     cp.add_argument("sweep", help="sweep file (TOML with a [sweep] section); its policies are replaced")
     cp.add_argument("--reference", required=True, help="the policy compared, e.g. semantic_riccati")
     cp.add_argument("--rivals", required=True, help="comma-separated policies, e.g. semantic,csi_lqr,paper")
@@ -134,7 +152,10 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--slots", type=int, help="shorthand for --set run.slots=...")
     cp.add_argument("--seeds", type=int, help="number of seeds per point (overrides sweep.seeds)")
     cp.add_argument("--jobs", type=int, help="worker processes (default: 1)")
-    cp.add_argument("--out", help="output folder (default: RESULTS_ROOT/compare-<file>-<timestamp>)")
+    cluster_flags(cp)
+    cp.add_argument("--out", help="output folder (default: RESULTS_ROOT/compare-<file>-<timestamp>); a folder that "
+                                  "holds part of the same comparison is resumed")
+    cp.add_argument("--fresh", action="store_true", help="start over in --out (its earlier stages are replaced)")
     cp.add_argument("--results-root", default="results", help="where default output folders go")
     cp.add_argument("--report", action="store_true", help="rebuild the report from OUT/runs.csv without running")
     cp.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -35,7 +35,8 @@ from swarm_scenario.schema import POLICIES, w_to_dbw
 from swarm_scenario.validate import ScenarioError
 
 from . import claims
-from .sweep import ROW_FIELDS, Point, build_points, execute, read_rows
+from .runs import execute, failed_note
+from .sweep import ROW_FIELDS, Point, build_points, read_rows
 
 FIELDS = ["budget_dbw", *ROW_FIELDS]
 #: Rounds of reruns (stage 2) before a pair is declared unmatched.
@@ -194,8 +195,14 @@ def _distinct(values: list[float], tol: float) -> list[float]:
 
 
 def run_comparison(path: str | os.PathLike, reference: str, rivals: list[str], folder: Path, *, overrides=(),
-                   seeds: int | None = None, tolerance: float = 0.02, jobs: int = 1, progress: bool = True) -> dict:
-    """Stages 1 and 2 (module docstring); writes ``runs.csv``, ``matched.csv``, ``report.md``, ``claims.json``."""
+                   seeds: int | None = None, tolerance: float = 0.02, jobs: int = 1, progress: bool = True,
+                   cluster=None, fresh: bool = False) -> dict:
+    """Stages 1 and 2 (module docstring); writes ``runs.csv``, ``matched.csv``, ``report.md``, ``claims.json``.
+
+    Each stage runs in ``folder/stageK`` by :func:`.runs.execute` (here, ``jobs`` processes or the Dask scheduler
+    ``cluster``, a :class:`.runs.Cluster`); a stage cut short resumes there.  ``fresh``: ignore what the folder holds.  The result's
+    ``failed`` lists the runs that raised (the comparison stops after their stage), ``interrupted`` a Ctrl-C.
+    """
     check_names(reference, rivals)
     policies = json.dumps([reference, *rivals])
     sw, points = build_points(path, [*overrides, f"sweep.policies={policies}"], seeds=seeds)
@@ -204,34 +211,39 @@ def run_comparison(path: str | os.PathLike, reference: str, rivals: list[str], f
                               "a matched-power comparison needs an average budget to move")])
     folder.mkdir(parents=True, exist_ok=True)
     comp = Comparison(points, reference, rivals, tolerance)
-    all_rows, stage = _finished_stages(folder, len(points))
+    all_rows, stage = ([], 0) if fresh else _finished_stages(folder, points)
+    failed, interrupted = [], False
     if not all_rows:
-        all_rows, complete = execute(points, folder / "stage1", jobs, progress, fields=FIELDS)
-        stage = 1
-    else:
-        complete = True
+        out = execute(points, folder / "stage1", jobs, progress, fields=FIELDS, cluster=cluster, fresh=fresh)
+        all_rows, stage, failed, interrupted = out.rows, 1, out.failed, out.interrupted
     comp.add(all_rows)
     # each pair may request MAX_ROUNDS reruns (a resumed comparison: MAX_ROUNDS more than its earlier stages)
     for _ in range(MAX_ROUNDS + 1):
-        todo = comp.plan() if complete else []
+        todo = comp.plan() if not (failed or interrupted) else []
         if not todo:
             break
         stage += 1
-        rows, complete = execute(todo, folder / f"stage{stage}", jobs, progress, fields=FIELDS)
-        comp.add(rows)
-        all_rows += rows
+        out = execute(todo, folder / f"stage{stage}", jobs, progress, fields=FIELDS, cluster=cluster, fresh=fresh)
+        failed, interrupted = out.failed, out.interrupted
+        comp.add(out.rows)
+        all_rows += out.rows
     comp.plan()
     from .sweep import rows_csv
 
     atomic_write(folder / "runs.csv", rows_csv(all_rows, FIELDS))
-    return write_report(sw, reference, rivals, comp, folder, complete)
+    result = write_report(sw, reference, rivals, comp, folder, not interrupted, failed_note(failed))
+    return {**result, "failed": failed, "interrupted": interrupted}
 
 
-def _finished_stages(folder: Path, planned: int) -> tuple[list[dict], int]:
+def _finished_stages(folder: Path, points: list[Point]) -> tuple[list[dict], int]:
     """Rows of the complete stages already in ``folder`` (a resumed comparison) and the last stage number.
 
-    Stage 1 must be complete (every point run); later stages are kept up to the first incomplete one.
+    Stage 1 must be complete (every point run) and, if its status says, of these points (else
+    :class:`.resume.FolderInUse`); later stages are kept up to the first incomplete one.
     """
+    from .resume import FolderInUse, fingerprint
+
+    planned = len(points)
     rows: list[dict] = []
     k = 0
     while True:
@@ -239,6 +251,10 @@ def _finished_stages(folder: Path, planned: int) -> tuple[list[dict], int]:
         if not status.exists():
             break
         info = json.loads(status.read_text())
+        if k == 0 and info.get("fingerprint") not in (None, fingerprint(points)):
+            raise FolderInUse([(str(folder), "--out", "stage1 holds the runs of another comparison (another file, "
+                                                      "--set, --slots, --seeds, reference or rivals); pass --fresh to "
+                                                      "start over in it, or choose another --out")])
         if not info.get("complete") or (k == 0 and info.get("runs_done") != planned):
             break
         rows += read_rows(folder / f"stage{k + 1}" / "sweep.csv")
@@ -246,7 +262,9 @@ def _finished_stages(folder: Path, planned: int) -> tuple[list[dict], int]:
     return rows, k
 
 
-def write_report(sw, reference: str, rivals: list[str], comp: Comparison, folder: Path, complete: bool) -> dict:
+def write_report(sw, reference: str, rivals: list[str], comp: Comparison, folder: Path, complete: bool,
+                 head: str = "") -> dict:
+    """matched.csv, report.md (``head`` first) and claims.json; ``complete``: no stage was interrupted."""
     matched = comp.matched_rows()
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=MATCH_FIELDS)
@@ -258,6 +276,7 @@ def write_report(sw, reference: str, rivals: list[str], comp: Comparison, folder
     text = markdown(sw, reference, rivals, matched, verdicts)
     if not complete:
         text = "**PARTIAL: a stage was interrupted; these rows are what finished.**\n\n" + text
+    text = head + text
     atomic_write(folder / "report.md", text)
     atomic_write(folder / "claims.json", json.dumps(verdicts, indent=2) + "\n")
     return {"report": text, "verdicts": verdicts}

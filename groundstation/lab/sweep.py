@@ -1,28 +1,26 @@
-"""In-process sweeps: one scenario key varied over values, for several policies and seeds.
+"""Sweeps: one scenario key varied over values, for several policies and seeds.
 
-Every point's scenario is built and validated before the first run starts.  Runs go to a pool
-of worker processes (``--jobs``); rows land in ``sweep.csv`` as they finish, so an interrupted
-sweep keeps what it measured (``status.json`` says partial).  Then the rows are aggregated per
-(policy, value), plotted, and the paper's claims for that axis are checked (:mod:`.claims`).
+Every point's scenario is built and validated before the first run starts.  The points are cut into
+groups (:func:`plan_groups`), each computed by :func:`run_group` wherever :mod:`.runs` sends it (this
+process, a pool of worker processes, a Dask cluster); a run that raises is an error beside its point,
+not the end of the group.  Rows land in ``sweep.csv`` as they finish (:mod:`.runs`, resumable:
+:mod:`.resume`).  Then the rows are aggregated per (policy, value), plotted, and the paper's claims for
+that axis are checked (:mod:`.claims`).
 """
 from __future__ import annotations
 
 import copy
 import csv
 import io
-import json
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import traceback
 from dataclasses import dataclass
-from multiprocessing import get_context
-from pathlib import Path
+from typing import Callable
 
 from swarm_scenario.load import load_sweep, merge, scenario_from_table, set_dotted
 from swarm_scenario.schema import INTEGER_KEYS, Scenario, SweepConfig
 from swarm_scenario.validate import ScenarioError
-
-from swarm_scenario.files import atomic_write
 
 ROW_FIELDS = [
     "value", "policy", "seed", "status", "slots_completed", "average_error_cost", "average_error_cost_until_stop",
@@ -104,36 +102,101 @@ def run_point(point: Point) -> dict:
     }
 
 
+@dataclass(frozen=True)
+class RunError:
+    """A run that raised instead of giving a row: the exception's type and text, and where (the traceback)."""
+    kind: str
+    message: str
+    where: str = ""
+
+    @classmethod
+    def of(cls, exc: BaseException) -> "RunError":
+        return cls(type(exc).__name__, str(exc), "".join(traceback.format_exception(exc))[-4000:])
+
+    def __str__(self) -> str:
+        return f"{self.kind}: {self.message}" if self.message else self.kind
+
+
+def plan_groups(points: list[Point]) -> list[list[Point]]:
+    """The units of work, each computed in one place by :func:`run_group`: for now one point each.
+
+    (A batched engine will put points that share a shape into one group and run them in one loop.)
+    """
+    return [[p] for p in points]
+
+
+def run_group(group: list[Point], run: Callable[[Point], dict] | None = None) -> list[tuple[Point, dict | RunError]]:
+    """Compute a group: each point's row, or the :class:`RunError` its run raised (the others still run).
+
+    ``run`` computes one point (default :func:`run_point`).  Ctrl-C (KeyboardInterrupt) is not an error: it
+    stops the group.
+    """
+    run = run or run_point
+    out: list[tuple[Point, dict | RunError]] = []
+    for p in group:
+        try:
+            out.append((p, run(p)))
+        except Exception as exc:  # (KeyboardInterrupt and SystemExit pass)
+            out.append((p, RunError.of(exc)))
+    return out
+
+
+#: The columns that name a row's point, in the order rows are sorted (those a file's rows have).
+KEY_ORDER = ("series", "parameter", "value", "policy", "seed", "budget_dbw")
+
+
+def cell(v) -> str:
+    """A value as its ``sweep.csv`` cell (what :class:`csv.DictWriter` writes; None is empty)."""
+    return "" if v is None else str(v)
+
+
+def _sort_value(k: str, v):
+    if k in TEXT_FIELDS:
+        return (0, str(v))
+    return (0, float(v)) if v not in (None, "") else (-1, 0.0)
+
+
 def rows_csv(rows: list[dict], fields: list[str] = ROW_FIELDS) -> str:
+    """The rows as ``sweep.csv`` text, sorted by their point (rows as parsed or as the file's text alike)."""
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=fields)
     w.writeheader()
-    order = sorted(rows, key=lambda r: tuple(str(r[k]) if k in TEXT_FIELDS else r[k]
-                                             for k in fields if k in ("series", "value", "policy", "seed")))
-    for r in order:
+    for r in sort_rows(rows, fields):
         w.writerow({k: ("" if r.get(k) is None else r[k]) for k in fields})
     return buf.getvalue()
 
 
+def sort_rows(rows: list[dict], fields: list[str] = ROW_FIELDS) -> list[dict]:
+    """The rows in ``sweep.csv``'s order: by series, parameter, value, policy, seed, budget (those in ``fields``)."""
+    keys = [k for k in KEY_ORDER if k in fields]
+    return sorted(rows, key=lambda r: tuple(_sort_value(k, r.get(k)) for k in keys))
+
+
 def read_rows(path: str | os.PathLike) -> list[dict]:
     """Read a ``sweep.csv`` back (numbers parsed, empty cells as None); ScenarioError for what is not one."""
+    out = []
+    for i, r in enumerate(read_text_rows(path)):
+        try:
+            out.append(parse_row(r))
+        except (TypeError, ValueError) as exc:
+            raise ScenarioError([(str(path), f"line {i + 2}", f"malformed row ({exc})")]) from None
+    return out
+
+
+def read_text_rows(path: str | os.PathLike) -> list[dict]:
+    """The rows of a ``sweep.csv`` as the file's text, cell by cell; ScenarioError for what is not one."""
     from swarm_scenario.files import NotReadable, check_regular
 
     try:
         check_regular(path, "a sweep.csv")
     except NotReadable as exc:
         raise ScenarioError([(str(path), "", str(exc))]) from None
-    out = []
     with open(path, newline="", errors="replace") as fh:
-        for i, r in enumerate(csv.DictReader(fh)):
-            try:
-                out.append(_parse_row(r))
-            except (TypeError, ValueError) as exc:
-                raise ScenarioError([(str(path), f"line {i + 2}", f"malformed row ({exc})")]) from None
-    return out
+        return [dict(r) for r in csv.DictReader(fh)]
 
 
-def _parse_row(r: dict) -> dict:
+def parse_row(r: dict) -> dict:
+    """A row of text cells with its numbers parsed (empty cells as None, True/False as booleans)."""
     row = {}
     for k, v in r.items():
         if k in TEXT_FIELDS:
@@ -145,46 +208,6 @@ def _parse_row(r: dict) -> dict:
         else:
             row[k] = float(v)
     return row
-
-
-def execute(points: list[Point], folder: Path, jobs: int, progress: bool = True,
-            fields: list[str] = ROW_FIELDS) -> tuple[list[dict], bool]:
-    """Run the points; returns (rows, complete).  Ctrl-C stops early and keeps finished rows."""
-    from tqdm import tqdm
-
-    folder.mkdir(parents=True, exist_ok=True)
-    rows: list[dict] = []
-    complete = True
-    bar = tqdm(total=len(points), desc="sweep", unit="run", disable=not progress, dynamic_ncols=True)
-
-    def land(row: dict) -> None:
-        rows.append(row)
-        atomic_write(folder / "sweep.csv", rows_csv(rows, fields))
-        bar.update(1)
-        bar.set_postfix_str(f"{row.get('series', row['policy'])} @ {row['value']:g}")
-
-    try:
-        if jobs <= 1:
-            for p in points:
-                land(run_point(p))
-        else:
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-                futures = [pool.submit(run_point, p) for p in points]
-                try:
-                    for fut in as_completed(futures):
-                        land(fut.result())
-                except KeyboardInterrupt:
-                    for f in futures:
-                        f.cancel()
-                    raise
-    except KeyboardInterrupt:
-        complete = False
-    finally:
-        bar.close()
-    atomic_write(folder / "sweep.csv", rows_csv(rows, fields))
-    atomic_write(folder / "status.json", json.dumps({
-        "complete": complete, "runs_done": len(rows), "runs_planned": len(points)}, indent=2) + "\n")
-    return rows, complete
 
 
 def aggregate(rows: list[dict]) -> dict[str, dict[float, dict]]:

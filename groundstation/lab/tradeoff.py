@@ -4,7 +4,7 @@ A trade-off file is a base scenario plus ``[tradeoff]`` with ``[[tradeoff.series
 (:class:`swarm_scenario.schema.SeriesConfig`): ``semantic`` over P_on, ``triggered_pid`` over its trigger
 constant, ``periodic_pid`` over its period, a single always-transmit point, ...  Every point of every
 series runs on the same seeds, so fronts are compared seed by seed.  Points are built and validated
-before the first run (problems name the file, the series and the key), run by :func:`.sweep.execute`
+before the first run (problems name the file, the series and the key), run by :func:`.runs.execute`
 into ``sweep.csv`` (with ``series`` and ``parameter`` columns), then reduced to ``fronts.csv``, a figure,
 ``report.md`` and ``claims.json`` (:mod:`.fronts`).
 """
@@ -124,8 +124,9 @@ def markdown(cfg: TradeoffConfig, fr: dict[str, list[dict]], targets: list[dict]
     return "\n".join(lines) + "\n"
 
 
-def report(cfg: TradeoffConfig, rows: list[dict], folder: Path, complete: bool) -> str:
-    """Write fronts.csv, the figure, report.md and claims.json; returns the report text."""
+def report(cfg: TradeoffConfig, rows: list[dict], folder: Path, complete: bool, head: str = "") -> str:
+    """Write fronts.csv, the figure, report.md and claims.json; returns the report text (``head`` first: the
+    runs that failed).  ``complete``: not interrupted."""
     from ..record.plots import plot_fronts
 
     fr = fronts_mod.fronts(rows)
@@ -137,6 +138,7 @@ def report(cfg: TradeoffConfig, rows: list[dict], folder: Path, complete: bool) 
     text = markdown(cfg, fr, targets, comparisons)
     if not complete:
         text = "**PARTIAL: the sweep was interrupted; these rows are what finished.**\n\n" + text
+    text = head + text
     atomic_write(folder / "report.md", text)
     atomic_write(folder / "claims.json", json.dumps({"targets": targets, "equal_rate": comparisons}, indent=2) + "\n")
     return text

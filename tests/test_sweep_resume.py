@@ -1,0 +1,276 @@
+"""Sweeps that resume and keep failures apart (issue 14, items 3 and 4): which rows belong to which point, the
+folder's fingerprint, runs that raise, the progress bar, and a driver killed with SIGKILL then started again."""
+from __future__ import annotations
+
+import copy
+import json
+import os
+import signal
+import time
+
+import pytest
+
+from conftest import SMALL, scenario
+from groundstation.cli import main
+from groundstation.lab import resume
+from groundstation.lab.runs import execute
+from groundstation.lab.sweep import (Point, build_points, read_rows, read_text_rows, rows_csv, run_group,
+                                      sort_rows)
+from net_helpers import Proc, pid_alive, swarm, toml_table
+from swarm_scenario.load import merge
+import sweep_faults
+
+#: 2 values x 2 policies x 2 seeds (3 and 4) of 100 slots: 8 runs of about 0.1 s.
+TABLE = merge(copy.deepcopy(SMALL), {"run": {"seed": 3, "slots": 100}, "swarm": {"followers": 2}, "sweep": {
+    "name": "resume", "parameter": "swarm.followers", "values": [2, 3], "policies": ["semantic", "triggered_lqr"],
+    "seeds": 2}})
+
+
+def write_sweep(tmp_path, table=None, name="s.toml"):
+    p = tmp_path / name
+    p.write_text(toml_table(table or TABLE))
+    return p
+
+
+def without_wall_time(rows: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]
+
+
+def csv_without_wall_time(path) -> list[str]:
+    lines = path.read_text().splitlines()
+    i = lines[0].split(",").index("wall_time_s")
+    return [",".join(c for j, c in enumerate(line.split(",")) if j != i) for line in lines]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The sweep run whole, in this process: its folder."""
+    d = tmp_path_factory.mktemp("reference")
+    _, points = build_points(write_sweep(d))
+    out = execute(points, d / "out", 1, progress=False)
+    assert out.complete and len(out.rows) == 8
+    return d / "out"
+
+
+# -- the pure parts ------------------------------------------------------------------------------------------
+def test_rows_match_their_points_by_key_as_text_or_parsed(tmp_path):
+    _, points = build_points(write_sweep(tmp_path))
+    rows = [{"value": "2.0", "policy": "semantic", "seed": "3", "status": "completed"},  # text, as in the file
+            {"value": 3.0, "policy": "triggered_lqr", "seed": 4.0},  # parsed
+            {"value": 2.0, "policy": "semantic", "seed": 3},  # the same point again: the first is kept
+            {"value": 5.0, "policy": "semantic", "seed": 3},  # no such point
+            {"value": "x", "policy": "semantic", "seed": 3}]  # not a number
+    kept, missing = resume.split(points, rows)
+    assert kept == rows[:2]
+    assert len(missing) == 6 and {(p.value, p.policy, p.seed) for p in missing}.isdisjoint(
+        {(2.0, "semantic", 3), (3.0, "triggered_lqr", 4)})
+    assert [p for p in points if p in missing] == missing  # in the sweep's order
+
+
+def test_a_tag_written_with_trailing_zeros_is_the_same_key_read_back():
+    p = Point(2.0, "semantic", 3, scenario(), (("budget_dbw", "3.100000"),))
+    names = resume.key_names([p])
+    assert names == ("budget_dbw", "value", "policy", "seed")
+    assert resume.row_key({"budget_dbw": 3.1, "value": 2.0, "policy": "semantic", "seed": 3.0}, names) == \
+        resume.point_key(p, names)
+    assert resume.row_key({"budget_dbw": "3.2", "value": 2, "policy": "semantic", "seed": 3}, names) != \
+        resume.point_key(p, names)
+
+
+def test_the_fingerprint_is_the_points_not_the_file_text(tmp_path):
+    fp = resume.fingerprint(build_points(write_sweep(tmp_path))[1])
+    commented = write_sweep(tmp_path, name="c.toml")
+    commented.write_text("# a comment\n" + commented.read_text())
+    assert resume.fingerprint(build_points(commented)[1]) == fp
+    assert resume.fingerprint(list(reversed(build_points(commented)[1]))) == fp  # no particular order
+    p = write_sweep(tmp_path)
+    assert resume.fingerprint(build_points(p, ["run.slots=101"])[1]) != fp
+    assert resume.fingerprint(build_points(p, seeds=3)[1]) != fp
+    assert resume.fingerprint(build_points(p, ["sweep.values=[2]"])[1]) != fp
+    assert resume.fingerprint(build_points(p, ["channel.noise_var=0.02"])[1]) != fp
+
+
+def test_a_folder_of_another_sweep_or_of_unknown_origin_is_refused():
+    resume.check_resumable("f", None, False, "sha256:a")  # nothing there: fine
+    resume.check_resumable("f", {"fingerprint": "sha256:a"}, True, "sha256:a")
+    with pytest.raises(resume.FolderInUse, match="another sweep.*--fresh"):
+        resume.check_resumable("f", {"fingerprint": "sha256:b"}, True, "sha256:a")
+    with pytest.raises(resume.FolderInUse, match="without a fingerprint.*--fresh"):
+        resume.check_resumable("f", {"complete": True}, True, "sha256:a")
+    with pytest.raises(resume.FolderInUse, match="without a fingerprint"):
+        resume.check_resumable("f", None, True, "sha256:a")
+
+
+def test_rows_sort_the_same_as_text_and_parsed(reference):
+    path = reference / "sweep.csv"
+    text, parsed = read_text_rows(path), read_rows(path)
+    assert rows_csv(list(reversed(text))).encode() == path.read_bytes()  # the file's own text, cell for cell
+    assert sort_rows(list(reversed(parsed))) == parsed
+
+
+# -- resuming ------------------------------------------------------------------------------------------------
+def test_a_sweep_started_again_runs_only_what_is_missing_and_ends_with_the_same_rows(tmp_path, reference, capsys):
+    path = write_sweep(tmp_path)
+    _, points = build_points(path)
+    out_dir = tmp_path / "out"
+    done = []
+
+    def ctrl_c_after_three(group):  # Ctrl-C as the fourth run starts
+        if len(done) == 3:
+            raise KeyboardInterrupt
+        done.append(group)
+        return run_group(group)
+
+    first = execute(points, out_dir, 1, progress=False, work=ctrl_c_after_three)
+    assert first.interrupted and len(first.rows) == 3
+    assert json.loads((out_dir / "status.json").read_text())["state"] == "interrupted"
+    before = {(r["value"], r["policy"], r["seed"]): r["wall_time_s"] for r in read_rows(out_dir / "sweep.csv")}
+    assert main(["sweep", str(path), "--out", str(out_dir), "--jobs", "1"]) == 0
+    err = capsys.readouterr().err
+    assert "3/8" in err and "8/8" in err  # the bar starts at the runs already done
+    st = json.loads((out_dir / "status.json").read_text())
+    assert st["state"] == "complete" and st["runs_resumed"] == 3 and st["runs_done"] == 8
+    after = read_rows(out_dir / "sweep.csv")
+    assert without_wall_time(after) == without_wall_time(read_rows(reference / "sweep.csv"))
+    assert csv_without_wall_time(out_dir / "sweep.csv") == csv_without_wall_time(reference / "sweep.csv")
+    for r in after:  # the three kept rows were not run again
+        k = (r["value"], r["policy"], r["seed"])
+        if k in before:
+            assert r["wall_time_s"] == before[k]
+    # once more: nothing to run, the same rows
+    stamp = (out_dir / "sweep.csv").read_text()
+    again = execute(points, out_dir, 1, progress=False, work=ctrl_c_after_three)
+    assert again.complete and again.resumed == 8 and (out_dir / "sweep.csv").read_text() == stamp
+    assert "8 of 8 runs done, 0 to run" in capsys.readouterr().out
+
+
+def test_another_sweep_into_the_same_folder_is_refused_unless_fresh(tmp_path, capsys):
+    path = write_sweep(tmp_path)
+    out_dir = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out_dir), "--quiet", "--jobs", "1", "--set", "sweep.values=[2]"]) == 0
+    rows = (out_dir / "sweep.csv").read_text()
+    assert main(["sweep", str(path), "--out", str(out_dir), "--quiet", "--jobs", "1", "--slots", "50",
+                 "--set", "sweep.values=[2]"]) == 2
+    assert "another sweep" in capsys.readouterr().err and (out_dir / "sweep.csv").read_text() == rows
+    assert main(["sweep", str(path), "--out", str(out_dir), "--quiet", "--jobs", "1", "--slots", "50",
+                 "--set", "sweep.values=[2]", "--fresh"]) == 0
+    assert all(r["slots_completed"] == 50 for r in read_rows(out_dir / "sweep.csv"))
+
+
+def test_a_folder_another_sweep_is_writing_is_refused(tmp_path):
+    from groundstation.lab.runs import locked
+
+    _, points = build_points(write_sweep(tmp_path))
+    (tmp_path / "out").mkdir()
+    with locked(tmp_path / "out"):
+        with pytest.raises(resume.FolderInUse, match="another sweep is writing"):
+            execute(points, tmp_path / "out", 1, progress=False)
+    assert not (tmp_path / "out" / "sweep.csv").exists()
+
+
+# -- runs that raise -----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("work,jobs", [(sweep_faults.fail_bad_seed, 1), (sweep_faults.crash_bad_seed_group, 2)])
+def test_a_run_that_raises_is_reported_with_its_point_and_the_rest_finish(tmp_path, reference, capsys, work, jobs):
+    _, points = build_points(write_sweep(tmp_path))
+    out_dir = tmp_path / "out"
+    out = execute(points, out_dir, jobs, progress=True, work=work)
+    assert not out.complete and not out.interrupted
+    assert sorted((f.point["value"], f.point["policy"]) for f in out.failed) == [
+        (v, p) for v in (2.0, 3.0) for p in ("semantic", "triggered_lqr")]
+    assert all(f.point["seed"] == 4 for f in out.failed)
+    kind = "RuntimeError: injected failure at seed 4" if work is sweep_faults.fail_bad_seed else "MemoryError"
+    assert all(f.error.startswith(kind) for f in out.failed)
+    err = capsys.readouterr().err
+    assert "run failed: value 2, policy semantic, seed 4: " + kind in err and "4 failed" in err
+    st = json.loads((out_dir / "status.json").read_text())
+    assert st["state"] == "failed" and st["complete"] is False and st["runs_failed"] == 4 and st["runs_done"] == 4
+    assert {(f["value"], f["policy"], f["seed"]) for f in st["failed"]} == {
+        (v, p, 4) for v in (2.0, 3.0) for p in ("semantic", "triggered_lqr")}
+    assert all(kind.split(":")[0] in f["traceback"] for f in st["failed"])
+    assert len(read_rows(out_dir / "sweep.csv")) == 4
+    # started again (the bug fixed): only the four failed runs are made, and the rows are an uninterrupted run's
+    again = execute(points, out_dir, 1, progress=False)
+    assert again.complete and again.resumed == 4
+    assert without_wall_time(again.rows) == without_wall_time(read_rows(reference / "sweep.csv"))
+
+
+def test_swarm_sweep_with_a_failed_run_exits_3_and_names_it(tmp_path, monkeypatch, capsys):
+    import groundstation.lab.sweep as sweep_mod
+
+    real = sweep_mod.run_point
+
+    def flaky(point):
+        if point.seed == 4 and point.policy == "semantic" and point.value == 3.0:
+            raise ValueError("a policy bug")
+        return real(point)
+
+    monkeypatch.setattr(sweep_mod, "run_point", flaky)
+    path = write_sweep(tmp_path)
+    out_dir = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out_dir), "--jobs", "1", "--quiet"]) == 3
+    cap = capsys.readouterr()
+    assert "error: run failed: value 3, policy semantic, seed 4: ValueError: a policy bug" in cap.err
+    assert "1 run(s) failed" in cap.err
+    report = (out_dir / "report.md").read_text()
+    assert report.startswith("**FAILED: 1 run(s) raised") and "value 3, policy semantic, seed 4" in report
+    assert "PARTIAL" not in report
+    # swarm report rebuilds the same head from status.json
+    (out_dir / "report.md").unlink()
+    assert main(["report", str(path), str(out_dir)]) == 0
+    assert (out_dir / "report.md").read_text() == report
+
+
+# -- kill -9 of the driver -----------------------------------------------------------------------------------
+def test_a_driver_killed_with_sigkill_mid_sweep_resumes_to_an_uninterrupted_runs_rows(tmp_path, reference):
+    path = write_sweep(tmp_path)
+    out_dir = tmp_path / "out"
+    args = ["sweep", str(path), "--out", str(out_dir), "--jobs", "1", "--quiet"]
+    p = Proc(swarm(*args), tmp_path / "driver.log")
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            csv_path = out_dir / "sweep.csv"
+            if csv_path.exists() and csv_path.read_bytes().count(b"\n") - 1 >= 2:
+                break
+            assert p.alive(), p.output()
+            time.sleep(0.01)
+        os.kill(p.pid, signal.SIGKILL)
+        assert p.p.wait(timeout=30) == -signal.SIGKILL
+    finally:
+        with_group_gone(p)
+    on_disk = read_rows(out_dir / "sweep.csv")  # readable, whole rows only
+    assert 2 <= len(on_disk) <= 8 and json.loads((out_dir / "status.json").read_text())["state"] in (
+        "running", "complete")
+    assert main(args) == 0
+    assert without_wall_time(read_rows(out_dir / "sweep.csv")) == without_wall_time(read_rows(reference / "sweep.csv"))
+    assert not [q.name for q in out_dir.iterdir() if q.name.endswith(".tmp")]
+
+
+def with_group_gone(p: Proc) -> None:
+    """Stop what is left of the driver's process group (a pool's processes, were there any), by the group's PID."""
+    def group_alive() -> bool:
+        try:
+            os.killpg(p.pid, 0)
+        except ProcessLookupError:
+            return False
+        return any(pid_alive(int(d)) for d in os.listdir("/proc") if d.isdigit() and _pgid(int(d)) == p.pid)
+
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        if not group_alive():
+            break
+        try:
+            os.killpg(p.pid, sig)
+        except ProcessLookupError:
+            break
+        deadline = time.monotonic() + 5
+        while group_alive() and time.monotonic() < deadline:
+            time.sleep(0.05)
+    p.stop()
+    assert not group_alive(), "processes of the killed driver's group left running"
+
+
+def _pgid(pid: int) -> int | None:
+    try:
+        return os.getpgid(pid)
+    except (ProcessLookupError, PermissionError):
+        return None
