@@ -30,9 +30,14 @@ mutate: $(STAMP)
 	nice -n 15 $(BIN)/mutmut run --max-children $(MUTATE_JOBS) $(foreach m,$(MUTANTS),'$(m)')
 	$(BIN)/python tests/mutation_summary.py
 
-# Regenerate every figure of docs/results.md (takes a while on 2 cores).
+# Regenerate every figure of docs/results.md (takes a while on 2 cores). FRESH= (empty) resumes instead: a sweep
+# stopped part way (killed, Ctrl-C) runs only what its folder lacks (docs/cluster.md, "Resuming"); CLUSTER=ADDRESS
+# sends the runs to a Dask scheduler.
+FRESH ?= --fresh
+CLUSTER ?=
+CLUSTER_FLAG := $(if $(CLUSTER),--cluster $(CLUSTER))
 sweeps: $(STAMP)
-	for f in configs/paper/*.toml; do $(BIN)/swarm sweep $$f --out results/sweeps/$$(basename $$f .toml) --quiet || exit 1; done
+	for f in configs/paper/*.toml; do $(BIN)/swarm sweep $$f --out results/sweeps/$$(basename $$f .toml) $(FRESH) $(CLUSTER_FLAG) --quiet || exit 1; done
 
 # Issue 7 (docs/results.md, "Beyond the paper"): the trade-off fronts and the ablation (tradeoff), and the
 # comparisons at equal measured power on every point of Figs. 2-4 of both feasible families, the open-loop-unstable
@@ -41,12 +46,12 @@ RIVALS := semantic,csi_lqr,paper,periodic_pid,triggered_pid,triggered_lqr
 JOBS ?= 1
 tradeoff: $(STAMP)
 	for f in configs/tradeoff/*.toml configs/ablation/*.toml; do \
-	  $(BIN)/swarm sweep $$f --jobs $(JOBS) --out results/$$(basename $$(dirname $$f))/$$(basename $$f .toml) --quiet || exit 1; done
+	  $(BIN)/swarm sweep $$f --jobs $(JOBS) --out results/$$(basename $$(dirname $$f))/$$(basename $$f .toml) $(FRESH) $(CLUSTER_FLAG) --quiet || exit 1; done
 
 compare: $(STAMP)
 	for f in fig2_unstable fig3_unstable fig4_unstable fig2_feasible fig3_feasible fig4_feasible; do \
 	  $(BIN)/swarm compare configs/paper/$$f.toml --reference semantic_riccati \
-	  --rivals $(RIVALS) --slots 4000 --jobs $(JOBS) --out results/compare/$$f --quiet || exit 1; done
+	  --rivals $(RIVALS) --slots 4000 --jobs $(JOBS) --out results/compare/$$f $(CLUSTER_FLAG) --quiet || exit 1; done
 
 # Regenerate the key table of docs/scenarios.md from the schema (everything after "## Keys").
 docs: $(STAMP)
