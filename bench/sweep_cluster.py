@@ -35,15 +35,18 @@ def start(args: list[str], log: Path) -> subprocess.Popen:
 
 
 def stop(procs: list[subprocess.Popen]) -> None:
-    for p in procs:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGTERM)
-    for p in procs:
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+    """The workers (``procs[1:]``) at once, then the scheduler (``procs[0]``), by PID: a worker told to stop while
+    its scheduler closes can hang in its own close."""
+    for batch in (procs[1:], procs[:1]):
+        for p in batch:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in batch:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
 
 
 def cluster(d: Path, n: int) -> tuple[str, list[subprocess.Popen]]:

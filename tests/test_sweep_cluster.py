@@ -77,15 +77,18 @@ class DaskCluster:
         raise AssertionError("workers did not register:\n" + "\n".join(w.output() for w in self.workers))
 
     def stop(self) -> None:
-        """SIGTERM to every process group at once, then each one stopped (SIGKILL after its grace), by PID."""
-        for p in self.procs:
+        """The workers, then the scheduler, by PID: SIGTERM to the workers at once, each waited for (SIGKILL after
+        its grace).  (A worker told to stop while its scheduler closes can hang in its own close.)"""
+        workers = [p for p in self.procs if p is not self.scheduler]
+        for p in workers:
             if p.alive():
                 try:
                     os.killpg(p.pid, signal.SIGTERM)
                 except ProcessLookupError:
                     pass
-        for p in reversed(self.procs):
+        for p in workers:
             p.stop()
+        self.scheduler.stop()
         assert not any(pid_alive(p.pid) for p in self.procs)
 
 
@@ -128,7 +131,11 @@ def local(tmp_path_factory):
     return d / "out"
 
 
-def test_a_sweep_on_the_cluster_has_the_rows_and_report_of_a_local_run(tmp_path, cluster, local):
+def test_a_sweep_on_the_cluster_has_the_rows_and_report_of_a_local_run(tmp_path, cluster, local, capsys):
+    # a scheduler without workers is an error within the timeout, not a hang
+    assert main(["sweep", str(sweep_file(tmp_path)), "--out", str(tmp_path / "out"), "--cluster", cluster.address,
+                 "--cluster-timeout", "1", "--quiet"]) == 2
+    assert "the scheduler has no worker after 1 s" in capsys.readouterr().err
     cluster.add_worker()
     cluster.wait_for_workers(1)
     out = tmp_path / "out"
@@ -166,18 +173,12 @@ def test_an_address_nobody_answers_is_an_error_within_the_timeout_before_any_wor
     assert "not a scheduler address" in capsys.readouterr().err
 
 
-def test_a_scheduler_without_workers_is_an_error_not_a_hang(tmp_path, cluster, capsys):
-    code = main(["sweep", str(sweep_file(tmp_path)), "--out", str(tmp_path / "out"), "--cluster", cluster.address,
-                 "--cluster-timeout", "1", "--quiet"])
-    assert code == 2 and "the scheduler has no worker after 1 s" in capsys.readouterr().err
-
-
 def test_a_worker_killed_mid_sweep_has_its_runs_redone_by_the_other(tmp_path, cluster):
     """SIGKILL to a worker that is running a group, a second worker alive: every row comes, equal to a local
     run's."""
     from distributed import Client
 
-    table = merge(copy.deepcopy(TABLE), {"run": {"slots": 800}, "sweep": {"values": [2]}})
+    table = merge(copy.deepcopy(TABLE), {"run": {"slots": 500}, "sweep": {"values": [2]}})
     path = sweep_file(tmp_path, table)
     for _ in range(2):
         cluster.add_worker()
@@ -194,7 +195,6 @@ def test_a_worker_killed_mid_sweep_has_its_runs_redone_by_the_other(tmp_path, cl
                 assert driver.alive(), driver.output()
                 busy = [a for a, keys in client.processing().items() if keys]
                 if busy:
-                    time.sleep(0.3)  # into its run
                     victim = client.run(os.getpid, workers=[busy[0]])[busy[0]]
                 time.sleep(0.02)
             assert victim in ours
