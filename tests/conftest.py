@@ -50,3 +50,14 @@ def free_power(policy: str, slots: int) -> tuple:
 @pytest.fixture
 def small():
     return scenario()
+
+
+@pytest.fixture(scope="session")
+def small_sweep(tmp_path_factory):
+    """:data:`sweep_helpers.TABLE` swept whole in this process (``swarm sweep --jobs 1``): its output folder."""
+    from groundstation.cli import main
+    from sweep_helpers import write_sweep
+
+    d = tmp_path_factory.mktemp("small_sweep")
+    assert main(["sweep", str(write_sweep(d)), "--out", str(d / "out"), "--jobs", "1", "--quiet"]) == 0
+    return d / "out"

@@ -16,18 +16,13 @@ from pathlib import Path
 
 import pytest
 
-from conftest import SMALL
 from groundstation.cli import main
 from groundstation.lab.runs import Cluster, execute
 from groundstation.lab.sweep import build_points, read_rows
-from net_helpers import ROOT, Proc, pid_alive, swarm, toml_table
+from net_helpers import ROOT, Proc, pid_alive, swarm
 from swarm_scenario.load import merge
-import sweep_faults
-
-TABLE = merge(copy.deepcopy(SMALL), {"run": {"seed": 3, "slots": 100}, "swarm": {"followers": 2}, "sweep": {
-    "name": "cluster", "parameter": "swarm.followers", "values": [2, 3], "policies": ["semantic", "triggered_lqr"],
-    "seeds": 2}})
-
+import sweep_helpers as helpers
+from sweep_helpers import TABLE, without_wall_time, write_sweep
 
 def dask(*args: str) -> list[str]:
     return [sys.executable, "-m", "dask", *args]
@@ -113,43 +108,25 @@ def cluster(tmp_path):
         c.stop()
 
 
-def sweep_file(d: Path, table: dict | None = None) -> Path:
-    p = d / "s.toml"
-    p.write_text(toml_table(table or TABLE))
-    return p
-
-
-def without_wall_time(rows: list[dict]) -> list[dict]:
-    return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]
-
-
-@pytest.fixture(scope="module")
-def local(tmp_path_factory):
-    """The sweep run locally, in this process: its folder."""
-    d = tmp_path_factory.mktemp("local")
-    assert main(["sweep", str(sweep_file(d)), "--out", str(d / "out"), "--jobs", "1", "--quiet"]) == 0
-    return d / "out"
-
-
-def test_a_sweep_on_the_cluster_has_the_rows_and_report_of_a_local_run(tmp_path, cluster, local, capsys):
+def test_a_sweep_on_the_cluster_has_the_rows_and_report_of_a_local_run(tmp_path, cluster, small_sweep, capsys):
     # a scheduler without workers is an error within the timeout, not a hang
-    assert main(["sweep", str(sweep_file(tmp_path)), "--out", str(tmp_path / "out"), "--cluster", cluster.address,
+    assert main(["sweep", str(write_sweep(tmp_path)), "--out", str(tmp_path / "out"), "--cluster", cluster.address,
                  "--cluster-timeout", "1", "--quiet"]) == 2
     assert "the scheduler has no worker after 1 s" in capsys.readouterr().err
     cluster.add_worker()
     cluster.wait_for_workers(1)
     out = tmp_path / "out"
-    assert main(["sweep", str(sweep_file(tmp_path)), "--out", str(out), "--cluster", cluster.address,
+    assert main(["sweep", str(write_sweep(tmp_path)), "--out", str(out), "--cluster", cluster.address,
                  "--quiet"]) == 0
-    assert without_wall_time(read_rows(out / "sweep.csv")) == without_wall_time(read_rows(local / "sweep.csv"))
-    assert (out / "report.md").read_text() == (local / "report.md").read_text()
-    assert (out / "claims.json").read_text() == (local / "claims.json").read_text()
+    assert without_wall_time(read_rows(out / "sweep.csv")) == without_wall_time(read_rows(small_sweep / "sweep.csv"))
+    assert (out / "report.md").read_text() == (small_sweep / "report.md").read_text()
+    assert (out / "claims.json").read_text() == (small_sweep / "claims.json").read_text()
     st = json.loads((out / "status.json").read_text())
     assert st["state"] == "complete" and st["where"] == f"on the Dask cluster at {cluster.address}"
     # runs that raise on a worker come back as errors beside their points; the others finish there
-    _, points = build_points(sweep_file(tmp_path))
+    _, points = build_points(write_sweep(tmp_path))
     bad = execute(points, tmp_path / "bad", 1, progress=False, cluster=Cluster(cluster.address, 10),
-                  work=sweep_faults.crash_bad_seed_group)
+                  work=helpers.crash_bad_seed_group)
     assert len(bad.rows) == 4 and sorted(f.point["seed"] for f in bad.failed) == [4] * 4
     assert all(f.error.startswith("MemoryError: injected crash") for f in bad.failed)
 
@@ -161,14 +138,14 @@ def test_an_address_nobody_answers_is_an_error_within_the_timeout_before_any_wor
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
         t0 = time.monotonic()
-        code = main(["sweep", str(sweep_file(tmp_path)), "--out", str(tmp_path / "out"), "--cluster",
+        code = main(["sweep", str(write_sweep(tmp_path)), "--out", str(tmp_path / "out"), "--cluster",
                      f"tcp://127.0.0.1:{port}", "--cluster-timeout", "2", "--quiet"])
         took = time.monotonic() - t0
     err = capsys.readouterr().err
     assert code == 2 and f"--cluster: tcp://127.0.0.1:{port}: no Dask scheduler answered within 2 s" in err
     assert took < 10
     assert not (tmp_path / "out" / "sweep.csv").exists() and not (tmp_path / "out" / "status.json").exists()
-    assert main(["sweep", str(sweep_file(tmp_path)), "--out", str(tmp_path / "out"), "--cluster", "bogus::x",
+    assert main(["sweep", str(write_sweep(tmp_path)), "--out", str(tmp_path / "out"), "--cluster", "bogus::x",
                  "--quiet"]) == 2
     assert "not a scheduler address" in capsys.readouterr().err
 
@@ -179,7 +156,7 @@ def test_a_worker_killed_mid_sweep_has_its_runs_redone_by_the_other(tmp_path, cl
     from distributed import Client
 
     table = merge(copy.deepcopy(TABLE), {"run": {"slots": 500}, "sweep": {"values": [2]}})
-    path = sweep_file(tmp_path, table)
+    path = write_sweep(tmp_path, table)
     for _ in range(2):
         cluster.add_worker()
     cluster.wait_for_workers(2)
@@ -251,7 +228,7 @@ def two_hosts():
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
-def test_a_sweep_across_two_network_namespaces_has_a_local_runs_rows(tmp_path, two_hosts, local):
+def test_a_sweep_across_two_network_namespaces_has_a_local_runs_rows(tmp_path, two_hosts, small_sweep):
     """The scheduler and the driver on host S, the worker on host W: every group crosses the veth pair."""
     c = DaskCluster(tmp_path, host=two_hosts["ip_S"], netns=two_hosts["S"])
     try:
@@ -259,12 +236,12 @@ def test_a_sweep_across_two_network_namespaces_has_a_local_runs_rows(tmp_path, t
         c.wait_for_workers(1)
         out = tmp_path / "out"
         driver = subprocess.run(["ip", "netns", "exec", two_hosts["S"]] + swarm(
-            "sweep", str(sweep_file(tmp_path)), "--out", str(out), "--cluster", c.address, "--quiet"),
+            "sweep", str(write_sweep(tmp_path)), "--out", str(out), "--cluster", c.address, "--quiet"),
             cwd=ROOT, capture_output=True, text=True, timeout=120)
         assert driver.returncode == 0, driver.stdout + driver.stderr
         assert c.address.startswith(f"tcp://{two_hosts['ip_S']}:")
         assert f"tcp://{two_hosts['ip_W']}:" in c.workers[0].output()  # the worker listens on host W
     finally:
         c.stop()
-    assert without_wall_time(read_rows(out / "sweep.csv")) == without_wall_time(read_rows(local / "sweep.csv"))
-    assert (out / "report.md").read_text() == (local / "report.md").read_text()
+    assert without_wall_time(read_rows(out / "sweep.csv")) == without_wall_time(read_rows(small_sweep / "sweep.csv"))
+    assert (out / "report.md").read_text() == (small_sweep / "report.md").read_text()

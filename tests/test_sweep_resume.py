@@ -2,7 +2,6 @@
 folder's fingerprint, runs that raise, the progress bar, and a driver killed with SIGKILL then started again."""
 from __future__ import annotations
 
-import copy
 import json
 import os
 import signal
@@ -10,46 +9,20 @@ import time
 
 import pytest
 
-from conftest import SMALL, scenario
+from conftest import scenario
 from groundstation.cli import main
 from groundstation.lab import resume
 from groundstation.lab.runs import execute
 from groundstation.lab.sweep import (Point, build_points, read_rows, read_text_rows, rows_csv, run_group,
                                       sort_rows)
-from net_helpers import Proc, pid_alive, swarm, toml_table
-from swarm_scenario.load import merge
-import sweep_faults
-
-#: 2 values x 2 policies x 2 seeds (3 and 4) of 100 slots: 8 runs of about 0.1 s.
-TABLE = merge(copy.deepcopy(SMALL), {"run": {"seed": 3, "slots": 100}, "swarm": {"followers": 2}, "sweep": {
-    "name": "resume", "parameter": "swarm.followers", "values": [2, 3], "policies": ["semantic", "triggered_lqr"],
-    "seeds": 2}})
-
-
-def write_sweep(tmp_path, table=None, name="s.toml"):
-    p = tmp_path / name
-    p.write_text(toml_table(table or TABLE))
-    return p
-
-
-def without_wall_time(rows: list[dict]) -> list[dict]:
-    return [{k: v for k, v in r.items() if k != "wall_time_s"} for r in rows]
-
+from net_helpers import Proc, pid_alive, swarm
+import sweep_helpers as helpers
+from sweep_helpers import without_wall_time, write_sweep
 
 def csv_without_wall_time(path) -> list[str]:
     lines = path.read_text().splitlines()
     i = lines[0].split(",").index("wall_time_s")
     return [",".join(c for j, c in enumerate(line.split(",")) if j != i) for line in lines]
-
-
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    """The sweep run whole, in this process: its folder."""
-    d = tmp_path_factory.mktemp("reference")
-    _, points = build_points(write_sweep(d))
-    out = execute(points, d / "out", 1, progress=False)
-    assert out.complete and len(out.rows) == 8
-    return d / "out"
 
 
 # -- the pure parts ------------------------------------------------------------------------------------------
@@ -101,15 +74,15 @@ def test_a_folder_of_another_sweep_or_of_unknown_origin_is_refused():
         resume.check_resumable("f", None, True, "sha256:a")
 
 
-def test_rows_sort_the_same_as_text_and_parsed(reference):
-    path = reference / "sweep.csv"
+def test_rows_sort_the_same_as_text_and_parsed(small_sweep):
+    path = small_sweep / "sweep.csv"
     text, parsed = read_text_rows(path), read_rows(path)
     assert rows_csv(list(reversed(text))).encode() == path.read_bytes()  # the file's own text, cell for cell
     assert sort_rows(list(reversed(parsed))) == parsed
 
 
 # -- resuming ------------------------------------------------------------------------------------------------
-def test_a_sweep_started_again_runs_only_what_is_missing_and_ends_with_the_same_rows(tmp_path, reference, capsys):
+def test_a_sweep_started_again_runs_only_what_is_missing_and_ends_with_the_same_rows(tmp_path, small_sweep, capsys):
     path = write_sweep(tmp_path)
     _, points = build_points(path)
     out_dir = tmp_path / "out"
@@ -131,8 +104,8 @@ def test_a_sweep_started_again_runs_only_what_is_missing_and_ends_with_the_same_
     st = json.loads((out_dir / "status.json").read_text())
     assert st["state"] == "complete" and st["runs_resumed"] == 3 and st["runs_done"] == 8
     after = read_rows(out_dir / "sweep.csv")
-    assert without_wall_time(after) == without_wall_time(read_rows(reference / "sweep.csv"))
-    assert csv_without_wall_time(out_dir / "sweep.csv") == csv_without_wall_time(reference / "sweep.csv")
+    assert without_wall_time(after) == without_wall_time(read_rows(small_sweep / "sweep.csv"))
+    assert csv_without_wall_time(out_dir / "sweep.csv") == csv_without_wall_time(small_sweep / "sweep.csv")
     for r in after:  # the three kept rows were not run again
         k = (r["value"], r["policy"], r["seed"])
         if k in before:
@@ -169,8 +142,8 @@ def test_a_folder_another_sweep_is_writing_is_refused(tmp_path):
 
 
 # -- runs that raise -----------------------------------------------------------------------------------------
-@pytest.mark.parametrize("work,jobs", [(sweep_faults.fail_bad_seed, 1), (sweep_faults.crash_bad_seed_group, 2)])
-def test_a_run_that_raises_is_reported_with_its_point_and_the_rest_finish(tmp_path, reference, capsys, work, jobs):
+@pytest.mark.parametrize("work,jobs", [(helpers.fail_bad_seed, 1), (helpers.crash_bad_seed_group, 2)])
+def test_a_run_that_raises_is_reported_with_its_point_and_the_rest_finish(tmp_path, small_sweep, capsys, work, jobs):
     _, points = build_points(write_sweep(tmp_path))
     out_dir = tmp_path / "out"
     out = execute(points, out_dir, jobs, progress=True, work=work)
@@ -178,7 +151,7 @@ def test_a_run_that_raises_is_reported_with_its_point_and_the_rest_finish(tmp_pa
     assert sorted((f.point["value"], f.point["policy"]) for f in out.failed) == [
         (v, p) for v in (2.0, 3.0) for p in ("semantic", "triggered_lqr")]
     assert all(f.point["seed"] == 4 for f in out.failed)
-    kind = "RuntimeError: injected failure at seed 4" if work is sweep_faults.fail_bad_seed else "MemoryError"
+    kind = "RuntimeError: injected failure at seed 4" if work is helpers.fail_bad_seed else "MemoryError"
     assert all(f.error.startswith(kind) for f in out.failed)
     err = capsys.readouterr().err
     assert "run failed: value 2, policy semantic, seed 4: " + kind in err and "4 failed" in err
@@ -191,7 +164,7 @@ def test_a_run_that_raises_is_reported_with_its_point_and_the_rest_finish(tmp_pa
     # started again (the bug fixed): only the four failed runs are made, and the rows are an uninterrupted run's
     again = execute(points, out_dir, 1, progress=False)
     assert again.complete and again.resumed == 4
-    assert without_wall_time(again.rows) == without_wall_time(read_rows(reference / "sweep.csv"))
+    assert without_wall_time(again.rows) == without_wall_time(read_rows(small_sweep / "sweep.csv"))
 
 
 def test_swarm_sweep_with_a_failed_run_exits_3_and_names_it(tmp_path, monkeypatch, capsys):
@@ -221,7 +194,7 @@ def test_swarm_sweep_with_a_failed_run_exits_3_and_names_it(tmp_path, monkeypatc
 
 
 # -- kill -9 of the driver -----------------------------------------------------------------------------------
-def test_a_driver_killed_with_sigkill_mid_sweep_resumes_to_an_uninterrupted_runs_rows(tmp_path, reference):
+def test_a_driver_killed_with_sigkill_mid_sweep_resumes_to_an_uninterrupted_runs_rows(tmp_path, small_sweep):
     path = write_sweep(tmp_path)
     out_dir = tmp_path / "out"
     args = ["sweep", str(path), "--out", str(out_dir), "--jobs", "1", "--quiet"]
@@ -242,7 +215,7 @@ def test_a_driver_killed_with_sigkill_mid_sweep_resumes_to_an_uninterrupted_runs
     assert 2 <= len(on_disk) <= 8 and json.loads((out_dir / "status.json").read_text())["state"] in (
         "running", "complete")
     assert main(args) == 0
-    assert without_wall_time(read_rows(out_dir / "sweep.csv")) == without_wall_time(read_rows(reference / "sweep.csv"))
+    assert without_wall_time(read_rows(out_dir / "sweep.csv")) == without_wall_time(read_rows(small_sweep / "sweep.csv"))
     assert not [q.name for q in out_dir.iterdir() if q.name.endswith(".tmp")]
 
 
