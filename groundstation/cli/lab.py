@@ -123,7 +123,9 @@ def cmd_report(args) -> int:
     st = (read_json(status) or {}) if os.path.lexists(status) else {"complete": True}
     failed = [Failure({k: v for k, v in f.items() if k not in ("error", "traceback")}, str(f.get("error", "")))
               for f in st.get("failed", []) if isinstance(f, dict)]
-    out = Outcome(rows, failed, interrupted=not st.get("complete", False) and not failed)
+    # (a sweep stopped or killed says so in its state; a status.json of before states: complete or not)
+    stopped = st["state"] in ("running", "interrupted") if "state" in st else not st.get("complete", False)
+    out = Outcome(rows, failed, interrupted=stopped)
     if file_kind(args.sweep) == "tradeoff":
         from ..lab import tradeoff
 
