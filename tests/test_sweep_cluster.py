@@ -1,4 +1,4 @@
-"""Sweeps on a Dask distributed cluster (issue 14, item 2): a real ``dask scheduler`` and ``dask worker`` as
+"""Sweeps and comparisons on a Dask distributed cluster (issue 14, item 2): a real ``dask scheduler`` and ``dask worker`` as
 processes of their own (ephemeral ports, stopped by PID), on loopback and across two network namespaces.
 The rows equal a local run's (but wall time); a worker killed with SIGKILL mid-sweep has its runs redone by
 the other; an address nobody answers is a clear error within the timeout, before any work."""
@@ -129,6 +129,16 @@ def test_a_sweep_on_the_cluster_has_the_rows_and_report_of_a_local_run(tmp_path,
                   work=helpers.crash_bad_seed_group)
     assert len(bad.rows) == 4 and sorted(f.point["seed"] for f in bad.failed) == [4] * 4
     assert all(f.error.startswith("MemoryError: injected crash") for f in bad.failed)
+    # swarm compare: its stages of reruns on the cluster, the same files as here
+    compare = ["compare", str(ROOT / "configs" / "paper" / "fig2_feasible.toml"), "--reference", "semantic_riccati",
+               "--rivals", "semantic,periodic_pid", "--slots", "60", "--seeds", "2", "--set", "sweep.values=[2]",
+               "--quiet"]
+    assert main([*compare, "--out", str(tmp_path / "cmp_here")]) == 0
+    assert main([*compare, "--out", str(tmp_path / "cmp_cluster"), "--cluster", cluster.address]) == 0
+    assert without_wall_time(read_rows(tmp_path / "cmp_cluster" / "runs.csv")) == \
+        without_wall_time(read_rows(tmp_path / "cmp_here" / "runs.csv"))
+    for name in ("matched.csv", "report.md", "claims.json"):
+        assert (tmp_path / "cmp_cluster" / name).read_text() == (tmp_path / "cmp_here" / name).read_text()
 
 
 def test_an_address_nobody_answers_is_an_error_within_the_timeout_before_any_work(tmp_path, capsys):

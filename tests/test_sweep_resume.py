@@ -247,3 +247,18 @@ def _pgid(pid: int) -> int | None:
         return os.getpgid(pid)
     except (ProcessLookupError, PermissionError):
         return None
+
+
+def test_swarm_report_marks_a_sweep_killed_after_a_failure_partial_and_failed(tmp_path, small_sweep):
+    import shutil
+
+    folder = tmp_path / "out"
+    shutil.copytree(small_sweep, folder)
+    st = json.loads((folder / "status.json").read_text())
+    st.update(state="running", complete=False, failed=[{"value": 2.0, "policy": "semantic", "seed": 4,
+                                                        "error": "RuntimeError: x", "traceback": ""}])
+    (folder / "status.json").write_text(json.dumps(st))
+    assert main(["report", str(write_sweep(tmp_path)), str(folder)]) == 0
+    report = (folder / "report.md").read_text()
+    assert report.startswith("**FAILED: 1 run(s) raised") and "value 2, policy semantic, seed 4: `RuntimeError: x`" in \
+        report and "**PARTIAL" in report
