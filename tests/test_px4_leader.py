@@ -345,13 +345,16 @@ def test_ctrl_c_mid_flight_lands_everyone_and_keeps_the_partial_result(tmp_path)
     import time
 
     ports = sim_ports(3)
-    scen = _write(tmp_path, "long.toml", ports, run={"slots": 4000})
+    # long enough never to end by itself before the Ctrl-C (60 s); interrupted after 60 slots (progress is
+    # printed every slots / 20): the vehicles are flying in OFFBOARD by then, which is all this needs; slot t is
+    # recorded when slot t + 1 is seen, so at least 59 are (50: less slack than the 150 of 200 before)
+    scen = _write(tmp_path, "long.toml", ports, run={"slots": 1200})
     sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
     out = tmp_path / "out"
     leader = _leader(tmp_path, scen, ports, out)
     try:
         deadline = time.monotonic() + 60
-        while "progress 200/4000" not in leader.output():
+        while "progress 60/1200" not in leader.output():
             assert time.monotonic() < deadline and leader.alive(), leader.output()
             time.sleep(0.2)
         os.kill(leader.pid, signal.SIGINT)
@@ -360,7 +363,7 @@ def test_ctrl_c_mid_flight_lands_everyone_and_keeps_the_partial_result(tmp_path)
         assert leader.p.returncode == 130, text
         assert "exit action: land" in text
         summary = json.loads((out / "summary.json").read_text())
-        assert summary["status"] == "interrupted" and 150 <= summary["slots_completed"] < 4000
+        assert summary["status"] == "interrupted" and 50 <= summary["slots_completed"] < 1200
         for final in summary["vehicles"]["final"].values():
             assert final["landed_state"] == 1 and not final["armed"]
     finally:
@@ -448,7 +451,9 @@ def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_
     from mavwire import px4
 
     ports = sim_ports(3)
-    scen = _write(tmp_path, "kill.toml", ports, run={"slots": 700})
+    # 600 slots (30 s): measured, vehicle 2 is taken back at slot ~300 and back in the formation (within 1.5 m of its
+    # target) by slot ~420, at load 3-4
+    scen = _write(tmp_path, "kill.toml", ports, run={"slots": 600})
     watch = GcsWatch(ports["gcs_remote_port"])
 
     def start_sim(m, tag=""):
@@ -460,7 +465,7 @@ def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_
     procs = (leader, *sims.values())
     offboard = (px4.OFFBOARD, 0)
     try:
-        _wait_for(lambda: "progress 70/700" in leader.output(), 90, "the run to start", *procs)
+        _wait_for(lambda: "progress 60/600" in leader.output(), 90, "the run to start", *procs)
         os.kill(sims[2].pid, signal.SIGKILL)
         killed = time.monotonic()
         sims[2].p.wait(timeout=10)
@@ -481,7 +486,7 @@ def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_
         assert "vehicle 2 heard again" in text and "taking vehicle 2 back" in text
         summary = json.loads((out / "summary.json").read_text())
         v = summary["vehicles"]
-        assert summary["status"] == "completed" and summary["slots_completed"] == 700
+        assert summary["status"] == "completed" and summary["slots_completed"] == 600
         assert v["taken_back"] == 1
         assert v["offboard_lost_slots"][0] == 0 and v["offboard_lost_slots"][2] == 0  # the others never left it
         assert v["offboard_lost_slots"][1] > 0  # the restarted vehicle, until it was in OFFBOARD again
@@ -557,7 +562,9 @@ def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_
     # at half the formation's speed: the setpoints are absolute positions, and through a channel with pilot CSI
     # the received setpoint's error grows with their size (|u|); at 1 m/s, 40 m north, the 2 m off-target fault
     # fired in 2 runs of 3 with the PX4-like estimator error, which is not what this test is about
-    scen = _write(tmp_path, "mimo.toml", vehicles, run={"slots": 900}, channel=mimo,
+    # 600 slots (30 s): measured at load 3-4, the three takebacks came at slot ~267 and the CSI again at ~279 (killed
+    # at 135), so half the run is left for them
+    scen = _write(tmp_path, "mimo.toml", vehicles, run={"slots": 600}, channel=mimo,
                   sim={"px4": {"COM_OBL_RC_ACT": 5}}, swarm={"formation_velocity_mps": [0.5, 0.0, 0.0]})
     watch = GcsWatch(vehicles["gcs_remote_port"])
     sim = Proc(swarm("sim", str(scen), "--duration", "170"), tmp_path / "sim.log")
@@ -575,7 +582,7 @@ def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_
                         "--set", f'zenoh.connect=["tcp/127.0.0.1:{zport}"]'), tmp_path / "leader.log")
     hold, offboard = px4.FlightMode.HOLD.value, ((px4.OFFBOARD, 0), True)
     try:
-        _wait_for(lambda: "progress 135/900" in leader.output(), 90, "the run to start", leader, link, sim)
+        _wait_for(lambda: "progress 120/600" in leader.output(), 90, "the run to start", leader, link, sim)
         assert all(watch.mode(m) == offboard for m in (1, 2, 3))
         os.kill(link.pid, signal.SIGKILL)
         killed = time.monotonic()
@@ -599,7 +606,7 @@ def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_
         assert leader.p.returncode == 0, text + link.output()
         summary = json.loads((out / "summary.json").read_text())
         vs = summary["vehicles"]
-        assert summary["status"] == "completed" and summary["slots_completed"] == 900
+        assert summary["status"] == "completed" and summary["slots_completed"] == 600
         assert vs["taken_back"] == 3 and min(vs["offboard_lost_slots"]) > 0
         for sysid, final in vs["final"].items():
             assert final["landed_state"] == 1 and not final["armed"], (sysid, final)
