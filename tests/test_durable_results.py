@@ -22,8 +22,8 @@ from groundstation.lab.engine import run
 from groundstation.record.summary import make_summary
 from groundstation.record.results import ResultsStream, write_results
 from groundstation.record.report import inspect, read_log
-from net_helpers import ROOT, Proc, pid_alive, sim_ports, swarm, toml_table
-from swarm_scenario.load import merge, read_toml
+from net_helpers import ROOT, Proc, pid_alive, swarm, toml_table
+from swarm_scenario.load import merge
 from swarm_scenario.validate import ScenarioError
 
 TABLES = ("slots.csv", "delta.csv", "power.csv")
@@ -428,33 +428,6 @@ def test_an_atomic_write_that_fails_leaves_the_old_file_and_no_temporary(tmp_pat
 
 
 # -- D6: a flying `swarm leader` streams too; killed, its rows stay ----------------------------------------
-FORMATION = ROOT / "configs" / "px4" / "formation.toml"
-
-
-@pytest.mark.skipif(not FORMATION.exists(), reason="no configs/px4/formation.toml")
-def test_a_flying_leader_streams_its_rows_and_a_killed_one_keeps_them(tmp_path):
-    ports = sim_ports(3)
-    table = read_toml(FORMATION)
-    table["sim"].update(ports)
-    table["run"].update({"slots": 4000, "flush_slots": 20, "flush_s": 3600.0})
-    scen = tmp_path / "flight.toml"
-    scen.write_text(toml_table(table))
-    sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
-    out = tmp_path / "out"
-    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
-    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
-    try:
-        first = wait_for(lambda: (out / "status.json").exists() and rows(out / "slots.csv") >= 41
-                         and rows(out / "slots.csv") - 1, 90, leader)
-        status = json.loads((out / "status.json").read_text())
-        assert status["engine"] == "vehicles" and status["status"] == "running"
-        wait_for(lambda: rows(out / "slots.csv") - 1 >= first + 40, 30, leader)  # it keeps growing
-        os.kill(leader.pid, signal.SIGKILL)
-        leader.p.wait(timeout=30)
-    finally:
-        leader.stop()
-        sim.stop()
-    n = rows(out / "slots.csv") - 1
-    assert n >= first + 40 and n % 20 == 0 and rows(out / "delta.csv") == n
-    st = inspect(out)
-    assert st.state == "died" and st.slots == n and st.summary["slots_completed"] == n
+# tests/test_px4_leader.py::test_a_flying_leader_streams_its_rows_and_a_killed_one_keeps_them, on the flight whose
+# killed leader test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does watches the vehicles of (one flight
+# for both)

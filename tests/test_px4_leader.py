@@ -502,42 +502,100 @@ def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_
             s.stop()
 
 
-def test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does(tmp_path):
-    """kill -9 of the leader mid-flight: the offboard stream stops, and after COM_OF_LOSS_T (1 s) every
-    vehicle leaves OFFBOARD for PX4's failsafe without RC (COM_OBL_RC_ACT 0: Position mode without sticks,
-    which descends, lands and disarms, then shows OFFBOARD again; measured on PX4 SITL a70a5583,
-    docs/px4-reference.md section 11), seen on the GCS link."""
+def _rows(path) -> int:
+    """Complete data rows of a CSV file (lines after the header that end with a newline)."""
+    return path.read_bytes().count(b"\n") - 1
+
+
+@pytest.fixture(scope="module")
+def killed_leader_flight(tmp_path_factory):
+    """One flight for two tests: the formation on `swarm sim` (one port each) under a leader that streams its rows
+    in blocks of 20 slots (run.flush_slots; flush_s an hour, so only blocks are written), kill -9 of the leader
+    mid-flight once its rows on disk have grown by 40 after the first 40, then the vehicles watched on the GCS link
+    until they have failed safe and landed.  Returns what the two tests judge (times are time.monotonic())."""
     import os
     import signal
     import time
 
     from mavwire import px4
 
+    tmp_path = tmp_path_factory.mktemp("killleader")
     ports = sim_ports(3)
-    scen = _write(tmp_path, "killleader.toml", ports, run={"slots": 4000})
+    # long enough never to end by itself before the kill (60 s); killed after ~80-100 slots
+    scen = _write(tmp_path, "killleader.toml", ports, run={"slots": 1200, "flush_slots": 20, "flush_s": 3600.0})
     watch = GcsWatch(ports["gcs_remote_port"])
     sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
     out = tmp_path / "out"
     leader = _leader(tmp_path, scen, ports, out)
     posctl = px4.FlightMode.POSCTL.value
+    rec = {"out": out, "watch": watch}
+
+    def until(pred, timeout):
+        """The time pred() first held, or None after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while not pred():
+            if time.monotonic() > deadline:
+                return None
+            time.sleep(0.05)
+        return time.monotonic()
+
     try:
-        _wait_for(lambda: "progress 200/4000" in leader.output(), 90, "the run to start", leader, sim)
-        assert all(watch.mode(m) == ((px4.OFFBOARD, 0), True) for m in (1, 2, 3))
+        # (D6 of docs/reliability.md: a flying `swarm leader` streams its rows as the run goes)
+        first = _wait_for(lambda: (out / "status.json").exists() and _rows(out / "slots.csv") >= 41
+                          and _rows(out / "slots.csv") - 1, 90, "the first rows on disk", leader, sim)
+        first = _rows(out / "slots.csv") - 1
+        rec["first"], rec["status"] = first, json.loads((out / "status.json").read_text())
+        _wait_for(lambda: _rows(out / "slots.csv") - 1 >= first + 40, 30, "the rows to grow", leader, sim)
+        rec["modes_before"] = {m: watch.mode(m) for m in (1, 2, 3)}
         os.kill(leader.pid, signal.SIGKILL)
-        killed = time.monotonic()
+        rec["killed"] = time.monotonic()
         leader.p.wait(timeout=10)
-        fs = _wait_for(lambda: all(watch.mode(m) == (posctl, True) for m in (1, 2, 3)), 10, "POSCTL", leader, sim)
-        assert fs - killed < 2.5, fs - killed  # 1 s without setpoints, plus up to one heartbeat (1 Hz)
-        down = _wait_for(lambda: all(watch.mode(m) == ((px4.OFFBOARD, 0), False) for m in (1, 2, 3)), 30,
-                         "landed and disarmed", leader, sim)
-        assert down - killed > 4.0, down - killed  # it descended (2.5 m at 0.7 m/s) before it disarmed
-        for m in (1, 2, 3):
-            assert watch.height(m) < 0.3, (m, watch.z.get(m), watch.ground.get(m))  # on the ground
-        assert sim.alive()
+        rec["failsafe"] = until(lambda: all(watch.mode(m) == (posctl, True) for m in (1, 2, 3)), 10)
+        rec["down"] = until(lambda: all(watch.mode(m) == ((px4.OFFBOARD, 0), False) for m in (1, 2, 3)), 30)
+        rec["heights"] = {m: (watch.height(m) if m in watch.ground and m in watch.z else None, watch.z.get(m),
+                              watch.ground.get(m)) for m in (1, 2, 3)}
+        rec["sim_alive"] = sim.alive()
+        rec["output"] = leader.output()[-3000:] + sim.output()[-3000:]
+        yield rec
     finally:
         watch.close()
         leader.stop()
         sim.stop()
+
+
+def test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does(killed_leader_flight):
+    """kill -9 of the leader mid-flight: the offboard stream stops, and after COM_OF_LOSS_T (1 s) every
+    vehicle leaves OFFBOARD for PX4's failsafe without RC (COM_OBL_RC_ACT 0: Position mode without sticks,
+    which descends, lands and disarms, then shows OFFBOARD again; measured on PX4 SITL a70a5583,
+    docs/px4-reference.md section 11), seen on the GCS link.  (The flight also checks, in the next test, the
+    rows a killed leader leaves.)"""
+    from mavwire import px4
+
+    f = killed_leader_flight
+    assert all(mode == ((px4.OFFBOARD, 0), True) for mode in f["modes_before"].values()), f["modes_before"]
+    killed, fs, down = f["killed"], f["failsafe"], f["down"]
+    assert fs is not None, "timed out waiting for POSCTL\n" + f["output"]
+    assert fs - killed < 2.5, fs - killed  # 1 s without setpoints, plus up to one heartbeat (1 Hz)
+    assert down is not None, "timed out waiting for landed and disarmed\n" + f["output"]
+    assert down - killed > 4.0, down - killed  # it descended (2.5 m at 0.7 m/s) before it disarmed
+    for m, (h, z, ground) in f["heights"].items():
+        assert h is not None and h < 0.3, (m, z, ground)  # on the ground
+    assert f["sim_alive"]
+
+
+def test_a_flying_leader_streams_its_rows_and_a_killed_one_keeps_them(killed_leader_flight):
+    """(From tests/test_durable_results.py, D6 of docs/reliability.md, on the flight above.)  A flying `swarm
+    leader` streams its rows in blocks as the run goes, and a killed one leaves every complete block on disk:
+    `swarm report`'s reader says it died and rebuilds the summary from them."""
+    from groundstation.record.report import inspect
+
+    f = killed_leader_flight
+    out, first, status = f["out"], f["first"], f["status"]
+    assert status["engine"] == "vehicles" and status["status"] == "running"
+    n = _rows(out / "slots.csv") - 1
+    assert n >= first + 40 and n % 20 == 0 and _rows(out / "delta.csv") == n
+    st = inspect(out)
+    assert st.state == "died" and st.slots == n and st.summary["slots_completed"] == n
 
 
 def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_one_lets_the_run_go_on(tmp_path):
