@@ -280,30 +280,48 @@ def test_leader_demultiplexes_one_shared_port_by_system_id(tmp_path):
             s.stop()
 
 
-@pytest.mark.parametrize("max_silence", [0.5, 0.0])
-def test_keepalive_keeps_a_silent_policy_in_offboard(tmp_path, max_silence):
-    """A static target: once there, semantic has nothing worth sending.  Without keep-alives (0) PX4's rule
-    (COM_OF_LOSS_T = 1 s) takes the vehicles out of OFFBOARD; with them (0.5 s) it never does."""
-    ports = sim_ports(3)
-    scen = _write(tmp_path, "static.toml", ports, run={"slots": 100},
-                  swarm={"formation_velocity_mps": [0.0, 0.0, 0.0]}, leader={"flight": {"max_silence_s": max_silence,
-                                                                                        "takeoff_altitude_m": 2.5,
-                                                                                        "recover": False}})
-    sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
-    out = tmp_path / "out"
-    leader = _leader(tmp_path, scen, ports, out)
+@pytest.fixture(scope="module")
+def silent_flights(tmp_path_factory):
+    """The two flights of the keep-alive test, flown at the same time (each its own `swarm sim` on its own ports,
+    its own leader): {max_silence: (leader's exit code, its output, the summary's vehicles)}."""
+    procs, flights = [], {}
     try:
-        leader.p.wait(timeout=150)
-        assert leader.p.returncode == 0, leader.output()
-        v = json.loads((out / "summary.json").read_text())["vehicles"]
-        if max_silence:
-            assert v["offboard_lost_slots"] == [0, 0, 0] and v["keepalives"] >= 3 * 9
-        else:
-            assert min(v["offboard_lost_slots"]) > 40 and v["keepalives"] == 0
-            assert "is out of OFFBOARD" in leader.output()
+        for max_silence in (0.5, 0.0):
+            tmp_path = tmp_path_factory.mktemp(f"silent-{max_silence}")
+            ports = sim_ports(3)
+            scen = _write(tmp_path, "static.toml", ports, run={"slots": 100},
+                          swarm={"formation_velocity_mps": [0.0, 0.0, 0.0]},
+                          leader={"flight": {"max_silence_s": max_silence, "takeoff_altitude_m": 2.5,
+                                             "recover": False}})
+            sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
+            out = tmp_path / "out"
+            leader = _leader(tmp_path, scen, ports, out)
+            procs += [leader, sim]
+            flights[max_silence] = (leader, out)
+        got = {}
+        for max_silence, (leader, out) in flights.items():
+            leader.p.wait(timeout=150)
+            summary = out / "summary.json"
+            got[max_silence] = (leader.p.returncode, leader.output(),
+                                json.loads(summary.read_text())["vehicles"] if summary.exists() else None)
+        yield got
     finally:
-        leader.stop()
-        sim.stop()
+        for p in procs:
+            p.stop()
+
+
+@pytest.mark.parametrize("max_silence", [0.5, 0.0])
+def test_keepalive_keeps_a_silent_policy_in_offboard(silent_flights, max_silence):
+    """A static target: once there, semantic has nothing worth sending.  Without keep-alives (0) PX4's rule
+    (COM_OF_LOSS_T = 1 s) takes the vehicles out of OFFBOARD; with them (0.5 s) it never does.  (Both flights
+    fly at once: silent_flights.)"""
+    code, text, v = silent_flights[max_silence]
+    assert code == 0, text
+    if max_silence:
+        assert v["offboard_lost_slots"] == [0, 0, 0] and v["keepalives"] >= 3 * 9
+    else:
+        assert min(v["offboard_lost_slots"]) > 40 and v["keepalives"] == 0
+        assert "is out of OFFBOARD" in text
 
 
 def test_leader_through_the_channel_emulator_in_front_of_the_vehicles(tmp_path):
