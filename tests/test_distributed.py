@@ -67,11 +67,30 @@ def child_pids(summary) -> list[int]:
     return [p["pid"] for p in summary["processes"].values()]
 
 
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    """``lockstep_run(policy)``: the folder of an 80-slot distributed run of :data:`RUN` with that policy, run
+    once per module (the semantic one, RUN's own scenario, also gives test_tlogs_read_with_pymavlink its tlogs)."""
+    runs: dict[str, Path] = {}
+
+    def get(policy: str) -> Path:
+        if policy not in runs:
+            folder = tmp_path_factory.mktemp(f"lockstep-{policy}")
+            path = write_scenario(folder, {"leader": {"policy": policy}})
+            p = launch(folder, path)
+            try:
+                assert p.p.wait(timeout=180) == 0, p.output()
+            finally:
+                p.stop()
+            runs[policy] = folder
+        return runs[policy]
+
+    return get
+
+
 @pytest.mark.parametrize("policy", ["semantic", "paper", "triggered_lqr"])
-def test_distributed_lockstep_equals_the_in_process_engine(tmp_path, policy):
-    path = write_scenario(tmp_path, {"leader": {"policy": policy}})
-    p = launch(tmp_path, path)
-    assert p.p.wait(timeout=180) == 0, p.output()
+def test_distributed_lockstep_equals_the_in_process_engine(lockstep_run, policy):
+    tmp_path = lockstep_run(policy)
     summary, cost, delta = read_out(tmp_path)
     engine = run(scenario({"leader": {"policy": policy}}, base=RUN))
     assert summary["status"] == "completed" and summary["slots_completed"] == 80
@@ -89,12 +108,11 @@ def test_distributed_lockstep_equals_the_in_process_engine(tmp_path, policy):
     assert len(tlogs) == 4
 
 
-def test_tlogs_read_with_pymavlink(tmp_path):
+def test_tlogs_read_with_pymavlink(lockstep_run):
+    """The tlogs of the semantic run above (80 slots): every slot's ODOMETRY and setpoint is in them."""
     from pymavlink import mavutil
 
-    path = write_scenario(tmp_path, {"run": {"slots": 20}})
-    p = launch(tmp_path, path)
-    assert p.p.wait(timeout=120) == 0, p.output()
+    tmp_path, slots = lockstep_run("semantic"), RUN["run"]["slots"]
     log = mavutil.mavlink_connection(str(tmp_path / "out" / "tlogs" / "follower-2.tlog"))
     kinds = {}
     while True:
@@ -102,7 +120,7 @@ def test_tlogs_read_with_pymavlink(tmp_path):
         if m is None:
             break
         kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
-    assert kinds.get("ODOMETRY", 0) >= 21 and kinds.get("SET_POSITION_TARGET_LOCAL_NED", 0) >= 20
+    assert kinds.get("ODOMETRY", 0) >= slots + 1 and kinds.get("SET_POSITION_TARGET_LOCAL_NED", 0) >= slots, kinds
     assert kinds.get("COMMAND_ACK", 0) >= 2 and kinds.get("HEARTBEAT", 0) >= 1
 
 
