@@ -201,9 +201,16 @@ def test_connection_urls():
 
 
 # -- real processes -----------------------------------------------------------------------------------
+#: the simulated vehicles disarm 0.5 s after landing (COM_DISARM_LAND, set at boot), not PX4's 2 s: every flight
+#: here ends with a landing whose disarm the leader waits for, and no test but the killed leader's (which keeps
+#: PX4's 2 s) is about that delay
+QUICK_DISARM = {"disarm_after_land_s": 0.5}
+
+
 def _write(tmp_path, name, ports, **sections):
     table = read_toml(FORMATION)
     table["sim"].update(ports)
+    table["sim"].update(QUICK_DISARM)
     for key, value in sections.items():
         table.setdefault(key, {}).update(value)
     path = tmp_path / name
@@ -285,10 +292,14 @@ def silent_flights(tmp_path_factory):
     """The two flights of the keep-alive test, flown at the same time (each its own `swarm sim` on its own ports,
     its own leader): {max_silence: (leader's exit code, its output, the summary's vehicles)}."""
     procs, flights = [], {}
+    # both port plans before either simulator binds its ports: free now, and apart from each other
+    plans = [sim_ports(3)]
+    while abs((second := sim_ports(3))["api_remote_base"] - plans[0]["api_remote_base"]) <= 400:
+        pass
+    plans.append(second)
     try:
-        for max_silence in (0.5, 0.0):
+        for max_silence, ports in zip((0.5, 0.0), plans):
             tmp_path = tmp_path_factory.mktemp(f"silent-{max_silence}")
-            ports = sim_ports(3)
             scen = _write(tmp_path, "static.toml", ports, run={"slots": 100},
                           swarm={"formation_velocity_mps": [0.0, 0.0, 0.0]},
                           leader={"flight": {"max_silence_s": max_silence, "takeoff_altitude_m": 2.5,
@@ -540,7 +551,8 @@ def killed_leader_flight(tmp_path_factory):
     tmp_path = tmp_path_factory.mktemp("killleader")
     ports = sim_ports(3)
     # long enough never to end by itself before the kill (60 s); killed after ~80-100 slots
-    scen = _write(tmp_path, "killleader.toml", ports, run={"slots": 1200, "flush_slots": 20, "flush_s": 3600.0})
+    scen = _write(tmp_path, "killleader.toml", ports, run={"slots": 1200, "flush_slots": 20, "flush_s": 3600.0},
+                  sim={"disarm_after_land_s": 2.0})  # (PX4's COM_DISARM_LAND: the failsafe as PX4 does it)
     watch = GcsWatch(ports["gcs_remote_port"])
     sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
     out = tmp_path / "out"
@@ -558,7 +570,7 @@ def killed_leader_flight(tmp_path_factory):
         return time.monotonic()
 
     try:
-        # (D6 of docs/reliability.md: a flying `swarm leader` streams its rows as the run goes)
+        # (D2 of docs/reliability.md: a flying `swarm leader` streams its rows as the run goes)
         first = _wait_for(lambda: (out / "status.json").exists() and _rows(out / "slots.csv") >= 41
                           and _rows(out / "slots.csv") - 1, 90, "the first rows on disk", leader, sim)
         first = _rows(out / "slots.csv") - 1
@@ -602,7 +614,7 @@ def test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does(killed_lea
 
 
 def test_a_flying_leader_streams_its_rows_and_a_killed_one_keeps_them(killed_leader_flight):
-    """(From tests/test_durable_results.py, D6 of docs/reliability.md, on the flight above.)  A flying `swarm
+    """(From tests/test_durable_results.py, D2 and D4 of docs/reliability.md, on the flight above.)  A flying `swarm
     leader` streams its rows in blocks as the run goes, and a killed one leaves every complete block on disk:
     `swarm report`'s reader says it died and rebuilds the summary from them."""
     from groundstation.record.report import inspect
