@@ -130,10 +130,16 @@ class RunError:
 
 def plan_groups(points: list[Point]) -> list[list[Point]]:
     """The units of work, each computed in one place by :func:`run_group`: the batches of the batched engine
-    (:func:`.batch.groups`: points alike but for seed and leader, at most 32 runs)."""
+    (:func:`.batch.groups`: points alike but for seed and leader, at most 32 runs), the largest first (runs x M x
+    N_t x slots: so that the workers do not end on one long batch while the others wait)."""
     from .batch import groups
 
-    return [[points[i] for i in g] for g in groups([p.scenario for p in points])]
+    def size(g: list[Point]) -> int:
+        sc = g[0].scenario
+        return len(g) * sc.swarm.followers * sc.channel.n_t * sc.run.slots
+
+    batches = [[points[i] for i in g] for g in groups([p.scenario for p in points])]
+    return sorted(batches, key=size, reverse=True)
 
 
 def run_group(group: list[Point], run: Callable[[Point], dict] | None = None) -> list[tuple[Point, dict | RunError]]:
