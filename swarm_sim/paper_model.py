@@ -148,7 +148,10 @@ def spectral_radius(a_self: np.ndarray, a_next: np.ndarray) -> float:
         nxt = (m + 1) % m_count
         blocks[m][nxt] = sp.csr_matrix(a_next[m]) if blocks[m][nxt] is None else blocks[m][nxt] + a_next[m]
     mat = sp.bmat(blocks, format="csr")
-    vals = spla.eigs(mat, k=6, which="LM", return_eigenvectors=False, tol=1e-12, maxiter=100_000)
+    # a fixed start vector: ARPACK's default is random, which made A (rescaled by this radius) differ in its last
+    # bits from one call to the next, so that two processes of one run (or two runs of one seed) disagreed
+    vals = spla.eigs(mat, k=6, which="LM", return_eigenvectors=False, tol=1e-12, maxiter=100_000,
+                     v0=np.ones(mat.shape[0]))
     return float(np.max(np.abs(vals)))
 
 

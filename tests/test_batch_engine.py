@@ -171,3 +171,19 @@ def test_a_batch_holds_at_most_max_rows():
     scs = scenarios(["semantic"], seeds=range(1, 30), extra=("swarm.followers=200",))
     assert [len(g) for g in groups(scs)] == [10, 10, 9]
     assert [len(g) for g in groups(scenarios(["semantic"], seeds=range(1, 41)))] == [32, 8]
+
+
+def test_a_large_swarms_model_is_the_same_on_every_build():
+    """Above 1,200 states the spectral radius that rescales A comes from ARPACK, whose default start vector is
+    random: A then differed in its last bits between builds (two processes of one run disagreed, and a batched run
+    differed from the run alone; found by bench/sweep_rate.py at M = 200).  Now a fixed start vector; the radius
+    is still the dense eigenvalues' (M = 140: 1,260 states)."""
+    from swarm_sim.paper_model import dense_ring, spectral_radius
+
+    sc = scenarios(["idle"], seeds=(1,), extra=("swarm.followers=140",))[0]
+    a = [paper_setup(sc).model for _ in range(2)]
+    np.testing.assert_array_equal(a[0].a_self, a[1].a_self)
+    np.testing.assert_array_equal(a[0].a_next, a[1].a_next)
+    dense = float(np.max(np.abs(np.linalg.eigvals(dense_ring(a[0].a_self, a[0].a_next)))))
+    assert abs(spectral_radius(a[0].a_self, a[0].a_next) - dense) < 1e-10 * dense
+    assert abs(dense - 1.05) < 1e-9  # (the scenario's a_spectral_radius)
