@@ -95,20 +95,12 @@ def _guarded(work: Callable[[list[Point]], Result], group: list[Point]) -> Resul
         return failed_group(group, exc)
 
 
-#: What the pool's worker processes get in their environment unless it is set already: one BLAS thread each. The
-#: workers are the parallelism; a BLAS thread pool in each of them oversubscribes the cores (measured on 2 cores:
-#: ``swarm sweep configs/paper/fig4_unstable.toml --jobs 2`` 41 s with OpenBLAS's default, 26 s with one thread).
-WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-
 def local_results(groups: list[list[Point]], jobs: int, work: Callable) -> Iterator[Result]:
     """Each group's results as it lands, computed here (``jobs`` <= 1) or in ``jobs`` spawned processes."""
     if jobs <= 1:
         for g in groups:
             yield _guarded(work, g)
         return
-    for k, v in WORKER_ENV.items():  # (inherited by the processes the pool spawns; this one's BLAS is loaded)
-        os.environ.setdefault(k, v)
     with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
         futures = {pool.submit(work, g): g for g in groups}
         try:
