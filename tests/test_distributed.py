@@ -14,6 +14,7 @@ import pytest
 from conftest import SMALL, scenario
 from groundstation.lab.engine import run
 from net_helpers import Proc, assert_no_orphans, pid_alive, swarm, toml_table
+from test_durable_results import assert_consistent, old_tables
 from swarm_scenario.load import merge
 
 RUN = merge(SMALL, {"run": {"name": "dist", "slots": 80, "seed": 11, "lockstep_timeout_s": 5.0},
@@ -67,11 +68,37 @@ def child_pids(summary) -> list[int]:
     return [p["pid"] for p in summary["processes"].values()]
 
 
+#: the semantic lockstep run writes its tables in blocks of 7 slots, from Zenoh callbacks (durable results, D1)
+SEMANTIC_FLUSH = {"run": {"flush_slots": 7}}
+
+
+@pytest.fixture(scope="module")
+def lockstep_run(tmp_path_factory):
+    """``lockstep_run(policy)``: the folder of an 80-slot distributed run of :data:`RUN` with that policy, run
+    once per module.  The semantic one, RUN's own scenario, streams its tables in blocks of 7 slots
+    (run.flush_slots, which changes no result: test_a_distributed_run_streams_the_tables_the_engine_writes_at_the_end
+    checks that on it) and gives test_tlogs_read_with_pymavlink its tlogs."""
+    runs: dict[str, Path] = {}
+
+    def get(policy: str) -> Path:
+        if policy not in runs:
+            folder = tmp_path_factory.mktemp(f"lockstep-{policy}")
+            path = write_scenario(folder, {"leader": {"policy": policy}, **SEMANTIC_FLUSH} if policy == "semantic"
+                                  else {"leader": {"policy": policy}})
+            p = launch(folder, path)
+            try:
+                assert p.p.wait(timeout=180) == 0, p.output()
+            finally:
+                p.stop()
+            runs[policy] = folder
+        return runs[policy]
+
+    return get
+
+
 @pytest.mark.parametrize("policy", ["semantic", "paper", "triggered_lqr"])
-def test_distributed_lockstep_equals_the_in_process_engine(tmp_path, policy):
-    path = write_scenario(tmp_path, {"leader": {"policy": policy}})
-    p = launch(tmp_path, path)
-    assert p.p.wait(timeout=180) == 0, p.output()
+def test_distributed_lockstep_equals_the_in_process_engine(lockstep_run, policy):
+    tmp_path = lockstep_run(policy)
     summary, cost, delta = read_out(tmp_path)
     engine = run(scenario({"leader": {"policy": policy}}, base=RUN))
     assert summary["status"] == "completed" and summary["slots_completed"] == 80
@@ -89,12 +116,11 @@ def test_distributed_lockstep_equals_the_in_process_engine(tmp_path, policy):
     assert len(tlogs) == 4
 
 
-def test_tlogs_read_with_pymavlink(tmp_path):
+def test_tlogs_read_with_pymavlink(lockstep_run):
+    """The tlogs of the semantic run above (80 slots): every slot's ODOMETRY and setpoint is in them."""
     from pymavlink import mavutil
 
-    path = write_scenario(tmp_path, {"run": {"slots": 20}})
-    p = launch(tmp_path, path)
-    assert p.p.wait(timeout=120) == 0, p.output()
+    tmp_path, slots = lockstep_run("semantic"), RUN["run"]["slots"]
     log = mavutil.mavlink_connection(str(tmp_path / "out" / "tlogs" / "follower-2.tlog"))
     kinds = {}
     while True:
@@ -102,8 +128,21 @@ def test_tlogs_read_with_pymavlink(tmp_path):
         if m is None:
             break
         kinds[m.get_type()] = kinds.get(m.get_type(), 0) + 1
-    assert kinds.get("ODOMETRY", 0) >= 21 and kinds.get("SET_POSITION_TARGET_LOCAL_NED", 0) >= 20
+    assert kinds.get("ODOMETRY", 0) >= slots + 1 and kinds.get("SET_POSITION_TARGET_LOCAL_NED", 0) >= slots, kinds
     assert kinds.get("COMMAND_ACK", 0) >= 2 and kinds.get("HEARTBEAT", 0) >= 1
+
+
+def test_a_distributed_run_streams_the_tables_the_engine_writes_at_the_end(lockstep_run):
+    """(From tests/test_durable_results.py, D1, on the semantic run above.)  Lockstep across processes equals the
+    engine bit for bit, so its streamed tables (blocks of 7 slots, written from Zenoh callbacks) are the old
+    end-of-run writer's tables of the engine's log, byte for byte."""
+    out = lockstep_run("semantic") / "out"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["engine"] == "distributed"
+    assert_consistent(out, summary)
+    ref = run(scenario(SEMANTIC_FLUSH, base=RUN))
+    for name, text in old_tables(ref.log).items():
+        assert (out / name).read_text() == text, name
 
 
 def test_replaying_a_trace_distributed_matches_the_engine(tmp_path):
@@ -179,12 +218,47 @@ def test_ctrl_c_stops_everything_and_keeps_the_slots_so_far(tmp_path):
     assert not any(pid_alive(pid) for pid in pids.values())
 
 
-def test_realtime_clock_runs_and_reports_its_timing(tmp_path):
-    path = write_scenario(tmp_path, {"run": {"clock": "realtime", "slots": 150}})
-    p = launch(tmp_path, path)
-    assert p.p.wait(timeout=120) == 0, p.output()
+@pytest.fixture(scope="module")
+def realtime_run(tmp_path_factory):
+    """One real-time distributed run of 400 slots for two tests (its timing report; its rows on disk while it goes,
+    blocks of 10 slots or 0.5 s), watched every 0.25 s while it runs: (folder, exit code, output, the row counts
+    seen on disk while running, what was wrong with any look at the files then)."""
+    tmp_path = tmp_path_factory.mktemp("realtime")
+    path = write_scenario(tmp_path, {"run": {"clock": "realtime", "slots": 400, "flush_slots": 10, "flush_s": 0.5}})
+    out = tmp_path / "out"
+    p = Proc(swarm("run", str(path), "--out", str(out), "--no-plots", "--quiet"), tmp_path / "run.log")
+    seen, wrong = [], []
+    try:
+        deadline = time.monotonic() + 120
+        while p.alive() and time.monotonic() < deadline:
+            if (out / "summary.json").exists():
+                break
+            if (out / "status.json").exists() and (out / "slots.csv").exists():
+                data = (out / "slots.csv").read_bytes()
+                status = json.loads((out / "status.json").read_text())  # never half-written
+                if not (out / "summary.json").exists():
+                    n = data.count(b"\n") - 2  # slots whose rows are on disk (header, row 0)
+                    if not (status["status"] == "running" and status["engine"] == "distributed"
+                            and status["pid"] == p.pid):
+                        wrong.append(("status", status))
+                    if not data.endswith(b"\n"):  # a block is one write: rows end at a row boundary
+                        wrong.append(("not at a row boundary", data[-200:]))
+                    if not status["slots_completed"] <= n:
+                        wrong.append(("more slots in status.json than rows on disk", status["slots_completed"], n))
+                    seen.append(n)
+            time.sleep(0.25)
+        code = p.p.wait(timeout=120)
+        text = p.output()
+    finally:
+        p.stop()
+    return tmp_path, code, text, seen, wrong
+
+
+def test_realtime_clock_runs_and_reports_its_timing(realtime_run):
+    tmp_path, code, text, _, _ = realtime_run
+    assert code == 0, text
     summary, cost, delta = read_out(tmp_path)
-    assert summary["status"] == "completed" and summary["slots_completed"] == 150
+    assert summary["status"] == "completed" and summary["slots_completed"] == 400
     timing = summary["timing"]
     assert timing["clock"] == "realtime" and "slot_step_lateness_ms_p99" in timing
     rows = list(csv.DictReader((tmp_path / "out" / "slots.csv").open()))[1:]
@@ -197,6 +271,22 @@ def test_realtime_clock_runs_and_reports_its_timing(tmp_path):
     assert (late > 20.0 + 1e-4).sum() <= missed.sum() <= (late > 20.0 - 1e-4).sum()
     assert timing["leader_decision_lateness_ms_p50"] == pytest.approx(np.percentile(late, 50), abs=1e-4)
     assert timing["leader_decision_lateness_ms_max"] == pytest.approx(late.max(), abs=1e-4)
+
+
+def test_rows_on_disk_grow_during_a_realtime_distributed_run(realtime_run):
+    """(From tests/test_durable_results.py, D2, on the run above.)"""
+    tmp_path, code, text, seen, wrong = realtime_run
+    out = tmp_path / "out"
+    assert code == 0, text
+    assert not wrong, wrong
+    growing = sorted(set(n for n in seen if 0 < n < 400))
+    print(f"rows on disk while running: {growing}")
+    assert len(growing) >= 5, seen  # measured: 31 distinct sizes (6 to 390 slots) over the 8 s run
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["slots_completed"] == 400
+    assert_consistent(out, summary)
+    lateness = [r["lateness_ms"] for r in csv.DictReader((out / "slots.csv").open())][1:]
+    assert sum(v in ("", "nan") for v in lateness) <= 2, "rows went out without their timing"
 
 
 def test_one_process_per_follower_couples_the_ring_over_zenoh_exactly(tmp_path):

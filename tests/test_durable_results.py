@@ -22,8 +22,8 @@ from groundstation.lab.engine import run
 from groundstation.record.summary import make_summary
 from groundstation.record.results import ResultsStream, write_results
 from groundstation.record.report import inspect, read_log
-from net_helpers import ROOT, Proc, pid_alive, sim_ports, swarm, toml_table
-from swarm_scenario.load import merge, read_toml
+from net_helpers import ROOT, Proc, pid_alive, swarm, toml_table
+from swarm_scenario.load import merge
 from swarm_scenario.validate import ScenarioError
 
 TABLES = ("slots.csv", "delta.csv", "power.csv")
@@ -200,24 +200,8 @@ def test_streamed_tables_are_byte_identical_to_the_end_of_run_writer(tmp_path, f
         assert_summary_is_what_the_rows_say(tmp_path / "s", summary)
 
 
-def test_a_distributed_run_streams_the_tables_the_engine_writes_at_the_end(tmp_path):
-    """Lockstep across processes equals the engine bit for bit, so its streamed tables (blocks of 7 slots,
-    written from Zenoh callbacks) are the old end-of-run writer's tables of the engine's log, byte for byte."""
-    extra = {"run": {"slots": 80, "seed": 11, "flush_slots": 7}}
-    path = write_scenario(tmp_path, extra)
-    out = tmp_path / "out"
-    p = Proc(swarm("run", str(path), "--out", str(out), "--no-plots", "--quiet"), tmp_path / "run.log")
-    try:
-        assert p.p.wait(timeout=180) == 0, p.output()
-    finally:
-        p.stop()
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "completed" and summary["engine"] == "distributed"
-    assert_consistent(out, summary)
-    ref = run(scenario(merge(extra, {"run": {"name": "durable", "lockstep_timeout_s": 5.0},
-                                     "zenoh": {"prefix": "test/durable"}})))
-    for name, text in old_tables(ref.log).items():
-        assert (out / name).read_text() == text, name
+# a distributed run's streamed tables, byte for byte the engine's: tests/test_distributed.py::
+# test_a_distributed_run_streams_the_tables_the_engine_writes_at_the_end, on the 80-slot semantic lockstep run there
 
 
 def test_rows_held_back_and_rows_amended_still_give_the_same_tables(tmp_path):
@@ -248,38 +232,8 @@ def test_rows_held_back_and_rows_amended_still_give_the_same_tables(tmp_path):
 
 
 # -- D2: rows on disk grow while a run goes -----------------------------------------------------------------
-def test_rows_on_disk_grow_during_a_realtime_distributed_run(tmp_path):
-    path = write_scenario(tmp_path, {"run": {"clock": "realtime", "slots": 400, "flush_slots": 10, "flush_s": 0.5}})
-    out = tmp_path / "out"
-    p = Proc(swarm("run", str(path), "--out", str(out), "--no-plots", "--quiet"), tmp_path / "run.log")
-    try:
-        seen = []
-        deadline = time.monotonic() + 120
-        while p.alive() and time.monotonic() < deadline:
-            if (out / "summary.json").exists():
-                break
-            if (out / "status.json").exists() and (out / "slots.csv").exists():
-                data = (out / "slots.csv").read_bytes()
-                status = json.loads((out / "status.json").read_text())  # never half-written
-                if not (out / "summary.json").exists():
-                    assert status["status"] == "running" and status["engine"] == "distributed"
-                    assert status["pid"] == p.pid
-                    assert data.endswith(b"\n")  # a block is one write: rows end at a row boundary
-                    n = data.count(b"\n") - 2  # slots whose rows are on disk (header, row 0)
-                    assert status["slots_completed"] <= n
-                    seen.append(n)
-            time.sleep(0.25)
-        assert p.p.wait(timeout=120) == 0, p.output()
-    finally:
-        p.stop()
-    growing = sorted(set(n for n in seen if 0 < n < 400))
-    print(f"rows on disk while running: {growing}")
-    assert len(growing) >= 5, seen  # measured: 31 distinct sizes (6 to 390 slots) over the 8 s run
-    summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == "completed" and summary["slots_completed"] == 400
-    assert_consistent(out, summary)
-    lateness = [r["lateness_ms"] for r in csv.DictReader((out / "slots.csv").open())][1:]
-    assert sum(v in ("", "nan") for v in lateness) <= 2, "rows went out without their timing"
+# tests/test_distributed.py::test_rows_on_disk_grow_during_a_realtime_distributed_run, on the real-time run whose
+# timing test_realtime_clock_runs_and_reports_its_timing checks there (one run for both)
 
 
 # -- D3: SIGTERM = SIGINT: an interrupted, consistent result ------------------------------------------------
@@ -427,34 +381,7 @@ def test_an_atomic_write_that_fails_leaves_the_old_file_and_no_temporary(tmp_pat
     no_temporaries(tmp_path)
 
 
-# -- D6: a flying `swarm leader` streams too; killed, its rows stay ----------------------------------------
-FORMATION = ROOT / "configs" / "px4" / "formation.toml"
-
-
-@pytest.mark.skipif(not FORMATION.exists(), reason="no configs/px4/formation.toml")
-def test_a_flying_leader_streams_its_rows_and_a_killed_one_keeps_them(tmp_path):
-    ports = sim_ports(3)
-    table = read_toml(FORMATION)
-    table["sim"].update(ports)
-    table["run"].update({"slots": 4000, "flush_slots": 20, "flush_s": 3600.0})
-    scen = tmp_path / "flight.toml"
-    scen.write_text(toml_table(table))
-    sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
-    out = tmp_path / "out"
-    urls = [f"--connect=udpin://127.0.0.1:{ports['api_remote_base'] + i}" for i in range(3)]
-    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", *urls), tmp_path / "leader.log")
-    try:
-        first = wait_for(lambda: (out / "status.json").exists() and rows(out / "slots.csv") >= 41
-                         and rows(out / "slots.csv") - 1, 90, leader)
-        status = json.loads((out / "status.json").read_text())
-        assert status["engine"] == "vehicles" and status["status"] == "running"
-        wait_for(lambda: rows(out / "slots.csv") - 1 >= first + 40, 30, leader)  # it keeps growing
-        os.kill(leader.pid, signal.SIGKILL)
-        leader.p.wait(timeout=30)
-    finally:
-        leader.stop()
-        sim.stop()
-    n = rows(out / "slots.csv") - 1
-    assert n >= first + 40 and n % 20 == 0 and rows(out / "delta.csv") == n
-    st = inspect(out)
-    assert st.state == "died" and st.slots == n and st.summary["slots_completed"] == n
+# -- a flying `swarm leader` streams too; killed, its rows stay (D2, D4) -----------------------------------
+# tests/test_px4_leader.py::test_a_flying_leader_streams_its_rows_and_a_killed_one_keeps_them, on the flight whose
+# killed leader test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does watches the vehicles of (one flight
+# for both)

@@ -18,12 +18,27 @@ import formation_reference as fr  # noqa: E402
 REFERENCE = json.loads((ROOT / "docs" / "data" / "px4_formation_reference.json").read_text())
 
 
-@pytest.mark.parametrize("kind,seed", [("direct", 0), ("direct", 7), ("emulator", 0), ("emulator", 13)])
-def test_the_reference_costs_are_the_codes(kind, seed):
+CASES = [("direct", 0), ("direct", 7), ("emulator", 0), ("emulator", 13)]
+
+
+@pytest.fixture(scope="module")
+def costs():
+    """The four recomputed costs, {(kind, seed): cost}, two at a time in worker processes (each is a 1200-slot
+    in-process flight, one core each; bench/formation_reference.py --jobs 2 runs them the same way)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        futures = {(kind, seed): pool.submit(fr.cost, REFERENCE["scenarios"][kind]["scenario"], REFERENCE["slots"], seed)
+                   for kind, seed in CASES}
+        return {case: f.result() for case, f in futures.items()}
+
+
+@pytest.mark.parametrize("kind,seed", CASES)
+def test_the_reference_costs_are_the_codes(costs, kind, seed):
     entry = REFERENCE["scenarios"][kind]
     assert entry["scenario"] == fr.SCENARIOS[kind]
     # the same arithmetic on another machine may differ in the last bits (LAPACK in the designs)
-    assert fr.cost(entry["scenario"], REFERENCE["slots"], seed) == pytest.approx(entry["costs"][seed], rel=1e-9)
+    assert costs[(kind, seed)] == pytest.approx(entry["costs"][seed], rel=1e-9)
 
 
 def test_the_reference_summary_is_its_costs():

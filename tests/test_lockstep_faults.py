@@ -228,7 +228,9 @@ def test_a_killed_follower_restarted_mid_run_is_taken_back(tmp_path):
     ends completed with both the loss and the takeback in the summary."""
     from net_helpers import Proc
 
-    slots = 3000  # (enough that a fast machine is still running when the takeback comes: seen at slot 1151)
+    # enough that a fast machine is still running when the takeback comes (seen at slot 1151; here, 2 cores at load
+    # 9, at slot 360, 6.2 s after the restart, 38 slots/s): every slot after it only runs the run to its end
+    slots = 2000
     path = write_scenario(tmp_path, {"run": {"slots": slots, "slot_ms": SLOT_MS, "lockstep_timeout_s": 30.0}})
     p = launch(tmp_path, path, "--one-process-each")
     leader_log = tmp_path / "out" / "logs" / "leader.log"

@@ -201,9 +201,16 @@ def test_connection_urls():
 
 
 # -- real processes -----------------------------------------------------------------------------------
+#: the simulated vehicles disarm 0.5 s after landing (COM_DISARM_LAND, set at boot), not PX4's 2 s: every flight
+#: here ends with a landing whose disarm the leader waits for, and no test but the killed leader's (which keeps
+#: PX4's 2 s) is about that delay
+QUICK_DISARM = {"disarm_after_land_s": 0.5}
+
+
 def _write(tmp_path, name, ports, **sections):
     table = read_toml(FORMATION)
     table["sim"].update(ports)
+    table["sim"].update(QUICK_DISARM)
     for key, value in sections.items():
         table.setdefault(key, {}).update(value)
     path = tmp_path / name
@@ -280,30 +287,52 @@ def test_leader_demultiplexes_one_shared_port_by_system_id(tmp_path):
             s.stop()
 
 
-@pytest.mark.parametrize("max_silence", [0.5, 0.0])
-def test_keepalive_keeps_a_silent_policy_in_offboard(tmp_path, max_silence):
-    """A static target: once there, semantic has nothing worth sending.  Without keep-alives (0) PX4's rule
-    (COM_OF_LOSS_T = 1 s) takes the vehicles out of OFFBOARD; with them (0.5 s) it never does."""
-    ports = sim_ports(3)
-    scen = _write(tmp_path, "static.toml", ports, run={"slots": 100},
-                  swarm={"formation_velocity_mps": [0.0, 0.0, 0.0]}, leader={"flight": {"max_silence_s": max_silence,
-                                                                                        "takeoff_altitude_m": 2.5,
-                                                                                        "recover": False}})
-    sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
-    out = tmp_path / "out"
-    leader = _leader(tmp_path, scen, ports, out)
+@pytest.fixture(scope="module")
+def silent_flights(tmp_path_factory):
+    """The two flights of the keep-alive test, flown at the same time (each its own `swarm sim` on its own ports,
+    its own leader): {max_silence: (leader's exit code, its output, the summary's vehicles)}."""
+    procs, flights = [], {}
+    # both port plans before either simulator binds its ports: free now, and apart from each other
+    plans = [sim_ports(3)]
+    while abs((second := sim_ports(3))["api_remote_base"] - plans[0]["api_remote_base"]) <= 400:
+        pass
+    plans.append(second)
     try:
-        leader.p.wait(timeout=150)
-        assert leader.p.returncode == 0, leader.output()
-        v = json.loads((out / "summary.json").read_text())["vehicles"]
-        if max_silence:
-            assert v["offboard_lost_slots"] == [0, 0, 0] and v["keepalives"] >= 3 * 9
-        else:
-            assert min(v["offboard_lost_slots"]) > 40 and v["keepalives"] == 0
-            assert "is out of OFFBOARD" in leader.output()
+        for max_silence, ports in zip((0.5, 0.0), plans):
+            tmp_path = tmp_path_factory.mktemp(f"silent-{max_silence}")
+            scen = _write(tmp_path, "static.toml", ports, run={"slots": 100},
+                          swarm={"formation_velocity_mps": [0.0, 0.0, 0.0]},
+                          leader={"flight": {"max_silence_s": max_silence, "takeoff_altitude_m": 2.5,
+                                             "recover": False}})
+            sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
+            out = tmp_path / "out"
+            leader = _leader(tmp_path, scen, ports, out)
+            procs += [leader, sim]
+            flights[max_silence] = (leader, out)
+        got = {}
+        for max_silence, (leader, out) in flights.items():
+            leader.p.wait(timeout=150)
+            summary = out / "summary.json"
+            got[max_silence] = (leader.p.returncode, leader.output(),
+                                json.loads(summary.read_text())["vehicles"] if summary.exists() else None)
+        yield got
     finally:
-        leader.stop()
-        sim.stop()
+        for p in procs:
+            p.stop()
+
+
+@pytest.mark.parametrize("max_silence", [0.5, 0.0])
+def test_keepalive_keeps_a_silent_policy_in_offboard(silent_flights, max_silence):
+    """A static target: once there, semantic has nothing worth sending.  Without keep-alives (0) PX4's rule
+    (COM_OF_LOSS_T = 1 s) takes the vehicles out of OFFBOARD; with them (0.5 s) it never does.  (Both flights
+    fly at once: silent_flights.)"""
+    code, text, v = silent_flights[max_silence]
+    assert code == 0, text
+    if max_silence:
+        assert v["offboard_lost_slots"] == [0, 0, 0] and v["keepalives"] >= 3 * 9
+    else:
+        assert min(v["offboard_lost_slots"]) > 40 and v["keepalives"] == 0
+        assert "is out of OFFBOARD" in text
 
 
 def test_leader_through_the_channel_emulator_in_front_of_the_vehicles(tmp_path):
@@ -345,13 +374,16 @@ def test_ctrl_c_mid_flight_lands_everyone_and_keeps_the_partial_result(tmp_path)
     import time
 
     ports = sim_ports(3)
-    scen = _write(tmp_path, "long.toml", ports, run={"slots": 4000})
+    # long enough never to end by itself before the Ctrl-C (60 s); interrupted after 60 slots (progress is
+    # printed every slots / 20): the vehicles are flying in OFFBOARD by then, which is all this needs; slot t is
+    # recorded when slot t + 1 is seen, so at least 59 are (50: less slack than the 150 of 200 before)
+    scen = _write(tmp_path, "long.toml", ports, run={"slots": 1200})
     sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
     out = tmp_path / "out"
     leader = _leader(tmp_path, scen, ports, out)
     try:
         deadline = time.monotonic() + 60
-        while "progress 200/4000" not in leader.output():
+        while "progress 60/1200" not in leader.output():
             assert time.monotonic() < deadline and leader.alive(), leader.output()
             time.sleep(0.2)
         os.kill(leader.pid, signal.SIGINT)
@@ -360,7 +392,7 @@ def test_ctrl_c_mid_flight_lands_everyone_and_keeps_the_partial_result(tmp_path)
         assert leader.p.returncode == 130, text
         assert "exit action: land" in text
         summary = json.loads((out / "summary.json").read_text())
-        assert summary["status"] == "interrupted" and 150 <= summary["slots_completed"] < 4000
+        assert summary["status"] == "interrupted" and 50 <= summary["slots_completed"] < 1200
         for final in summary["vehicles"]["final"].values():
             assert final["landed_state"] == 1 and not final["armed"]
     finally:
@@ -448,7 +480,9 @@ def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_
     from mavwire import px4
 
     ports = sim_ports(3)
-    scen = _write(tmp_path, "kill.toml", ports, run={"slots": 700})
+    # 600 slots (30 s): measured, vehicle 2 is taken back at slot ~300 and back in the formation (within 1.5 m of its
+    # target) by slot ~420, at load 3-4
+    scen = _write(tmp_path, "kill.toml", ports, run={"slots": 600})
     watch = GcsWatch(ports["gcs_remote_port"])
 
     def start_sim(m, tag=""):
@@ -460,7 +494,7 @@ def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_
     procs = (leader, *sims.values())
     offboard = (px4.OFFBOARD, 0)
     try:
-        _wait_for(lambda: "progress 70/700" in leader.output(), 90, "the run to start", *procs)
+        _wait_for(lambda: "progress 60/600" in leader.output(), 90, "the run to start", *procs)
         os.kill(sims[2].pid, signal.SIGKILL)
         killed = time.monotonic()
         sims[2].p.wait(timeout=10)
@@ -481,7 +515,7 @@ def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_
         assert "vehicle 2 heard again" in text and "taking vehicle 2 back" in text
         summary = json.loads((out / "summary.json").read_text())
         v = summary["vehicles"]
-        assert summary["status"] == "completed" and summary["slots_completed"] == 700
+        assert summary["status"] == "completed" and summary["slots_completed"] == 600
         assert v["taken_back"] == 1
         assert v["offboard_lost_slots"][0] == 0 and v["offboard_lost_slots"][2] == 0  # the others never left it
         assert v["offboard_lost_slots"][1] > 0  # the restarted vehicle, until it was in OFFBOARD again
@@ -497,42 +531,101 @@ def test_a_vehicle_killed_mid_flight_is_lost_in_3_s_others_fly_on_and_a_restart_
             s.stop()
 
 
-def test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does(tmp_path):
-    """kill -9 of the leader mid-flight: the offboard stream stops, and after COM_OF_LOSS_T (1 s) every
-    vehicle leaves OFFBOARD for PX4's failsafe without RC (COM_OBL_RC_ACT 0: Position mode without sticks,
-    which descends, lands and disarms, then shows OFFBOARD again; measured on PX4 SITL a70a5583,
-    docs/px4-reference.md section 11), seen on the GCS link."""
+def _rows(path) -> int:
+    """Complete data rows of a CSV file (lines after the header that end with a newline)."""
+    return path.read_bytes().count(b"\n") - 1
+
+
+@pytest.fixture(scope="module")
+def killed_leader_flight(tmp_path_factory):
+    """One flight for two tests: the formation on `swarm sim` (one port each) under a leader that streams its rows
+    in blocks of 20 slots (run.flush_slots; flush_s an hour, so only blocks are written), kill -9 of the leader
+    mid-flight once its rows on disk have grown by 40 after the first 40, then the vehicles watched on the GCS link
+    until they have failed safe and landed.  Returns what the two tests judge (times are time.monotonic())."""
     import os
     import signal
     import time
 
     from mavwire import px4
 
+    tmp_path = tmp_path_factory.mktemp("killleader")
     ports = sim_ports(3)
-    scen = _write(tmp_path, "killleader.toml", ports, run={"slots": 4000})
+    # long enough never to end by itself before the kill (60 s); killed after ~80-100 slots
+    scen = _write(tmp_path, "killleader.toml", ports, run={"slots": 1200, "flush_slots": 20, "flush_s": 3600.0},
+                  sim={"disarm_after_land_s": 2.0})  # (PX4's COM_DISARM_LAND: the failsafe as PX4 does it)
     watch = GcsWatch(ports["gcs_remote_port"])
     sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
     out = tmp_path / "out"
     leader = _leader(tmp_path, scen, ports, out)
     posctl = px4.FlightMode.POSCTL.value
+    rec = {"out": out, "watch": watch}
+
+    def until(pred, timeout):
+        """The time pred() first held, or None after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while not pred():
+            if time.monotonic() > deadline:
+                return None
+            time.sleep(0.05)
+        return time.monotonic()
+
     try:
-        _wait_for(lambda: "progress 200/4000" in leader.output(), 90, "the run to start", leader, sim)
-        assert all(watch.mode(m) == ((px4.OFFBOARD, 0), True) for m in (1, 2, 3))
+        # (D2 of docs/reliability.md: a flying `swarm leader` streams its rows as the run goes)
+        first = _wait_for(lambda: (out / "status.json").exists() and _rows(out / "slots.csv") >= 41
+                          and _rows(out / "slots.csv") - 1, 90, "the first rows on disk", leader, sim)
+        first = _rows(out / "slots.csv") - 1
+        rec["first"], rec["status"] = first, json.loads((out / "status.json").read_text())
+        _wait_for(lambda: _rows(out / "slots.csv") - 1 >= first + 40, 30, "the rows to grow", leader, sim)
+        rec["modes_before"] = {m: watch.mode(m) for m in (1, 2, 3)}
         os.kill(leader.pid, signal.SIGKILL)
-        killed = time.monotonic()
+        rec["killed"] = time.monotonic()
         leader.p.wait(timeout=10)
-        fs = _wait_for(lambda: all(watch.mode(m) == (posctl, True) for m in (1, 2, 3)), 10, "POSCTL", leader, sim)
-        assert fs - killed < 2.5, fs - killed  # 1 s without setpoints, plus up to one heartbeat (1 Hz)
-        down = _wait_for(lambda: all(watch.mode(m) == ((px4.OFFBOARD, 0), False) for m in (1, 2, 3)), 30,
-                         "landed and disarmed", leader, sim)
-        assert down - killed > 4.0, down - killed  # it descended (2.5 m at 0.7 m/s) before it disarmed
-        for m in (1, 2, 3):
-            assert watch.height(m) < 0.3, (m, watch.z.get(m), watch.ground.get(m))  # on the ground
-        assert sim.alive()
+        rec["failsafe"] = until(lambda: all(watch.mode(m) == (posctl, True) for m in (1, 2, 3)), 10)
+        rec["down"] = until(lambda: all(watch.mode(m) == ((px4.OFFBOARD, 0), False) for m in (1, 2, 3)), 30)
+        rec["heights"] = {m: (watch.height(m) if m in watch.ground and m in watch.z else None, watch.z.get(m),
+                              watch.ground.get(m)) for m in (1, 2, 3)}
+        rec["sim_alive"] = sim.alive()
+        rec["output"] = leader.output()[-3000:] + sim.output()[-3000:]
+        yield rec
     finally:
         watch.close()
         leader.stop()
         sim.stop()
+
+
+def test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does(killed_leader_flight):
+    """kill -9 of the leader mid-flight: the offboard stream stops, and after COM_OF_LOSS_T (1 s) every
+    vehicle leaves OFFBOARD for PX4's failsafe without RC (COM_OBL_RC_ACT 0: Position mode without sticks,
+    which descends, lands and disarms, then shows OFFBOARD again; measured on PX4 SITL a70a5583,
+    docs/px4-reference.md section 11), seen on the GCS link.  (The flight also checks, in the next test, the
+    rows a killed leader leaves.)"""
+    from mavwire import px4
+
+    f = killed_leader_flight
+    assert all(mode == ((px4.OFFBOARD, 0), True) for mode in f["modes_before"].values()), f["modes_before"]
+    killed, fs, down = f["killed"], f["failsafe"], f["down"]
+    assert fs is not None, "timed out waiting for POSCTL\n" + f["output"]
+    assert fs - killed < 2.5, fs - killed  # 1 s without setpoints, plus up to one heartbeat (1 Hz)
+    assert down is not None, "timed out waiting for landed and disarmed\n" + f["output"]
+    assert down - killed > 4.0, down - killed  # it descended (2.5 m at 0.7 m/s) before it disarmed
+    for m, (h, z, ground) in f["heights"].items():
+        assert h is not None and h < 0.3, (m, z, ground)  # on the ground
+    assert f["sim_alive"]
+
+
+def test_a_flying_leader_streams_its_rows_and_a_killed_one_keeps_them(killed_leader_flight):
+    """(From tests/test_durable_results.py, D2 and D4 of docs/reliability.md, on the flight above.)  A flying `swarm
+    leader` streams its rows in blocks as the run goes, and a killed one leaves every complete block on disk:
+    `swarm report`'s reader says it died and rebuilds the summary from them."""
+    from groundstation.record.report import inspect
+
+    f = killed_leader_flight
+    out, first, status = f["out"], f["first"], f["status"]
+    assert status["engine"] == "vehicles" and status["status"] == "running"
+    n = _rows(out / "slots.csv") - 1
+    assert n >= first + 40 and n % 20 == 0 and _rows(out / "delta.csv") == n
+    st = inspect(out)
+    assert st.state == "died" and st.slots == n and st.summary["slots_completed"] == n
 
 
 def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_one_lets_the_run_go_on(tmp_path):
@@ -557,7 +650,9 @@ def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_
     # at half the formation's speed: the setpoints are absolute positions, and through a channel with pilot CSI
     # the received setpoint's error grows with their size (|u|); at 1 m/s, 40 m north, the 2 m off-target fault
     # fired in 2 runs of 3 with the PX4-like estimator error, which is not what this test is about
-    scen = _write(tmp_path, "mimo.toml", vehicles, run={"slots": 900}, channel=mimo,
+    # 600 slots (30 s): measured at load 3-4, the three takebacks came at slot ~267 and the CSI again at ~279 (killed
+    # at 135), so half the run is left for them
+    scen = _write(tmp_path, "mimo.toml", vehicles, run={"slots": 600}, channel=mimo,
                   sim={"px4": {"COM_OBL_RC_ACT": 5}}, swarm={"formation_velocity_mps": [0.5, 0.0, 0.0]})
     watch = GcsWatch(vehicles["gcs_remote_port"])
     sim = Proc(swarm("sim", str(scen), "--duration", "170"), tmp_path / "sim.log")
@@ -575,7 +670,7 @@ def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_
                         "--set", f'zenoh.connect=["tcp/127.0.0.1:{zport}"]'), tmp_path / "leader.log")
     hold, offboard = px4.FlightMode.HOLD.value, ((px4.OFFBOARD, 0), True)
     try:
-        _wait_for(lambda: "progress 135/900" in leader.output(), 90, "the run to start", leader, link, sim)
+        _wait_for(lambda: "progress 120/600" in leader.output(), 90, "the run to start", leader, link, sim)
         assert all(watch.mode(m) == offboard for m in (1, 2, 3))
         os.kill(link.pid, signal.SIGKILL)
         killed = time.monotonic()
@@ -599,7 +694,7 @@ def test_when_the_channel_emulator_is_killed_vehicles_fail_safe_and_a_restarted_
         assert leader.p.returncode == 0, text + link.output()
         summary = json.loads((out / "summary.json").read_text())
         vs = summary["vehicles"]
-        assert summary["status"] == "completed" and summary["slots_completed"] == 900
+        assert summary["status"] == "completed" and summary["slots_completed"] == 600
         assert vs["taken_back"] == 3 and min(vs["offboard_lost_slots"]) > 0
         for sysid, final in vs["final"].items():
             assert final["landed_state"] == 1 and not final["armed"], (sysid, final)

@@ -247,11 +247,13 @@ def test_leader_killed_mid_flight_px4_fails_safe_and_the_results_say_so(tmp_path
 
     sw = px4_factory(3)
     out = tmp_path / "out"
-    leader = _leader(FORMATION, out, sw, tmp_path / "leader.log", "--set", "run.slots=4000",
+    # killed after 60 slots (3 s in OFFBOARD at the takeoff height; progress is printed every slots / 20) of a run
+    # too long to end by itself first
+    leader = _leader(FORMATION, out, sw, tmp_path / "leader.log", "--set", "run.slots=1200",
                      "--set", "run.flush_slots=20")
     try:
         deadline = time.monotonic() + 120
-        while "progress 200/4000" not in leader.output():
+        while "progress 60/1200" not in leader.output():
             assert time.monotonic() < deadline and leader.alive(), leader.output()
             time.sleep(0.2)
         os.kill(leader.pid, signal.SIGKILL)

@@ -147,9 +147,13 @@ def test_sweep_files_and_scenarios_are_not_confused(tmp_path):
 def test_every_shipped_config_is_valid():
     files = sorted(str(p) for p in (ROOT / "configs").rglob("*.toml"))
     assert files, "configs/ holds no scenario"
-    out = subprocess.run([sys.executable, "-m", "groundstation.cli", "check", *files], cwd=ROOT,
-                         capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
+    # (`swarm check` designs each scenario's policy: CPU-bound; two processes of half the files each, at once)
+    procs = [subprocess.Popen([sys.executable, "-m", "groundstation.cli", "check", *half], cwd=ROOT,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for half in (files[0::2], files[1::2])]
+    for p in procs:
+        _, err = p.communicate()
+        assert p.returncode == 0, err
 
 
 def test_cli_rejects_bad_file_without_traceback(tmp_path):

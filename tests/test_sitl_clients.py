@@ -53,29 +53,45 @@ def wait_listening(port: int, timeout: float = 15.0) -> None:
     raise TimeoutError(f"nothing listens on UDP {port}")
 
 
-def test_mavsdk_script_flies_a_quadrotor_follower(tmp_path, started):
-    path, ports = scenario_file(tmp_path, 1)
-    sim = started(swarm("sim", str(path)), "sim")
-    wait_listening(ports["api_local_base"])
-    script = started([sys.executable, str(ROOT / "examples" / "mavsdk_offboard.py"),
-                      "--url", f"udpin://0.0.0.0:{ports['api_remote_base']}"], "mavsdk")
-    script.p.wait(timeout=120)
+@pytest.fixture(scope="module")
+def three_mavsdk_flights(tmp_path_factory):
+    """One `swarm sim` of 3 quadrotors and examples/mavsdk_offboard.py flying each of them at once (script i flies
+    follower i + 1, `--north 3 + i`; script 0 flies the script's defaults): (scripts, sim), all ended, the sim
+    still running until the module's tests are done."""
+    tmp_path = tmp_path_factory.mktemp("mavsdk")
+    procs: list[Proc] = []
+    try:
+        path, ports = scenario_file(tmp_path, 3)
+        sim = Proc(swarm("sim", str(path)), tmp_path / "sim.log")
+        procs.append(sim)
+        for i in range(3):
+            wait_listening(ports["api_local_base"] + i)
+        scripts = []
+        for i in range(3):
+            scripts.append(Proc([sys.executable, str(ROOT / "examples" / "mavsdk_offboard.py"),
+                                 "--url", f"udpin://0.0.0.0:{ports['api_remote_base'] + i}"]
+                                + (["--north", str(3 + i)] if i else []), tmp_path / f"mavsdk{i}.log"))
+            procs.append(scripts[-1])
+        for s in scripts:
+            s.p.wait(timeout=150)
+        yield scripts, sim
+    finally:
+        for p in procs:
+            p.stop()
+
+
+def test_mavsdk_script_flies_a_quadrotor_follower(three_mavsdk_flights):
+    """(Flown beside two others: the flight of test_mavsdk_three_followers_at_once, script 0 with its defaults.)"""
+    scripts, sim = three_mavsdk_flights
+    script = scripts[0]
     out = script.output()
     assert script.p.returncode == 0, out + sim.output()
     assert "reached" in out and "landed and disarmed" in out
     assert sim.alive()
 
 
-def test_mavsdk_three_followers_at_once(tmp_path, started):
-    path, ports = scenario_file(tmp_path, 3)
-    sim = started(swarm("sim", str(path)), "sim")
-    for i in range(3):
-        wait_listening(ports["api_local_base"] + i)
-    scripts = [started([sys.executable, str(ROOT / "examples" / "mavsdk_offboard.py"),
-                        "--url", f"udpin://0.0.0.0:{ports['api_remote_base'] + i}", "--north", str(3 + i)],
-                       f"mavsdk{i}") for i in range(3)]
-    for s in scripts:
-        s.p.wait(timeout=150)
+def test_mavsdk_three_followers_at_once(three_mavsdk_flights):
+    scripts, sim = three_mavsdk_flights
     for s in scripts:
         assert s.p.returncode == 0, s.output() + sim.output()
 
