@@ -83,7 +83,8 @@ class Proc:
         return self.p.returncode
 
     def output(self) -> str:
-        self._fh.flush()
+        if not self._fh.closed:  # (readable after stop() too: the log stays)
+            self._fh.flush()
         return self.log.read_text(errors="replace")
 
 

@@ -290,7 +290,9 @@ def test_leader_demultiplexes_one_shared_port_by_system_id(tmp_path):
 @pytest.fixture(scope="module")
 def silent_flights(tmp_path_factory):
     """The two flights of the keep-alive test, flown at the same time (each its own `swarm sim` on its own ports,
-    its own leader): {max_silence: (leader's exit code, its output, the summary's vehicles)}."""
+    its own leader): {max_silence: (leader's exit code, its output, the summary's vehicles)}, read once both flights
+    are done; their processes are stopped then, before the tests (not at the module's end: two idle simulators
+    left running load the machine under the real-time flights after them)."""
     procs, flights = [], {}
     # both port plans before either simulator binds its ports: free now, and apart from each other
     plans = [sim_ports(3)]
@@ -315,10 +317,10 @@ def silent_flights(tmp_path_factory):
             summary = out / "summary.json"
             got[max_silence] = (leader.p.returncode, leader.output(),
                                 json.loads(summary.read_text())["vehicles"] if summary.exists() else None)
-        yield got
     finally:
         for p in procs:
             p.stop()
+    return got
 
 
 @pytest.mark.parametrize("max_silence", [0.5, 0.0])
@@ -541,7 +543,8 @@ def killed_leader_flight(tmp_path_factory):
     """One flight for two tests: the formation on `swarm sim` (one port each) under a leader that streams its rows
     in blocks of 20 slots (run.flush_slots; flush_s an hour, so only blocks are written), kill -9 of the leader
     mid-flight once its rows on disk have grown by 40 after the first 40, then the vehicles watched on the GCS link
-    until they have failed safe and landed.  Returns what the two tests judge (times are time.monotonic())."""
+    until they have failed safe and landed.  Returns what the two tests judge (times are time.monotonic()), its
+    processes stopped."""
     import os
     import signal
     import time
@@ -586,11 +589,11 @@ def killed_leader_flight(tmp_path_factory):
                               watch.ground.get(m)) for m in (1, 2, 3)}
         rec["sim_alive"] = sim.alive()
         rec["output"] = leader.output()[-3000:] + sim.output()[-3000:]
-        yield rec
-    finally:
+    finally:  # everything the tests judge is read: stopped now, not at the module's end
         watch.close()
         leader.stop()
         sim.stop()
+    return rec
 
 
 def test_when_the_leader_is_killed_the_vehicles_fail_safe_as_px4_does(killed_leader_flight):

@@ -56,8 +56,8 @@ def wait_listening(port: int, timeout: float = 15.0) -> None:
 @pytest.fixture(scope="module")
 def three_mavsdk_flights(tmp_path_factory):
     """One `swarm sim` of 3 quadrotors and examples/mavsdk_offboard.py flying each of them at once (script i flies
-    follower i + 1, `--north 3 + i`; script 0 flies the script's defaults): (scripts, sim), all ended, the sim
-    still running until the module's tests are done."""
+    follower i + 1, `--north 3 + i`; script 0 flies the script's defaults): (scripts, sim, whether the sim was
+    still running when the scripts had ended), all stopped before the tests (their logs stay readable)."""
     tmp_path = tmp_path_factory.mktemp("mavsdk")
     procs: list[Proc] = []
     try:
@@ -74,24 +74,25 @@ def three_mavsdk_flights(tmp_path_factory):
             procs.append(scripts[-1])
         for s in scripts:
             s.p.wait(timeout=150)
-        yield scripts, sim
+        sim_alive = sim.alive()
     finally:
         for p in procs:
             p.stop()
+    return scripts, sim, sim_alive
 
 
 def test_mavsdk_script_flies_a_quadrotor_follower(three_mavsdk_flights):
     """(Flown beside two others: the flight of test_mavsdk_three_followers_at_once, script 0 with its defaults.)"""
-    scripts, sim = three_mavsdk_flights
+    scripts, sim, sim_alive = three_mavsdk_flights
     script = scripts[0]
     out = script.output()
     assert script.p.returncode == 0, out + sim.output()
     assert "reached" in out and "landed and disarmed" in out
-    assert sim.alive()
+    assert sim_alive  # (the simulator outlived the flights: looked at when they had ended)
 
 
 def test_mavsdk_three_followers_at_once(three_mavsdk_flights):
-    scripts, sim = three_mavsdk_flights
+    scripts, sim, _ = three_mavsdk_flights
     for s in scripts:
         assert s.p.returncode == 0, s.output() + sim.output()
 
