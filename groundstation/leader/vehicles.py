@@ -3,6 +3,8 @@ the flight watch, lost and recovered vehicles, and the results the leader measur
 """
 from __future__ import annotations
 
+import contextlib
+import threading
 import time
 
 import numpy as np
@@ -11,6 +13,7 @@ from link import fabric
 from mavwire.codec import mav
 
 from . import flight as leader_flight
+from ..policies import Decision
 from .core import KEEPALIVE_STAMP, POSITION_ONLY
 from .flight import SetupError
 
@@ -31,48 +34,49 @@ class VehicleRun:
         A vehicle whose heartbeat stops for ``leader.flight.heartbeat_timeout_s`` is marked lost and gets
         nothing until it is heard again; a vehicle seen out of OFFBOARD is counted (``offboard_lost``).
         """
-        from ..flight_watch import FlightWatch
-        from ..record.metrics import SlotLog
-        from ..record.stability import generic_ranks, theorem3_value
+        with self._holding():  # (the vehicles hear their held setpoints while the run is set up)
+            from ..flight_watch import FlightWatch
+            from ..record.metrics import SlotLog
+            from ..record.stability import generic_ranks, theorem3_value
 
-        sc = self.sc
-        slot_s = sc.run.slot_ms / 1000.0
-        mimo = sc.channel.medium != "direct"
-        margin = min(sc.sim.realtime_tick_ms / 1000.0, slot_s / 2)
-        hb_timeout = sc.leader.flight.heartbeat_timeout_s
-        views = self.core.views
-        zeros = np.zeros((self.m, 9, sc.channel.n_t))
-        shared = leader_flight.use_shared_frame(sc)
-        with self.lock:
-            self.core.offsets = leader_flight.frame_offsets(self)
-            self.core.r = self.core.r.copy()
-            x0 = self.core.observation(0, zeros).x
-            self.core.envelope_on = True  # from the first slot on, no setpoint leaves the envelope
-        log = SlotLog(slots, self.m, float(np.sum((x0 - self.core.r) ** 2)), sc.run.divergence_factor)
-        self.vehicle_log = log  # kept when the run ends early (Ctrl-C, a lost link): the slots so far
-        flight = sc.leader.flight
-        self.watch = watch = FlightWatch([v.sysid for v in views], slot_s, sc.envelope.min_height_m,
-                                         flight.off_target_m, flight.off_target_s, slots)
-        held = getattr(self, "held", None)  # the takeoff setpoints: what each vehicle holds at the first slot
-        self.commanded = np.array([np.nan if held is None or v.frame.height(held[k][2]) is None
-                                   else v.frame.height(held[k][2]) for k, v in enumerate(views)])
-        self.px4_time = {"first_slot": [None] * self.m, "last_slot": [None] * self.m}
-        stream = self.stream
-        if stream is not None:
-            stream.begin(log)
-        ranks = generic_ranks(self.core.model.b, sc.channel.n_t)
-        hhat = None if mimo else np.broadcast_to(np.eye(9), (self.m, 9, 9)).copy()
-        every = max(1, slots // 20)
-        self.offboard_lost = np.zeros(self.m, dtype=int)
-        self.recovering: dict[int, leader_flight.Recovery] = {}
-        self.catching_up: set[int] = set()  # taken back, not yet near its target
-        self.recovered = 0
-        self.stale = 0
-        t0 = time.time() + (0.5 if mimo else 0.0)
-        all_lost = no_csi = None  # since when every vehicle is lost; the first slot without CSI
-        announced = time.monotonic()
-        if mimo:
-            self._pubs["control"].put(fabric.encode_control("start", slots=slots, t0=t0))
+            sc = self.sc
+            slot_s = sc.run.slot_ms / 1000.0
+            mimo = sc.channel.medium != "direct"
+            margin = min(sc.sim.realtime_tick_ms / 1000.0, slot_s / 2)
+            hb_timeout = sc.leader.flight.heartbeat_timeout_s
+            views = self.core.views
+            zeros = np.zeros((self.m, 9, sc.channel.n_t))
+            shared = leader_flight.use_shared_frame(sc)
+            with self.lock:
+                self.core.offsets = leader_flight.frame_offsets(self)
+                self.core.r = self.core.r.copy()
+                x0 = self.core.observation(0, zeros).x
+                self.core.envelope_on = True  # from the first slot on, no setpoint leaves the envelope
+            log = SlotLog(slots, self.m, float(np.sum((x0 - self.core.r) ** 2)), sc.run.divergence_factor)
+            self.vehicle_log = log  # kept when the run ends early (Ctrl-C, a lost link): the slots so far
+            flight = sc.leader.flight
+            self.watch = watch = FlightWatch([v.sysid for v in views], slot_s, sc.envelope.min_height_m,
+                                             flight.off_target_m, flight.off_target_s, slots)
+            held = getattr(self, "held", None)  # the takeoff setpoints: what each vehicle holds at the first slot
+            self.commanded = np.array([np.nan if held is None or v.frame.height(held[k][2]) is None
+                                       else v.frame.height(held[k][2]) for k, v in enumerate(views)])
+            self.px4_time = {"first_slot": [None] * self.m, "last_slot": [None] * self.m}
+            stream = self.stream
+            if stream is not None:
+                stream.begin(log)
+            ranks = generic_ranks(self.core.model.b, sc.channel.n_t)
+            hhat = None if mimo else np.broadcast_to(np.eye(9), (self.m, 9, 9)).copy()
+            every = max(1, slots // 20)
+            self.offboard_lost = np.zeros(self.m, dtype=int)
+            self.recovering: dict[int, leader_flight.Recovery] = {}
+            self.catching_up: set[int] = set()  # taken back, not yet near its target
+            self.recovered = 0
+            self.stale = 0
+            t0 = time.time() + (0.5 if mimo else 0.0)
+            all_lost = no_csi = None  # since when every vehicle is lost; the first slot without CSI
+            announced = time.monotonic()
+            if mimo:
+                self._pubs["control"].put(fabric.encode_control("start", slots=slots, t0=t0))
         self._hold_until(t0)
         pending = None  # (slot, delta, power, lateness): recorded when the next slot's state is seen
         for t in range(slots + 1):
@@ -124,11 +128,16 @@ class VehicleRun:
                         print(f"leader: no CSI from the channel emulator since slot {no_csi}", file=self.out,
                               flush=True)
                 hhat = self.board.get("csi", t, hhat)
-                if hhat is None:
-                    hhat = np.broadcast_to(np.eye(9, sc.channel.n_t), (self.m, 9, sc.channel.n_t)).copy()
             with self.tx:
                 with self.lock:
-                    decision, frames = self.core.decide(t, hhat)
+                    if hhat is None:  # no CSI of any slot yet: nothing to precode with, a silent slot (as in
+                        # realtime.py); a made-up H = I here radiated every vehicle a setpoint metres off (the
+                        # first slot's CSI came late on a loaded machine: cost 6-7 against 1.6, 2026-12-25)
+                        self.core.skip(t)
+                        decision = Decision(np.zeros(self.m, dtype=bool), np.zeros((self.m, sc.channel.n_t)))
+                        frames = {}
+                    else:
+                        decision, frames = self.core.decide(t, hhat)
                     alive = np.array([not v.lost and k not in self.recovering for k, v in enumerate(views)])
                     recovery_frames = self._recover(now, t)
                 delta = decision.delta & alive
@@ -174,16 +183,42 @@ class VehicleRun:
                     self.px4_time["first_slot"][k] = int(v.odometry_usec)
                 self.px4_time["last_slot"][k] = int(v.odometry_usec)
 
+    def _send_hold(self) -> None:
+        """One round of the offboard stream before the first slot: each vehicle's takeoff setpoint (or hold where
+        it is)."""
+        held = getattr(self, "held", None)
+        with self.lock:
+            for k in range(self.m):
+                self.send(k, self.core.setpoint(k, held[k], KEEPALIVE_STAMP, POSITION_ONLY) if held is not None
+                          else self.core.keepalive(k))
+
+    @contextlib.contextmanager
+    def _holding(self):
+        """The offboard stream kept going (:meth:`_send_hold` every 0.1 s, from a thread) while the run is set up
+        between the takeoff and :meth:`_hold_until`: the results folder's first files are written with fsync, which
+        took 1.7 s on a loaded machine, and the vehicles fell to their offboard-loss failsafe (COM_OF_LOSS_T, 1 s)
+        before the first slot (tests/test_px4_leader.py, the channel emulator's flight, 2026-12-25)."""
+        stop = threading.Event()
+
+        def run():
+            while not stop.is_set():
+                self._send_hold()
+                stop.wait(0.1)
+
+        thread = threading.Thread(target=run, name="hold-before-run", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join()
+
     def _hold_until(self, t0: float) -> None:
         """Until the first slot, keep the offboard stream going: each vehicle's takeoff setpoint (or hold
         where it is), every 0.1 s, so that the gap before the policy's first decision does not count
         against PX4's offboard-loss timeout."""
-        held = getattr(self, "held", None)
         while time.time() < t0 - 0.01:
-            with self.lock:
-                for k in range(self.m):
-                    self.send(k, self.core.setpoint(k, held[k], KEEPALIVE_STAMP, POSITION_ONLY) if held is not None
-                              else self.core.keepalive(k))
+            self._send_hold()
             time.sleep(max(0.0, min(0.1, t0 - 0.01 - time.time())))
 
     def _check_vehicles(self, now: float, hb_timeout: float) -> None:
