@@ -5,12 +5,14 @@ what they return is plain data (message kinds, counts, fields), so the two vehic
 reply.  The shell is one UDP socket bound where the vehicle sends its API link (PX4: 14540 + k): the vehicle
 speaks first, the probe learns its address from the first datagram and answers there, as MAVSDK's
 ``udpin://`` does.  Time is ``time.monotonic()`` relative to the probe's start; every decoded message is kept
-in :attr:`Probe.log` as ``(t, msg)``.
+in :attr:`Probe.log` as ``(t, msg)``, t the time its datagram reached the socket (the kernel's timestamp), not
+the time the probe read it.
 """
 from __future__ import annotations
 
 import math
 import socket
+import struct
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -20,6 +22,19 @@ from mavwire.codec import Codec, Msg, mav, message_name
 NAN = float("nan")
 #: the probe's own ids: a ground station (QGroundControl's 255/190 would be filtered by MAVSDK-based tools)
 PROBE_IDS = (245, 190)
+#: Linux's SO_TIMESTAMPNS (= SCM_TIMESTAMPNS; Python's socket module does not name it): each datagram comes with
+#: the kernel's receive time, a struct timespec (CLOCK_REALTIME)
+SO_TIMESTAMPNS = 35
+TIMESPEC = struct.Struct("@qq")
+
+
+def _arrival(ancillary) -> float | None:
+    """The kernel's receive time of a datagram (time.time()'s clock) from recvmsg's ancillary data, or None."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= TIMESPEC.size:
+            sec, nsec = TIMESPEC.unpack_from(data)
+            return sec + nsec * 1e-9
+    return None
 
 
 class Probe:
@@ -32,6 +47,15 @@ class Probe:
         # PX4 streams ~500 messages/s; a probe thread descheduled for seconds on a loaded machine (load 12-16 on 2
         # cores) overflowed the default 208 KB buffer and lost the answer it waited for
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        # each datagram's time is when the kernel received it, not when this thread read it: a probe thread
+        # behind on a loaded machine (load 9-11 on 2 cores) read PX4's failsafe HEARTBEAT 0.9 s after it came
+        # and a timing check failed (3.15 s against 2.3 s)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            self.kernel_times = True
+        except OSError:
+            self.kernel_times = False
+        self.lag_max = 0.0  # the longest a datagram waited in the socket before it was read [s]
         self.sock.bind((host, listen_port))
         self.sock.settimeout(0.02)
         self.codec = Codec(sysid, compid)
@@ -55,7 +79,7 @@ class Probe:
         end = time.monotonic() + seconds
         while True:
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, ancillary, _, addr = self.sock.recvmsg(65535, socket.CMSG_SPACE(TIMESPEC.size))
             except (socket.timeout, BlockingIOError):
                 data = None
             if data:
@@ -66,6 +90,12 @@ class Probe:
                 if msgs and self.peer is None:
                     self.peer = addr
                 t = self.now()
+                if self.kernel_times:
+                    arrived = _arrival(ancillary)
+                    if arrived is not None:  # (the kernel's wall clock, onto time.monotonic())
+                        lag = max(0.0, time.time() - arrived)
+                        self.lag_max = max(self.lag_max, lag)
+                        t -= lag
                 for m in msgs:
                     self.log.append((t, m))
                 got.extend(msgs)

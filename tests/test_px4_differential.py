@@ -257,3 +257,5 @@ def test_offboard_loss_flight_as_px4(vehicles):
     assert 3.0 <= seq["px4 disarm"] <= 14.0 and 3.0 <= seq["sim disarm"] <= 14.0, seq
     assert abs(seq["px4 disarm"] - seq["sim disarm"]) < 5.0, seq  # PX4 detects the landing sooner (docs)
     print({k: v for k, v in seq.items() if isinstance(v, float)})
+    # (how far behind each probe's reader fell: its times are the kernel's arrival times, so this moves none of them)
+    print({"probe read lag max s": {name: round(p.lag_max, 3) for name, p in vehicles.items()}})
