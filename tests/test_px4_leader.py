@@ -240,7 +240,11 @@ def _check_flight(out, slots):
     # process over seeds 1-30, 120 slots, 1.61 mean and 2.44 at most directly, 1.63 and 2.43 through the emulator's
     # channel (seed 0, the scenario's: 1.47 and 1.49; an ideal estimator: ~0.3). Through the emulator as processes,
     # 1.63-1.65 in 4 runs at load average 3-4; once 3.95 at load 9-10 on 2 cores (a full suite beside two mutation runs
-    # and a sweep; 1 stale slot, 1 deadline miss; the cause was not traced), 2026-12-25
+    # and a sweep; 1 stale slot, 1 deadline miss), 2026-12-25. Traced (the same day, load 4-5, the emulator's flight):
+    # the first slot's CSI came late, and the leader precoded every vehicle's setpoint on a made-up H = I, which
+    # reached them metres off (cost 6.1, 7.1; the envelope clamped some); such a slot is now silent (1.67, 1.68 with
+    # that stale first slot); and a setup of 1.7 s between the takeoff and the first slot without setpoints took the
+    # vehicles out of OFFBOARD (offboard_lost_slots 10 each): the leader now streams the held setpoints through it
     assert summary["average_error_cost"] < 3.0
     assert summary["transmission_rate_mean"] < 0.6  # measured 0.155
     assert v["keepalives"] > 0
