@@ -40,6 +40,12 @@ _EPS = np.finfo(float).eps
 _LD = np.longdouble
 
 
+def run_rows(runs, m: int) -> np.ndarray:
+    """The rows of the runs ``runs`` (indices, in order) in a stack of runs of ``m`` rows each, where row
+    ``r m + i`` is row ``i`` of run ``r``."""
+    return (np.asarray(runs)[:, None] * m + np.arange(m)).reshape(-1)
+
+
 def bmv(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     """``mat[k] @ vec[k]``: (K, n, p) x (K, p) -> (K, n)."""
     return (mat @ vec[..., None])[..., 0]

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .batched import run_rows
 from .schema import N_R, STATE_DIM
 
 #: Stream name -> spawn-key index.  Never renumber: traces and other implementations rely on it.
@@ -174,7 +175,7 @@ class StackedDraws:
     def _rows(self) -> None:
         """Which row of the distinct seeds' draws each row of the stack takes (None: the same rows)."""
         m = self.followers
-        rows = (self._which[:, None] * m + np.arange(m)).reshape(-1)
+        rows = run_rows(self._which, m)
         self._map = None if np.array_equal(rows, np.arange(len(rows))) else rows
 
     def slot(self, t: int) -> SlotDraws:
@@ -201,7 +202,7 @@ class StackedDraws:
         """Go on with runs ``runs`` (indices into the current stack, in order) only."""
         m = self.followers
         used, self._which = np.unique(self._which[np.asarray(runs)], return_inverse=True)
-        rows = (used[:, None] * m + np.arange(m)).reshape(-1)
+        rows = run_rows(used, m)
         self._gens = {n: [g[k] for k in used] for n, g in self._gens.items()}
         self._bufs = {n: b[:, rows] for n, b in self._bufs.items()}
         self._rows()

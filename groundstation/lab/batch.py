@@ -30,6 +30,7 @@ import numpy as np
 
 from link.loss import LossProcess
 from link.slot_radio import SlotRadio
+from swarm_scenario.batched import run_rows
 from swarm_scenario.draws import StackedDraws
 from swarm_scenario.schema import LeaderConfig, Scenario
 from swarm_sim.paper_model import stack_models
@@ -169,7 +170,7 @@ class _Batch:
         cfg = setups[0].scenario
         self.cfg = cfg
         self.m = m = setups[0].model.followers
-        self.n = n = len(setups)
+        n = len(setups)
         self.models = [s.model for s in setups]
         self.model = stack_models(self.models)
         ends = np.cumsum(sizes)
@@ -261,7 +262,7 @@ class _Batch:
     def keep(self, runs: np.ndarray) -> None:
         """Go on with the runs at positions ``runs`` of the current batch."""
         m = self.m
-        rows = (runs[:, None] * m + np.arange(m)).reshape(-1)
+        rows = run_rows(runs, m)
         kept = set(self.alive[runs].tolist())
         groups_left = []
         for idx, pol in self.policies:

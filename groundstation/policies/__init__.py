@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
+from swarm_scenario.batched import run_rows
 
 from .base import Budget, Decision, Observation, PolicyContext, no_transmission
 from .baselines import BaselineDesignError, LqrPolicy, PidPolicy
@@ -53,7 +53,7 @@ class Limited:
     def keep(self, runs, model) -> None:
         m = model.followers // len(runs)
         self.inner.keep(runs, model)
-        self.limiter.keep(runs, (runs[:, None] * m + np.arange(m)).reshape(-1))
+        self.limiter.keep(runs, run_rows(runs, m))
 
 
 def stackable(ctx: PolicyContext) -> bool:

@@ -9,6 +9,7 @@ Shapes: M followers, N_t leader antennas, 9 = N_r = state dimension per follower
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,6 +75,16 @@ class Budget:
 
     def as_dict(self) -> dict:
         return {"scope": self.scope, "average_w": self.average_w, "peak_w": self.peak_w}
+
+
+def stacked_copy(policies: list, model):
+    """The first of several runs' policies, copied for their stacked rows (``model``: their stacked model,
+    :func:`swarm_sim.paper_model.stack_models`); the caller stacks what differs from run to run."""
+    first = policies[0]
+    out = type(first).__new__(type(first))
+    out.__dict__.update(first.__dict__)
+    out.ctx = dataclasses.replace(first.ctx, model=model)
+    return out
 
 
 def error(obs: Observation) -> np.ndarray:

@@ -37,12 +37,12 @@ import math
 
 import numpy as np
 
-from swarm_scenario.batched import bmv, rowdot
+from swarm_scenario.batched import bmv, rowdot, run_rows
 import scipy.linalg
 
 from swarm_scenario.schema import N_R
 
-from .base import Decision, Observation, PolicyContext, error
+from .base import Decision, Observation, PolicyContext, error, stacked_copy
 
 
 class BaselineDesignError(ValueError):
@@ -148,16 +148,14 @@ class PidPolicy:
         """One policy for the stacked rows of several runs' policies (before their first slot; ``model``: their
         stacked model); each run keeps its own gains."""
         first = policies[0]
-        out = cls.__new__(cls)
-        out.__dict__.update(first.__dict__)
-        out.ctx = dataclasses.replace(first.ctx, model=model)
+        out = stacked_copy(policies, model)
         out.bs_pinv = np.concatenate([p.bs_pinv for p in policies])
         out.trigger = None if first.trigger is None else _StateTrigger.stacked([p.trigger for p in policies])
         return out
 
     def keep(self, runs: np.ndarray, model) -> None:
         m = self.bs_pinv.shape[0] // self.ctx.model.runs
-        rows = (np.asarray(runs)[:, None] * m + np.arange(m)).reshape(-1)
+        rows = run_rows(runs, m)
         self.ctx = dataclasses.replace(self.ctx, model=model)
         self.bs_pinv = self.bs_pinv[rows]
         if self.integral is not None:
@@ -214,9 +212,7 @@ class LqrPolicy:
         """One policy for the stacked rows of several runs' policies (before their first slot; ``model``: their
         stacked model); each run keeps its own gain, applied by a stacked matrix-vector product."""
         first = policies[0]
-        out = cls.__new__(cls)
-        out.__dict__.update(first.__dict__)
-        out.ctx = dataclasses.replace(first.ctx, model=model)
+        out = stacked_copy(policies, model)
         out.gain = np.stack([p.gain for p in policies])
         out.ff = None if first.ff is None else np.stack([p.ff for p in policies])
         out.trigger = _StateTrigger.stacked([p.trigger for p in policies])

@@ -25,9 +25,9 @@ import dataclasses
 
 import numpy as np
 
-from swarm_scenario.batched import SquareSolver, bmtv, bmv, pinv_apply, rowdot
+from swarm_scenario.batched import SquareSolver, bmtv, bmv, pinv_apply, rowdot, run_rows
 
-from .base import Decision, Observation, PolicyContext, error
+from .base import Decision, Observation, PolicyContext, error, stacked_copy
 
 #: Relative singular-value cut-off of the dense oracle's pseudo-inverses.
 DENSE_RTOL = 1e-10
@@ -73,9 +73,7 @@ class PaperPolicy:
         """The reduced form for the stacked rows of several runs' policies (``model``: their stacked model); each
         run keeps its own design (Pi, the solver of its B_m)."""
         first = policies[0]
-        out = cls.__new__(cls)
-        out.__dict__.update(first.__dict__)
-        out.ctx = dataclasses.replace(first.ctx, model=model)
+        out = stacked_copy(policies, model)
         out.pi = None  # (only the dense form, which is not stacked, reads it)
         out.pi_blocks = np.concatenate([p.pi_blocks for p in policies])
         out.solvers = [p.b_solver for p in policies]
@@ -86,7 +84,7 @@ class PaperPolicy:
     def keep(self, runs: np.ndarray, model) -> None:
         """Go on with the runs ``runs`` of the stack only (``model``: their stacked model)."""
         m = self.ctx.followers // self.runs
-        rows = (np.asarray(runs)[:, None] * m + np.arange(m)).reshape(-1)
+        rows = run_rows(runs, m)
         self.ctx = dataclasses.replace(self.ctx, model=model)
         self.pi_blocks = self.pi_blocks[rows]
         self.solvers = [self.solvers[i] for i in runs]

@@ -33,7 +33,7 @@ import dataclasses
 
 import numpy as np
 
-from swarm_scenario.batched import bmtv, bmv, ridge_solve, rowdot
+from swarm_scenario.batched import bmtv, bmv, ridge_solve, rowdot, run_rows
 
 from .base import Budget, Decision, Observation, PolicyContext, predicted_error
 
@@ -404,7 +404,7 @@ class SemanticPolicy:
     def keep(self, runs: np.ndarray, model) -> None:
         """Go on with the runs ``runs`` of the stack only; ``model``: their stacked model."""
         m = self.ctx.followers // self.runs
-        rows = (np.asarray(runs)[:, None] * m + np.arange(m)).reshape(-1)
+        rows = run_rows(runs, m)
         self.queue = self.queue[rows if self.budget.scope == "per_follower" else runs]
         self.avg = None if self.avg is None else self.avg[runs]
         self.cap = None if self.cap is None else self.cap[runs]
