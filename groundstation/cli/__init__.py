@@ -53,8 +53,16 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, signal.default_int_handler)
     from ..policies import BaselineDesignError, RiccatiDesignError
 
+    from ..lab import blas
+
     try:
-        return args.func(args)
+        blas.threads()
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        with blas.limited():  # (groundstation/lab/blas.py: the same rows whatever the machine's thread settings)
+            return args.func(args)
     except ScenarioError as exc:
         print(f"error: invalid input\n{exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

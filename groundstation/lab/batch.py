@@ -40,6 +40,7 @@ from ..policies.semantic_hold import initial_hold
 from ..record.metrics import SlotLog
 from ..record.stability import generic_ranks, theorem3_values
 from ..record.summary import make_summary
+from .blas import one_blas_thread
 from .engine import RunResult, Setup, _f32, _same, prepare, run
 
 #: How many runs one batch holds at most.  Its per-slot arrays and its log grow with it (about 1 MB per run of
@@ -140,6 +141,7 @@ class Stacked:
         return SimpleNamespace() if run_queue is None else SimpleNamespace(queue=run_queue(j).copy())
 
 
+@one_blas_thread
 def run_batch(scenarios: list[Scenario], stop=None) -> list[RunResult]:
     """Run scenarios of one :func:`batch_key` together; the results are in their order, each what
     :func:`groundstation.lab.engine.run` gives that scenario.  ``stop`` (a ``threading.Event``): once set, every

@@ -40,6 +40,7 @@ from ..policies.semantic_hold import initial_hold
 from ..record.metrics import SlotLog
 from ..record.stability import generic_ranks, theorem3_value
 from ..record.summary import make_summary
+from .blas import one_blas_thread
 
 
 @dataclass
@@ -56,6 +57,7 @@ class Setup:
     trace_path: str | None
 
 
+@one_blas_thread
 def prepare(scenario: Scenario, *, record: bool = False, source: str = "scenario") -> Setup:
     """Build the model, draw source, policy context and loss process of a scenario."""
     ps = paper_setup(scenario, source)
@@ -77,6 +79,7 @@ class RunResult:
     wall_time_s: float
 
 
+@one_blas_thread
 def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], None] | None = None,
         progress_every: int = 100, setup: Setup | None = None, policy=None, stream=None,
         stop=None) -> RunResult:
