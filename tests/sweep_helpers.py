@@ -47,3 +47,28 @@ def crash_bad_seed_group(group):
     if any(p.seed == BAD_SEED for p in group):
         raise MemoryError("injected crash of a whole group")
     return run_group(group)
+
+
+def die_once(group):
+    """:func:`run_group`, but the first group to start (across processes: the file named by ``SWEEP_DIE_ONCE``)
+    kills its own process with SIGKILL first, as the OOM killer would."""
+    import os
+    import signal
+
+    mark = os.environ["SWEEP_DIE_ONCE"]
+    try:
+        fd = os.open(mark, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        return run_group(group)
+    os.close(fd)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def die_on_bad_seed(group):
+    """A group computation whose process dies (SIGKILL) whenever the group holds a run of :data:`BAD_SEED`."""
+    import os
+    import signal
+
+    if any(p.seed == BAD_SEED for p in group):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return run_group(group)

@@ -171,6 +171,30 @@ def test_a_run_that_raises_is_reported_with_its_point_and_the_rest_finish(tmp_pa
     assert without_wall_time(again.rows) == without_wall_time(read_rows(small_sweep / "sweep.csv"))
 
 
+def test_a_pool_process_killed_mid_sweep_has_its_groups_run_again_in_a_new_pool(tmp_path, small_sweep, monkeypatch,
+                                                                              capsys):
+    """SIGKILL of a --jobs worker (the first group to start kills its process): the pool breaks, the groups it had
+    not finished run again in a new pool, and the sweep ends complete with an uninterrupted run's rows."""
+    monkeypatch.setenv("SWEEP_DIE_ONCE", str(tmp_path / "died"))
+    _, points = build_points(write_sweep(tmp_path))
+    out = execute(points, tmp_path / "out", 2, progress=False, work=helpers.die_once)
+    assert (tmp_path / "died").exists()  # (a process did die)
+    assert out.complete and not out.failed
+    assert without_wall_time(out.rows) == without_wall_time(read_rows(small_sweep / "sweep.csv"))
+    assert "a worker process died" in capsys.readouterr().err
+
+
+def test_a_group_that_kills_its_process_every_time_fails_after_the_restarts(tmp_path):
+    """Every group holds a run of seed 4, whose process dies each time: after POOL_RESTARTS new pools the runs are
+    failures naming the lost process, and the sweep ends (exit 3 from the command)."""
+    _, points = build_points(write_sweep(tmp_path))
+    out = execute(points, tmp_path / "out", 2, progress=False, work=helpers.die_on_bad_seed)
+    assert not out.complete and not out.interrupted and len(out.failed) == 8
+    assert all(f.error.startswith("BrokenProcessPool") for f in out.failed)
+    st = json.loads((tmp_path / "out" / "status.json").read_text())
+    assert st["state"] == "failed" and st["runs_failed"] == 8
+
+
 def test_swarm_sweep_with_a_failed_run_exits_3_and_names_it(tmp_path, monkeypatch, capsys):
     import groundstation.lab.sweep as sweep_mod
 

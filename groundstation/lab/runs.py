@@ -6,8 +6,9 @@
    their points skipped, a folder of another sweep is refused (unless ``fresh``); one process at a time
    writes a folder (a lock on it, released by the kernel however the process ends);
 2. cuts the missing points into groups (:func:`.sweep.plan_groups`) and has each computed by
-   :func:`.sweep.run_group` in this process (``jobs`` <= 1), a pool of ``jobs`` processes, or the Dask
-   scheduler at ``cluster`` (:mod:`.cluster`), which it reaches before anything is written;
+   :func:`.sweep.run_group` in this process (``jobs`` <= 1), a pool of ``jobs`` processes (started again for
+   the unfinished groups if it loses a process), or the Dask scheduler at ``cluster`` (:mod:`.cluster`), which
+   it reaches before anything is written;
 3. lands results as they come: a row goes into ``sweep.csv`` (rewritten whole by rename: a kill at any
    moment leaves the old file or the new one), a run that raised is an error beside its point (on stderr,
    in ``status.json``, in the outcome) and the others go on; ``status.json`` says how far it is;
@@ -24,6 +25,7 @@ import os
 import socket
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -95,24 +97,43 @@ def _guarded(work: Callable[[list[Point]], Result], group: list[Point]) -> Resul
         return failed_group(group, exc)
 
 
+#: How many times a pool that lost a process (SIGKILL, out of memory, a crash) is started again for the groups it
+#: had not finished; after that, they are failed runs (the same command runs them again).
+POOL_RESTARTS = 2
+
+
 def local_results(groups: list[list[Point]], jobs: int, work: Callable) -> Iterator[Result]:
-    """Each group's results as it lands, computed here (``jobs`` <= 1) or in ``jobs`` spawned processes."""
+    """Each group's results as it lands, computed here (``jobs`` <= 1) or in ``jobs`` spawned processes.  A pool
+    that loses a process breaks as a whole: the groups it had not finished are run again in a new one."""
     if jobs <= 1:
         for g in groups:
             yield _guarded(work, g)
         return
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-        futures = {pool.submit(work, g): g for g in groups}
-        try:
-            for fut in as_completed(futures):
-                try:
-                    out = fut.result()
-                except Exception as exc:  # (KeyboardInterrupt of a run cut short passes)
-                    out = failed_group(futures[fut], exc)
-                yield out
-        finally:
-            for f in futures:
-                f.cancel()
+    todo, restarts = list(groups), 0
+    while todo:
+        again = []
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(work, g): g for g in todo}
+            try:
+                for fut in as_completed(futures):
+                    try:
+                        out = fut.result()
+                    except BrokenProcessPool as exc:
+                        if restarts < POOL_RESTARTS:
+                            again.append(futures[fut])
+                            continue
+                        out = failed_group(futures[fut], exc)
+                    except Exception as exc:  # (KeyboardInterrupt of a run cut short passes)
+                        out = failed_group(futures[fut], exc)
+                    yield out
+            finally:
+                for f in futures:
+                    f.cancel()
+        if again:
+            restarts += 1
+            print(f"warning: a worker process died; its pool's {len(again)} unfinished group(s) run again in a new "
+                  f"pool (restart {restarts} of {POOL_RESTARTS})", file=sys.stderr)
+        todo = again
 
 
 @contextlib.contextmanager
