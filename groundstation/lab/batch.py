@@ -9,8 +9,9 @@ summed per run over its M rows.  The slot is the engine's, step for step.  Runs 
 (common random numbers), so each seed's streams are drawn once for all its runs.
 
 The runs are ordered by their leader configuration (:func:`leader_group`: the power budgets' values aside), and
-each group has one policy, built per run as the engine builds it: where the policy has a stacked form (``semantic``, ``paper``'s reduced form, ``idle``,
-with their power limiters) the runs' policies are merged into one that decides for all of the group's rows in one
+each group has one policy, built per run as the engine builds it: where the policy has a stacked form
+(:func:`groundstation.policies.stackable`: ``semantic``, ``paper``'s reduced form, ``idle``, baselines 1-3, with
+their power limiters) the runs' policies are merged into one that decides for all of the group's rows in one
 call (:class:`Stacked`); any other policy decides per run on its own run's rows (:class:`PerRun`: the same code on
 the same numbers), while the rest of the slot stays batched.
 
@@ -70,8 +71,8 @@ def leader_group(leader: LeaderConfig) -> str:
 
 
 def groups(scenarios: list[Scenario], max_batch: int = MAX_BATCH) -> list[list[int]]:
-    """Indices of ``scenarios`` in batches of at most ``max_batch`` (and :data:`MAX_ROWS` rows): those of one :func:`batch_key`, ordered by
-    :func:`leader_group` (so that a batch holds few policies, each deciding for many runs at once, and runs that
+    """Indices of ``scenarios`` in batches of at most ``max_batch`` runs (and :data:`MAX_ROWS` rows): those of one
+    :func:`batch_key`, ordered by :func:`leader_group` (so that a batch holds few policies, each deciding for many runs at once, and runs that
     last alike run together), in first-seen order; a scenario without a key is a batch of its own."""
     by_key: dict = {}
     for i, sc in enumerate(scenarios):
