@@ -81,6 +81,16 @@ def test_channels_and_shapes(extra):
     assert_same(scenarios(["semantic", "paper", "triggered_pid"], seeds=(1, 2), extra=("run.slots=80", *extra)))
 
 
+def test_the_triggers_of_a_large_swarm_go_one_run_at_a_time_and_stay_the_runs_alone():
+    """At M = 24 a run's (M, 9M) array of last errors is above LOOP_ABOVE: the stacked trigger loops over runs."""
+    from groundstation.policies.baselines import LOOP_ABOVE
+
+    assert 24 * 9 * 24 > LOOP_ABOVE > 12 * 9 * 12
+    alone = assert_same(scenarios(["triggered_pid", "triggered_lqr"], seeds=(1, 2, 3),
+                                  extra=("swarm.followers=24", "run.slots=40")))
+    assert all(0 < a.summary["transmission_rate_mean"] < 1 for a in alone)  # (the triggers decide both ways)
+
+
 def test_semantic_caps_bind_in_the_batch():
     """Per-follower peak caps and the total cap (one price per run found by bisection), both binding."""
     per = ("run.slots=100", "leader.power.scope=per_follower", "leader.power.average_dbw=-3",

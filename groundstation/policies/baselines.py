@@ -73,6 +73,11 @@ def sigmas(ctx: PolicyContext) -> np.ndarray:
     return np.full(m, float(s)) if np.isscalar(s) else np.asarray(s, dtype=float)
 
 
+#: Stacked triggers go one run at a time where a run's (M, 9M) array of last errors has more entries than this
+#: (M above 21): the stacked (R, M, 9M) arrays then outgrow the cache, and a call per run costs little beside them.
+LOOP_ABOVE = 4096
+
+
 class _StateTrigger:
     """Baselines 2-3: per-follower trigger on the change of the global error since its last transmission.
 
@@ -91,14 +96,17 @@ class _StateTrigger:
         flat = e.reshape(-1)
         m = self.sigma.shape[0]
         if self.last is None:
-            delta = np.ones(m, dtype=bool)
             self.last = np.tile(flat, (m, 1))
-            return delta
-        diff = self.last - flat
+            return np.ones(m, dtype=bool)
+        return self._step(self.last, flat)
+
+    def _step(self, last: np.ndarray, flat: np.ndarray) -> np.ndarray:
+        """One run's trigger on its global error ``flat`` (9M,); ``last`` (M, 9M) is updated in place."""
+        diff = last - flat
         change = rowdot(diff, diff)
         level = self.sigma * float(flat @ flat)
         delta = change <= level if self.printed else change > level
-        self.last[delta] = flat
+        last[delta] = flat
         return delta
 
     def _stacked(self, e: np.ndarray) -> np.ndarray:
@@ -108,6 +116,8 @@ class _StateTrigger:
         if self.last is None:
             self.last = np.repeat(flat[:, None, :], m, axis=1)
             return np.ones(runs * m, dtype=bool)
+        if self.last[0].size > LOOP_ABOVE:  # one run at a time: its (M, 9M) array stays in the cache
+            return np.concatenate([self._step(self.last[k], flat[k]) for k in range(runs)])
         diff = self.last - flat[:, None, :]
         change = np.sum(diff * diff, axis=-1)
         level = self.sigma * (flat[:, None, :] @ flat[:, :, None])[:, 0]  # (a stacked dot: each run's flat @ flat)
