@@ -82,11 +82,12 @@ def test_channels_and_shapes(extra):
 
 
 def test_the_triggers_of_a_large_swarm_go_one_run_at_a_time_and_stay_the_runs_alone():
-    """At M = 24 a run's (M, 9M) array of last errors is above LOOP_ABOVE: the stacked trigger loops over runs."""
+    """At M = 24 a run's (M, 9M) array of last errors is above LOOP_ABOVE: the stacked trigger loops over runs.
+    (Baseline 2's; baseline 3 has the same trigger, and its LQR design at M = 24 takes seconds per run.)"""
     from groundstation.policies.baselines import LOOP_ABOVE
 
     assert 24 * 9 * 24 > LOOP_ABOVE > 12 * 9 * 12
-    alone = assert_same(scenarios(["triggered_pid", "triggered_lqr"], seeds=(1, 2, 3),
+    alone = assert_same(scenarios(["triggered_pid"], seeds=(1, 2, 3),
                                   extra=("swarm.followers=24", "run.slots=40")))
     assert all(0 < a.summary["transmission_rate_mean"] < 1 for a in alone)  # (the triggers decide both ways)
 
