@@ -9,8 +9,9 @@ summed per run over its M rows.  The slot is the engine's, step for step.  Runs 
 (common random numbers), so each seed's streams are drawn once for all its runs.
 
 The runs are ordered by their leader configuration (:func:`leader_group`: the power budgets' values aside), and
-each group has one policy, built per run as the engine builds it: where the policy has a stacked form (``semantic``, ``paper``'s reduced form, ``idle``,
-with their power limiters) the runs' policies are merged into one that decides for all of the group's rows in one
+each group has one policy, built per run as the engine builds it: where the policy has a stacked form
+(:func:`groundstation.policies.stackable`: ``semantic``, ``paper``'s reduced form, ``idle``, baselines 1-3, with
+their power limiters) the runs' policies are merged into one that decides for all of the group's rows in one
 call (:class:`Stacked`); any other policy decides per run on its own run's rows (:class:`PerRun`: the same code on
 the same numbers), while the rest of the slot stays batched.
 
@@ -30,6 +31,7 @@ import numpy as np
 
 from link.loss import LossProcess
 from link.slot_radio import SlotRadio
+from swarm_scenario.batched import run_rows
 from swarm_scenario.draws import StackedDraws
 from swarm_scenario.schema import LeaderConfig, Scenario
 from swarm_sim.paper_model import stack_models
@@ -39,6 +41,7 @@ from ..policies.semantic_hold import initial_hold
 from ..record.metrics import SlotLog
 from ..record.stability import generic_ranks, theorem3_values
 from ..record.summary import make_summary
+from .blas import one_blas_thread
 from .engine import RunResult, Setup, _f32, _same, prepare, run
 
 #: How many runs one batch holds at most.  Its per-slot arrays and its log grow with it (about 1 MB per run of
@@ -68,8 +71,8 @@ def leader_group(leader: LeaderConfig) -> str:
 
 
 def groups(scenarios: list[Scenario], max_batch: int = MAX_BATCH) -> list[list[int]]:
-    """Indices of ``scenarios`` in batches of at most ``max_batch`` (and :data:`MAX_ROWS` rows): those of one :func:`batch_key`, ordered by
-    :func:`leader_group` (so that a batch holds few policies, each deciding for many runs at once, and runs that
+    """Indices of ``scenarios`` in batches of at most ``max_batch`` runs (and :data:`MAX_ROWS` rows): those of one
+    :func:`batch_key`, ordered by :func:`leader_group` (so that a batch holds few policies, each deciding for many runs at once, and runs that
     last alike run together), in first-seen order; a scenario without a key is a batch of its own."""
     by_key: dict = {}
     for i, sc in enumerate(scenarios):
@@ -139,6 +142,7 @@ class Stacked:
         return SimpleNamespace() if run_queue is None else SimpleNamespace(queue=run_queue(j).copy())
 
 
+@one_blas_thread
 def run_batch(scenarios: list[Scenario], stop=None) -> list[RunResult]:
     """Run scenarios of one :func:`batch_key` together; the results are in their order, each what
     :func:`groundstation.lab.engine.run` gives that scenario.  ``stop`` (a ``threading.Event``): once set, every
@@ -169,7 +173,7 @@ class _Batch:
         cfg = setups[0].scenario
         self.cfg = cfg
         self.m = m = setups[0].model.followers
-        self.n = n = len(setups)
+        n = len(setups)
         self.models = [s.model for s in setups]
         self.model = stack_models(self.models)
         ends = np.cumsum(sizes)
@@ -261,7 +265,7 @@ class _Batch:
     def keep(self, runs: np.ndarray) -> None:
         """Go on with the runs at positions ``runs`` of the current batch."""
         m = self.m
-        rows = (runs[:, None] * m + np.arange(m)).reshape(-1)
+        rows = run_rows(runs, m)
         kept = set(self.alive[runs].tolist())
         groups_left = []
         for idx, pol in self.policies:

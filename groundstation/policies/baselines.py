@@ -37,12 +37,12 @@ import math
 
 import numpy as np
 
-from swarm_scenario.batched import bmv, rowdot
+from swarm_scenario.batched import bmv, rowdot, run_rows
 import scipy.linalg
 
 from swarm_scenario.schema import N_R
 
-from .base import Decision, Observation, PolicyContext, error
+from .base import Decision, Observation, PolicyContext, error, stacked_copy
 
 
 class BaselineDesignError(ValueError):
@@ -73,6 +73,11 @@ def sigmas(ctx: PolicyContext) -> np.ndarray:
     return np.full(m, float(s)) if np.isscalar(s) else np.asarray(s, dtype=float)
 
 
+#: Stacked triggers go one run at a time where a run's (M, 9M) array of last errors has more entries than this
+#: (M above 21): the stacked (R, M, 9M) arrays then outgrow the cache, and a call per run costs little beside them.
+LOOP_ABOVE = 4096
+
+
 class _StateTrigger:
     """Baselines 2-3: per-follower trigger on the change of the global error since its last transmission.
 
@@ -91,14 +96,17 @@ class _StateTrigger:
         flat = e.reshape(-1)
         m = self.sigma.shape[0]
         if self.last is None:
-            delta = np.ones(m, dtype=bool)
             self.last = np.tile(flat, (m, 1))
-            return delta
-        diff = self.last - flat
+            return np.ones(m, dtype=bool)
+        return self._step(self.last, flat)
+
+    def _step(self, last: np.ndarray, flat: np.ndarray) -> np.ndarray:
+        """One run's trigger on its global error ``flat`` (9M,); ``last`` (M, 9M) is updated in place."""
+        diff = last - flat
         change = rowdot(diff, diff)
         level = self.sigma * float(flat @ flat)
         delta = change <= level if self.printed else change > level
-        self.last[delta] = flat
+        last[delta] = flat
         return delta
 
     def _stacked(self, e: np.ndarray) -> np.ndarray:
@@ -108,6 +116,8 @@ class _StateTrigger:
         if self.last is None:
             self.last = np.repeat(flat[:, None, :], m, axis=1)
             return np.ones(runs * m, dtype=bool)
+        if self.last[0].size > LOOP_ABOVE:  # one run at a time: its (M, 9M) array stays in the cache
+            return np.concatenate([self._step(self.last[k], flat[k]) for k in range(runs)])
         diff = self.last - flat[:, None, :]
         change = np.sum(diff * diff, axis=-1)
         level = self.sigma * (flat[:, None, :] @ flat[:, :, None])[:, 0]  # (a stacked dot: each run's flat @ flat)
@@ -148,16 +158,14 @@ class PidPolicy:
         """One policy for the stacked rows of several runs' policies (before their first slot; ``model``: their
         stacked model); each run keeps its own gains."""
         first = policies[0]
-        out = cls.__new__(cls)
-        out.__dict__.update(first.__dict__)
-        out.ctx = dataclasses.replace(first.ctx, model=model)
+        out = stacked_copy(policies, model)
         out.bs_pinv = np.concatenate([p.bs_pinv for p in policies])
         out.trigger = None if first.trigger is None else _StateTrigger.stacked([p.trigger for p in policies])
         return out
 
     def keep(self, runs: np.ndarray, model) -> None:
         m = self.bs_pinv.shape[0] // self.ctx.model.runs
-        rows = (np.asarray(runs)[:, None] * m + np.arange(m)).reshape(-1)
+        rows = run_rows(runs, m)
         self.ctx = dataclasses.replace(self.ctx, model=model)
         self.bs_pinv = self.bs_pinv[rows]
         if self.integral is not None:
@@ -214,9 +222,7 @@ class LqrPolicy:
         """One policy for the stacked rows of several runs' policies (before their first slot; ``model``: their
         stacked model); each run keeps its own gain, applied by a stacked matrix-vector product."""
         first = policies[0]
-        out = cls.__new__(cls)
-        out.__dict__.update(first.__dict__)
-        out.ctx = dataclasses.replace(first.ctx, model=model)
+        out = stacked_copy(policies, model)
         out.gain = np.stack([p.gain for p in policies])
         out.ff = None if first.ff is None else np.stack([p.ff for p in policies])
         out.trigger = _StateTrigger.stacked([p.trigger for p in policies])
