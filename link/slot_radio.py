@@ -101,6 +101,13 @@ class SlotRadio:
             raise RuntimeError("zero_forced() before begin()")
         return radio.precode(self._slot[1], s)
 
+    def csi_error(self) -> np.ndarray:
+        """``Hhat - H`` (M, 9, N_t) of this slot (between :meth:`begin` and :meth:`deliver_u`): the error of the
+        leader's CSI (zero with ``channel.csi = 'perfect'`` and on direct links)."""
+        if self._slot is None:
+            raise RuntimeError("csi_error() before begin()")
+        return self._slot[1] - self._slot[0]
+
     def deliver_u(self, u: np.ndarray, delta: np.ndarray) -> Delivery:
         """Radiate the transmit vectors ``u`` (M, N_t) of the followers with ``delta`` (M,) for this slot: eq. (3)."""
         if self._slot is None:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import math
 import os
@@ -11,6 +12,8 @@ from typing import Any, Iterable
 
 from .files import LIMITS, NotReadable, read_limited
 from .schema import Scenario, SweepFile, TradeoffFile
+from .schema.units import USER_POLICY
+from .user_policy import find_class
 from .validate import ScenarioError, build
 from .signing_key import key_file_problems
 from .zenoh_files import FILE_KEYS, zenoh_file_problems
@@ -106,8 +109,9 @@ def read_toml(path: str | os.PathLike) -> dict:
 
 
 def _resolve_trace(obj, path: Path):
-    """Make the scenario's file references (replay.trace, swarm.matrices, the [zenoh] files, signing.key_file)
-    absolute, relative to its file; reject [zenoh] files and key files that are missing or of the wrong kind."""
+    """Make the scenario's file references (replay.trace, swarm.matrices, the [zenoh] files, signing.key_file,
+    leader.user.path) absolute, relative to its file; reject [zenoh] files and key files that are missing or of the
+    wrong kind, and a user policy (``leader.policy = "user"``) whose class cannot be found or is not a policy."""
     def absolute(ref: str) -> str:
         return ref if os.path.isabs(ref) else str((path.parent / ref).resolve())
 
@@ -121,6 +125,12 @@ def _resolve_trace(obj, path: Path):
         problems = zenoh_file_problems(obj.zenoh, str(path))
         if problems:
             raise ScenarioError(problems)
+    user = obj.leader.user
+    if user.path is not None:
+        user = dataclasses.replace(user, path=absolute(user.path))
+        obj = dataclasses.replace(obj, leader=dataclasses.replace(obj.leader, user=user))
+    if obj.leader.policy == USER_POLICY:
+        find_class(user.object, user.path, str(path))
     if obj.signing.key_file is not None:
         obj = dataclasses.replace(obj, signing=dataclasses.replace(obj.signing, key_file=absolute(obj.signing.key_file)))
         problems = key_file_problems(obj.signing, str(path))
@@ -129,38 +139,69 @@ def _resolve_trace(obj, path: Path):
     return obj
 
 
-def load_scenario(path: str | os.PathLike, overrides: Iterable[str] = ()) -> Scenario:
+def load_scenario(path: str | os.PathLike, overrides: Iterable[str] = (), extra: dict | None = None) -> Scenario:
     """Load and validate a scenario file, with ``key=value`` overrides applied first.
 
     A sweep file is a scenario too: its base point (the file without its ``[sweep]`` section,
     which is still validated).  A problem with a key an override set names the override
-    (``--set swarm.followers=0: swarm.followers: must be >= 1``), not the file.
+    (``--set swarm.followers=0: swarm.followers: must be >= 1``), not the file.  ``extra``: a nested table
+    merged over the file before the overrides (the research API's keyword sections); its problems name it as
+    ``keyword SECTION``.
     """
     p = Path(path)
-    overrides = list(overrides)
-    table = merge(read_toml(p), parse_overrides(overrides))
-    with _naming_overrides(overrides):
+    return _build_scenario(read_toml(p), str(p), p, list(overrides), extra)
+
+
+def scenario_from(table: dict, source: str = "<dict>", overrides: Iterable[str] = (), extra: dict | None = None,
+                  base_dir: str | os.PathLike | None = None) -> Scenario:
+    """Validate an in-memory table as :func:`load_scenario` validates a file: ``extra`` and ``overrides`` merged
+    over it and named in problems, file references (traces, matrices, key files) relative to ``base_dir``
+    (default: the working directory), a ``[sweep]`` or ``[tradeoff]`` table's base point."""
+    where = Path(base_dir) if base_dir is not None else Path.cwd()
+    return _build_scenario(copy.deepcopy(table), source, where / "<table>", list(overrides), extra)
+
+
+def _build_scenario(table: dict, source: str, p: Path, overrides: list[str], extra: dict | None) -> Scenario:
+    table = merge(merge(table, extra or {}), parse_overrides(overrides))
+    labels = {item.split("=", 1)[0].strip(): f"--set {item}" for item in overrides if "=" in item}
+    for key in _leaf_keys(extra or {}):  # (an override of the same key wins, and names the problem)
+        labels.setdefault(key, f"keyword {key.split('.')[0]}")
+    with _naming(labels):
         for section, cls in (("sweep", SweepFile), ("tradeoff", TradeoffFile)):
             if section in table:
                 if section == "sweep" and "tradeoff" in table:
-                    raise ScenarioError([(str(p), "tradeoff", "a file has [sweep] or [tradeoff], not both")])
-                whole = build(cls, table, str(p))
+                    raise ScenarioError([(source, "tradeoff", "a file has [sweep] or [tradeoff], not both")])
+                whole = build(cls, table, source)
                 base = Scenario(**{f.name: getattr(whole, f.name) for f in dataclasses.fields(Scenario)})
                 return _resolve_trace(base, p)
-        return _resolve_trace(build(Scenario, table, str(p)), p)
+        return _resolve_trace(build(Scenario, table, source), p)
+
+
+def _leaf_keys(table: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k, v in table.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        out += _leaf_keys(v, key) if isinstance(v, dict) and v else [key]
+    return out
 
 
 @contextlib.contextmanager
 def _naming_overrides(items: list[str], source: str = "--set"):
     """Re-attribute the problems of keys that ``items`` (``key=value`` overrides) set: to ``--set key=value``."""
-    keys = {item.split("=", 1)[0].strip(): item for item in items if "=" in item}
+    with _naming({item.split("=", 1)[0].strip(): f"{source} {item}" for item in items if "=" in item}):
+        yield
+
+
+@contextlib.contextmanager
+def _naming(labels: dict[str, str]):
+    """Re-attribute the problems of the keys of ``labels`` (or below them) to their label."""
     try:
         yield
     except ScenarioError as exc:
         def origin(file: str, key: str) -> str:
-            for k, item in keys.items():
+            for k, label in labels.items():
                 if key == k or key.startswith((k + ".", k + "[")):
-                    return f"{source} {item}"
+                    return label
             return file
 
         raise ScenarioError([(origin(f, k), k, r) for f, k, r in exc.problems]) from None

@@ -13,7 +13,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 #: From the ground up: a package may import those before it, never those after it.
-LAYERS = ("mavwire", "swarm_scenario", "link", "swarm_sim", "groundstation")
+LAYERS = ("mavwire", "swarm_scenario", "link", "swarm_sim", "groundstation", "swarm")
 
 
 def modules() -> dict[str, tuple[Path, bool]]:
@@ -67,7 +67,8 @@ def graph() -> dict[str, set[str]]:
 
 
 def test_the_packages_import_downwards_only():
-    """mavwire, swarm_scenario, link, swarm_sim, groundstation: each imports only packages before it."""
+    """mavwire, swarm_scenario, link, swarm_sim, groundstation, swarm (the research API): each imports only packages
+    before it."""
     bad = []
     for name, targets in graph().items():
         here = LAYERS.index(name.split(".")[0])

@@ -40,6 +40,7 @@ from ..policies.semantic_hold import initial_hold
 from ..record.metrics import SlotLog
 from ..record.stability import generic_ranks, theorem3_value
 from ..record.summary import make_summary
+from ..record.trajectory import Trajectory
 
 
 @dataclass
@@ -69,23 +70,27 @@ def prepare(scenario: Scenario, *, record: bool = False, source: str = "scenario
 
 @dataclass
 class RunResult:
-    """The outcome of a run: its per-slot log, summary and (if recorded) the draws."""
+    """The outcome of a run: its per-slot log, summary and (if recorded) the draws; with ``trajectory=True`` the
+    states, targets, radiated and received vectors and CSI errors of every slot (:class:`Trajectory`)."""
 
     setup: Setup
     log: SlotLog
     summary: dict
     wall_time_s: float
+    trajectory: Trajectory | None = None
 
 
 def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], None] | None = None,
         progress_every: int = 100, setup: Setup | None = None, policy=None, stream=None,
-        stop=None) -> RunResult:
+        stop=None, trajectory: bool = False) -> RunResult:
     """Run a scenario in process.  Ctrl-C ends it early with a valid partial result.
 
     ``stream`` (a :class:`groundstation.record.results.ResultsStream`) gets the slot log when the run starts and
     every slot as it is recorded, so the results folder fills as the run goes; the caller finishes it.
     ``stop`` (a ``threading.Event``): once set, the run ends before its next slot, as interrupted (what
     ``swarm run --in-process`` does on SIGINT and SIGTERM).
+    ``trajectory``: also keep x, r, u, the received u and the CSI error of every slot (``RunResult.trajectory``,
+    :mod:`groundstation.record.trajectory`); off, the slot loop does nothing more than without it.
     """
     setup = setup or prepare(scenario, record=record)
     cfg = scenario
@@ -111,6 +116,7 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
     if stream is not None:
         stream.begin(log)
     advance = stream.advance if stream is not None else None
+    traj = Trajectory(slots, m, ch.n_t, x, r) if trajectory else None
     start = time.perf_counter()
     try:
         for t in range(slots):
@@ -120,8 +126,10 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
             d = setup.draws.slot(t)
             hhat = slot_radio.begin(d.fading, d.pilot_noise, d.channel_noise, d.loss_uniform)
             decision = policy.decide(Observation(t, wire(x), r, hhat))
+            csi_error = slot_radio.csi_error() if traj is not None else None
             out = slot_radio.deliver_u(decision.u, decision.delta)
             uhat = wire(out.uhat)
+            received = uhat
             if held is not None:  # zero-order hold: a follower that got nothing flies the last setpoint
                 held = np.where(out.sent[:, None], uhat, held)
                 uhat = held
@@ -129,6 +137,8 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
             r = model.target_step(r)
             err = x - r
             cost = float(np.sum(err * err))
+            if traj is not None:
+                traj.record(t, x, r, np.where(decision.delta[:, None], decision.u, 0.0), received, csi_error)
             if not log.record(t, cost, decision.delta, out.lost, out.power,
                               theorem3_value(decision.delta, ranks)):
                 break
@@ -140,7 +150,7 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
         status = "interrupted"
     wall = time.perf_counter() - start
     summary = make_summary(cfg, model, log, status, wall, design_s, policy, setup.trace_path)
-    return RunResult(setup, log, summary, wall)
+    return RunResult(setup, log, summary, wall, traj)
 
 
 def _f32(a: np.ndarray) -> np.ndarray:

@@ -18,6 +18,7 @@ from .riccati import RiccatiDesignError
 from .semantic import SemanticPolicy
 from .semantic_hold import HoldSemanticPolicy, KeepAlive, ReferencePolicy, keepalive_slots
 from .semantic_riccati import SemanticRiccatiPolicy
+from .user import Checked, make_user_policy
 
 
 class IdlePolicy:
@@ -107,10 +108,27 @@ def _make(ctx: PolicyContext, name: str):
         inner = LqrPolicy(ctx)
     elif name == "csi_lqr":
         inner = CsiLqrPolicy(ctx)
+    elif name == "user":
+        inner = make_user_policy(ctx)
     else:
         raise ValueError(f"unknown policy {name!r}")
     limiter = PowerLimiter(Budget.from_config(ctx.leader.power), ctx.followers, ctx.leader.power.bucket_slots)
     return Limited(inner, limiter) if limiter.active else inner
 
 
-__all__ = ["stackable", "stacked_policy", "BaselineDesignError", "Decision", "Observation", "PolicyContext", "RiccatiDesignError", "make_policy"]
+def limited(policy, ctx: PolicyContext):
+    """``policy`` held to the scenario's power budget by the limiter, as the baselines are (itself without one)."""
+    limiter = PowerLimiter(Budget.from_config(ctx.leader.power), ctx.followers, ctx.leader.power.bucket_slots)
+    return Limited(policy, limiter) if limiter.active else policy
+
+
+def user_policy(obj, ctx: PolicyContext):
+    """A policy object of one's own (built already, or a class built here with ``ctx``), checked every slot and
+    held to the budget like :func:`make_policy`'s user policy (:mod:`.user`)."""
+    inner = obj(ctx) if isinstance(obj, type) else obj
+    policy = limited(Checked(inner, ctx), ctx)
+    n = keepalive_slots(ctx)
+    return KeepAlive(policy, n, ctx.model.hold_input, ctx.followers) if n else policy
+
+
+__all__ = ["user_policy", "stackable", "stacked_policy", "BaselineDesignError", "Decision", "Observation", "PolicyContext", "RiccatiDesignError", "make_policy"]

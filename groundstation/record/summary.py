@@ -28,6 +28,8 @@ def make_summary(cfg: Scenario, model: PaperModel, log: SlotLog, status: str, wa
         "policy_design_s": design_s,
         "slots_per_second": log.completed / wall if wall > 0 else None,
     })
+    if cfg.leader.policy == "user":
+        summary["user_policy"] = cfg.leader.user.object
     if policy is not None and hasattr(policy, "queue"):
         summary["power"]["virtual_queue_final"] = [float(v) for v in np.atleast_1d(policy.queue)]
     return summary

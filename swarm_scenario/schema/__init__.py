@@ -12,7 +12,7 @@ One module per section: :mod:`.units`, :mod:`.run`, :mod:`.swarm`, :mod:`.channe
 :mod:`.fabric`, :mod:`.scenario`, :mod:`.sweeps`; every name is importable from here.
 """
 from .units import (
-    N_R, STATE_DIM, POLICIES, NAME, BIG, BIG_GAIN, SMALL, MAX_FOLLOWER_SLOTS, MAX_CSI_ENTRIES, TIME_BOOT_MS_END,
+    N_R, STATE_DIM, POLICIES, USER_POLICY, LEADER_POLICIES, NAME, BIG, BIG_GAIN, SMALL, MAX_FOLLOWER_SLOTS, MAX_CSI_ENTRIES, TIME_BOOT_MS_END,
     dbw_to_w, w_to_dbw,
 )
 from .run import RunConfig
@@ -20,7 +20,7 @@ from .swarm import SwarmConfig
 from .channel import NoLoss, BernoulliLoss, GilbertElliottLoss, SnrOutageLoss, LossConfig, ChannelConfig
 from .leader import (
     PowerConfig, PaperPolicyConfig, SemanticPolicyConfig, RiccatiPolicyConfig, CsiLqrConfig, BaselineConfig,
-    ConnectionConfig, FlightConfig, EnvelopeConfig, LeaderConfig,
+    ConnectionConfig, FlightConfig, EnvelopeConfig, UserPolicyConfig, LeaderConfig,
 )
 from .sim import DEFAULT_RATES_HZ, StreamRates, Px4Params, SimConfig
 from .fabric import LinkConfig, ZenohConfig, PX4_UNSIGNED, SigningConfig, ReplayConfig
@@ -28,11 +28,11 @@ from .scenario import Scenario
 from .sweeps import SWEEPABLE, INTEGER_KEYS, SweepConfig, SweepFile, SeriesConfig, TradeoffConfig, TradeoffFile
 
 __all__ = [
-    'N_R', 'STATE_DIM', 'POLICIES', 'NAME', 'BIG', 'BIG_GAIN', 'SMALL', 'MAX_FOLLOWER_SLOTS', 'MAX_CSI_ENTRIES',
+    'N_R', 'STATE_DIM', 'POLICIES', 'USER_POLICY', 'LEADER_POLICIES', 'NAME', 'BIG', 'BIG_GAIN', 'SMALL', 'MAX_FOLLOWER_SLOTS', 'MAX_CSI_ENTRIES',
     'TIME_BOOT_MS_END', 'dbw_to_w', 'w_to_dbw', 'RunConfig', 'SwarmConfig', 'NoLoss', 'BernoulliLoss',
     'GilbertElliottLoss', 'SnrOutageLoss', 'LossConfig', 'ChannelConfig', 'PowerConfig', 'PaperPolicyConfig',
     'SemanticPolicyConfig', 'RiccatiPolicyConfig', 'CsiLqrConfig', 'BaselineConfig', 'ConnectionConfig',
-    'FlightConfig', 'EnvelopeConfig', 'LeaderConfig', 'DEFAULT_RATES_HZ', 'StreamRates', 'Px4Params',
+    'FlightConfig', 'EnvelopeConfig', 'UserPolicyConfig', 'LeaderConfig', 'DEFAULT_RATES_HZ', 'StreamRates', 'Px4Params',
     'SimConfig', 'LinkConfig', 'ZenohConfig', 'PX4_UNSIGNED', 'SigningConfig', 'ReplayConfig', 'Scenario',
     'SWEEPABLE', 'INTEGER_KEYS', 'SweepConfig', 'SweepFile', 'SeriesConfig', 'TradeoffConfig', 'TradeoffFile',
 ]

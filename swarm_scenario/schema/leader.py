@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ..validate import spec
-from .units import POLICIES, BIG, SMALL
+from .units import LEADER_POLICIES, USER_POLICY, BIG, SMALL
 
 
 @dataclass(frozen=True)
@@ -248,10 +248,31 @@ class EnvelopeConfig:
 
 
 @dataclass(frozen=True)
+class UserPolicyConfig:
+    """``[leader.user]``: a policy of one's own, run when ``leader.policy = "user"`` (docs/api.md, "Policies of
+    your own"): a class built with the run's ``PolicyContext`` that has ``decide(Observation) -> Decision``.
+    It is imported and checked when the scenario is loaded, before anything runs."""
+
+    object: str | None = field(default=None, metadata=spec(
+        "The policy class as 'module:Class' (e.g. 'event_trigger:EventTrigger'; a dotted module and a dotted"
+        " attribute path are fine)."))
+    path: str | None = field(default=None, metadata=spec(
+        "A folder searched first for the module, relative to the scenario file (unset: the module must be"
+        " importable as it is)."))
+
+    def _check(self):
+        if self.object is not None:
+            module, sep, attr = self.object.partition(":")
+            if not sep or not module.strip() or not attr.strip() or ":" in attr:
+                yield "object", f"{self.object!r} is not 'module:Class'"
+
+
+@dataclass(frozen=True)
 class LeaderConfig:
     """``[leader]``: which policy decides delta_m(t) and u_m(t), and its parameters."""
 
-    policy: str = field(default="semantic", metadata=spec("Policy the leader runs.", choices=POLICIES))
+    policy: str = field(default="semantic", metadata=spec(
+        "Policy the leader runs ('user': the class leader.user.object names).", choices=LEADER_POLICIES))
     p_on: float = field(default=1.0, metadata=spec("Activation cost P_on of a transmission (Problem 1).", ge=0.0,
                                                    le=BIG))
     gamma: float = field(default=0.0, metadata=spec("Communication price gamma per unit transmit power.", ge=0.0,
@@ -264,3 +285,8 @@ class LeaderConfig:
     flight: FlightConfig = field(default_factory=FlightConfig, metadata=spec("[leader.flight]"))
     riccati: RiccatiPolicyConfig = field(default_factory=RiccatiPolicyConfig, metadata=spec("[leader.riccati]"))
     csi_lqr: CsiLqrConfig = field(default_factory=CsiLqrConfig, metadata=spec("[leader.csi_lqr]"))
+    user: UserPolicyConfig = field(default_factory=UserPolicyConfig, metadata=spec("[leader.user]"))
+
+    def _check(self):
+        if self.policy == USER_POLICY and self.user.object is None:
+            yield "user.object", "required with leader.policy = 'user': the policy class, as 'module:Class'"

@@ -13,6 +13,10 @@ STATE_DIM = 9
 #: Policies the leader can run (see ``groundstation.policies``).
 POLICIES = ("paper", "semantic", "periodic_pid", "triggered_pid", "triggered_lqr", "idle", "semantic_riccati", "csi_lqr",
             "reference")
+#: ``leader.policy`` of a policy of one's own, named by ``leader.user.object`` (``module:Class``; docs/api.md).
+USER_POLICY = "user"
+#: What ``leader.policy`` may be: the built-in policies and a user's.
+LEADER_POLICIES = POLICIES + (USER_POLICY,)
 
 
 #: What a name (run, sweep, trade-off) may be: it becomes a folder name and part of a Zenoh key expression.
