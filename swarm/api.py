@@ -141,8 +141,8 @@ def run(source, *overrides: str, policy=None, seed: int | None = None, slots: in
     """Run a scenario in this process (the engine of ``swarm run --in-process``, the same numbers).
 
     ``source`` and the overrides as :func:`scenario` takes them.  ``policy``: a policy name (``--policy``), or a
-    policy of your own, an object with ``decide(obs)`` or a class built as ``cls(ctx)`` (docs/api.md, "Policies of
-    your own").  ``trajectory=False`` keeps only the per-slot log (cost, delta, power, lost), a little faster.
+    policy of your own: an object with ``decide(obs)``, or a class or factory built as ``policy(ctx)`` with the
+    run's :class:`~swarm.PolicyContext` (docs/api.md, "Policies of your own").  ``trajectory=False`` keeps only the per-slot log (cost, delta, power, lost), a little faster.
     """
     from groundstation.lab.engine import prepare, run as engine_run
     from groundstation.policies import user_policy
@@ -151,19 +151,30 @@ def run(source, *overrides: str, policy=None, seed: int | None = None, slots: in
     own = policy is not None and not isinstance(policy, str)
     sc = scenario(source, *overrides, policy=None if own else policy, seed=seed, slots=slots, **sections)
     if own:
-        problems = protocol_problems(policy) if isinstance(policy, type) else (
-            [] if callable(getattr(policy, "decide", None)) else ["it has no method decide(obs)"])
+        if isinstance(policy, type):
+            problems = protocol_problems(policy)
+        elif callable(getattr(policy, "decide", None)) or callable(policy):
+            problems = []
+        else:
+            problems = ["it has no method decide(obs), and is not a class or a factory f(ctx) -> policy"]
         if problems:
             raise TypeError(f"{policy!r} is not a policy: {'; '.join(problems)}")
         setup = prepare(sc)
         built = user_policy(policy, setup.ctx)
         res = engine_run(sc, setup=setup, policy=built, trajectory=trajectory)
         res.summary["policy"] = "user"
-        cls = policy if isinstance(policy, type) else type(policy)
-        res.summary["user_policy"] = getattr(policy, "name", None) or f"{cls.__module__}:{cls.__qualname__}"
+        res.summary["user_policy"] = _describe(policy, setup.ctx, built)
     else:
         res = engine_run(sc, trajectory=trajectory)
     return _result(sc, res)
+
+
+def _describe(policy, ctx, built) -> str:
+    """The ``name`` of the policy object that ran, or its ``module:Class``."""
+    while hasattr(built, "inner"):  # (the limiter, the keep-alive, the check around it)
+        built = built.inner
+    cls = type(built)
+    return getattr(built, "name", None) or f"{cls.__module__}:{cls.__qualname__}"
 
 
 def _result(sc: Scenario, res) -> Result:

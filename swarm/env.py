@@ -21,7 +21,8 @@ policy's input for that follower (the CSI-aware ridge solution at the price per 
   same episode.
 
 The environment does not enforce a power budget (the price per watt is how the agent is charged); ``info`` has
-the slot's ``cost``, ``transmissions``, ``power_w`` and ``lost``, and, at the end, the run's ``summary``.
+the slot's ``cost`` (and ``cost_per_follower``, ``||x_m - r_m||^2`` after the slot), ``transmissions`` (and
+``delta``), ``power_w`` (and ``power_per_follower``) and ``lost``, and, at the end, the run's ``summary``.
 
 Registered as ``SwarmTransmit-v0``: ``gymnasium.make("swarm.env:SwarmTransmit-v0", scenario=...)``;
 :func:`make_vector` steps several seeds (``gymnasium.vector.SyncVectorEnv``).
@@ -115,7 +116,10 @@ class SwarmTransmitEnv(gymnasium.Env):
         self.spent += power
         n = int(delta.sum())
         reward = -out.cost - self.price_tx * n - self.price_w * power
-        info = {"cost": out.cost, "transmissions": n, "power_w": power, "lost": int(out.delivery.lost.sum())}
+        err = self.stepper.x - self.stepper.r
+        info = {"cost": out.cost, "transmissions": n, "power_w": power, "lost": int(out.delivery.lost.sum()),
+                "cost_per_follower": np.einsum("mi,mi->m", err, err), "delta": delta,
+                "power_per_follower": out.delivery.power}
         terminated = not out.alive
         truncated = out.alive and self.stepper.done
         if self.stepper.done:

@@ -123,9 +123,11 @@ def limited(policy, ctx: PolicyContext):
 
 
 def user_policy(obj, ctx: PolicyContext):
-    """A policy object of one's own (built already, or a class built here with ``ctx``), checked every slot and
-    held to the budget like :func:`make_policy`'s user policy (:mod:`.user`)."""
-    inner = obj(ctx) if isinstance(obj, type) else obj
+    """A policy of one's own: an object with ``decide``, or a class or factory built here as ``obj(ctx)``; checked
+    every slot and held to the budget like :func:`make_policy`'s user policy (:mod:`.user`)."""
+    inner = obj if callable(getattr(obj, "decide", None)) and not isinstance(obj, type) else obj(ctx)
+    if not callable(getattr(inner, "decide", None)):
+        raise TypeError(f"{obj!r}(ctx) gave {inner!r}, which has no method decide(obs)")
     policy = limited(Checked(inner, ctx), ctx)
     n = keepalive_slots(ctx)
     return KeepAlive(policy, n, ctx.model.hold_input, ctx.followers) if n else policy
