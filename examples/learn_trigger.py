@@ -34,11 +34,16 @@ from swarm.env import DEFAULT, SwarmTransmitEnv, actuator
 
 #: The price per transmission of training, and semantic's P_on for the same objective.
 PRICE = 10.0
+#: The scenario: the environment's default (the quickstart's swarm, no budget), open-loop unstable (spectral
+#: radius 1.05) or, with --family stable, the stable feasible family's 0.95.
+FAMILIES = {"unstable": (), "stable": ("swarm.a_spectral_radius=0.95",)}
+FAMILY: tuple[str, ...] = ()
 
 
-def features(gain: np.ndarray, c: np.ndarray, power: np.ndarray, price: float = PRICE) -> np.ndarray:
+def features(gain: np.ndarray, c: np.ndarray, power: np.ndarray, price: float | None = None) -> np.ndarray:
     """(M, 4): bias, log(gain / price), log ||c||^2, log power (floored: a follower with nothing to gain)."""
     tiny = 1e-12
+    price = PRICE if price is None else price
     return np.stack([np.ones_like(gain), np.log(np.maximum(gain, tiny) / price),
                      np.log(np.maximum(np.einsum("mi,mi->m", c, c), tiny)), np.log(np.maximum(power, tiny))], axis=1)
 
@@ -75,7 +80,7 @@ def train(iterations: int = 40, episodes: int = 8, slots: int = 200, discount: f
 
     The features are standardised with their mean and spread over one episode of coin-flip triggering (so that
     the bias and the slopes learn at one pace); the returned theta has that folded in."""
-    env = SwarmTransmitEnv(overrides=(f"run.slots={slots}",), price_per_transmission=PRICE)
+    env = SwarmTransmitEnv(overrides=(*FAMILY, f"run.slots={slots}"), price_per_transmission=PRICE)
     rng = np.random.default_rng(seed)
     mu, sd = _feature_scale(env, rng)
     theta = np.zeros(4)
@@ -138,23 +143,33 @@ def _rollout(env, seed, theta, mu, sd, rng, discount):
     return np.array(phis), np.array(scores), go, float(np.mean(acts)), float(-rews.mean())
 
 
+def _runs(seeds, slots, **kw) -> list[tuple[float, float | None]]:
+    """(transmission rate, average error cost or None if diverged) of each seed's run."""
+    out = []
+    for s in seeds:
+        res = swarm.run(DEFAULT, *FAMILY, f"run.slots={slots}", seed=s, trajectory=False, **kw)
+        out.append((res.summary["transmission_rate_mean"], res.summary["average_error_cost"]))
+    return out
+
+
 def _evaluate(seeds, slots, **kw) -> tuple[float, float | None]:
     """Mean transmission rate and mean average error over ``seeds`` (None if a run diverged)."""
-    rates, errs = [], []
-    for s in seeds:
-        res = swarm.run(DEFAULT, f"run.slots={slots}", "leader.power.average_dbw=unset", seed=s, trajectory=False,
-                        **kw)
-        rates.append(res.summary["transmission_rate_mean"])
-        errs.append(res.summary["average_error_cost"])
-    return float(np.mean(rates)), None if any(e is None for e in errs) else float(np.mean(errs))
+    return _mean(_runs(seeds, slots, **kw))
+
+
+def _mean(runs) -> tuple[float, float | None]:
+    errs = [e for _, e in runs]
+    return float(np.mean([r for r, _ in runs])), None if any(e is None for e in errs) else float(np.mean(errs))
 
 
 def _at_rate(front: list[tuple[float, float | None]], rate: float) -> tuple[float | None, str]:
-    """Log error interpolated at ``rate`` along a front of (rate, error) points."""
+    """Log error interpolated at ``rate`` along a front of (rate, error) points (error None: diverged)."""
     pts = sorted((r, e) for r, e in front if e is not None)
-    if not pts or not pts[0][0] - 0.01 <= rate <= pts[-1][0] + 0.01:
-        lo, hi = (min(r for r, _ in front), max(r for r, _ in front)) if front else (math.nan, math.nan)
-        return None, f"rates of its stable points do not reach {rate:.3f} (points at {lo:.3f} to {hi:.3f})"
+    if not pts:
+        return None, f"diverged at every value (rates {min(r for r, _ in front):.3f} to {max(r for r, _ in front):.3f})"
+    if not pts[0][0] - 0.01 <= rate <= pts[-1][0] + 0.01:
+        return None, (f"its stable points (rates {pts[0][0]:.3f} to {pts[-1][0]:.3f}) do not reach {rate:.3f};"
+                      f" diverged at rates {sorted(round(r, 3) for r, e in front if e is None)}")
     for (r0, e0), (r1, e1) in zip(pts, pts[1:]):
         if r0 <= rate <= r1 and r1 > r0:
             w = (rate - r0) / (r1 - r0)
@@ -166,17 +181,28 @@ def _at_rate(front: list[tuple[float, float | None]], rate: float) -> tuple[floa
 def compare(theta: np.ndarray, seeds=range(1, 7), slots: int = 500) -> dict:
     """The learned trigger against semantic and the baselines at its transmission rate (module docstring)."""
     seeds = list(seeds)
-    rate, err = _evaluate(seeds, slots, policy=functools.partial(LearnedTrigger, theta=theta))
-    out = {"seeds": seeds, "slots": slots, "theta": [float(v) for v in theta],
-           "learned": {"rate": rate, "error": err}}
+    learned = _runs(seeds, slots, policy=functools.partial(LearnedTrigger, theta=theta))
+    rate, err = _mean(learned)
+    out = {"family": list(FAMILY), "price": PRICE, "seeds": seeds, "slots": slots, "theta": [float(v) for v in theta],
+           "learned": {"rate": rate, "error": err, "per_seed": learned}}
     lo, hi = 0.0, 100.0  # semantic's rate falls with P_on: bisect to the learned trigger's rate
+    front, per_seed = [], []
     for _ in range(14):
         mid = 0.5 * (lo + hi)
-        r, _ = _evaluate(seeds, slots, policy="semantic", leader={"p_on": mid})
-        lo, hi = (mid, hi) if r > rate else (lo, mid)
-    p_on = 0.5 * (lo + hi)
-    r, e = _evaluate(seeds, slots, policy="semantic", leader={"p_on": p_on})
-    out["semantic"] = {"p_on": p_on, "rate": r, "error": e}
+        runs = _runs(seeds, slots, policy="semantic", leader={"p_on": mid})
+        front.append(_mean(runs))
+        per_seed.append(runs)
+        lo, hi = (mid, hi) if front[-1][0] > rate else (lo, mid)
+    e, how = _at_rate(front, rate)
+    # paired by seed: semantic's error at each seed's own learned rate, along that seed's front
+    paired = [(_at_rate([runs[k] for runs in per_seed], learned[k][0])[0], learned[k][1]) for k in range(len(seeds))]
+    diffs = [math.log(le / se) for se, le in paired if se is not None and le is not None]
+    out["semantic"] = {"p_on": [lo, hi], "error": e, "how": how + f" (P_on in [{lo:.3f}, {hi:.3f}])",
+                       "front": [{"rate": r, "error": er} for r, er in front],
+                       "paired_by_seed": {"semantic_error": [p[0] for p in paired],
+                                          "learned_error": [p[1] for p in paired],
+                                          "mean_log_ratio_learned_over_semantic": float(np.mean(diffs)) if diffs else None,
+                                          "seeds_learned_lower": sum(d < 0 for d in diffs), "seeds_compared": len(diffs)}}
     out["semantic_same_price"] = dict(zip(("rate", "error"), _evaluate(seeds, slots, policy="semantic",
                                                                          leader={"p_on": PRICE})))
     sweeps = {"periodic_pid": ("period", [1, 2, 3, 4, 6, 8, 12]),
@@ -196,22 +222,26 @@ def table(res: dict) -> str:
     """The comparison as a Markdown table."""
     rate = res["learned"]["rate"]
     lines = [f"At the learned trigger's transmission rate {rate:.3f} ({len(res['seeds'])} evaluation seeds x "
-             f"{res['slots']} slots, no budget):", "", "| scheme | rate | average error cost | how |", "|---|---|---|---|"]
+             f"{res['slots']} slots, no budget, {' '.join(res['family']) or 'the environment default'}):", "", "| scheme | rate | average error cost | how |", "|---|---|---|---|"]
     fmt = lambda e: "diverged" if e is None else f"{e:.3f}"  # noqa: E731
     lines.append(f"| learned trigger | {rate:.3f} | {fmt(res['learned']['error'])} | theta = "
                  f"{np.round(res['theta'], 3).tolist()} |")
-    s = res["semantic"]
-    lines.append(f"| semantic | {s['rate']:.3f} | {fmt(s['error'])} | P_on = {s['p_on']:.3f}, bisected to the rate |")
-    for name in ("periodic_pid", "triggered_pid", "triggered_lqr"):
+    for name in ("semantic", "periodic_pid", "triggered_pid", "triggered_lqr"):
         b = res[name]
         lines.append(f"| {name} | {rate:.3f} | {'-' if b['error'] is None else fmt(b['error'])} | {b['how']} |")
     a, p = res["always_transmit"], res["semantic_same_price"]
     lines.append(f"| semantic, P_on = {PRICE:g} (the training price) | {p['rate']:.3f} | {fmt(p['error'])} | |")
     lines.append(f"| always transmit (semantic's input) | {a['rate']:.3f} | {fmt(a['error'])} | |")
+    pb = res["semantic"]["paired_by_seed"]
+    if pb["seeds_compared"]:
+        lines += ["", f"Paired by seed (semantic interpolated at each seed's own learned rate): learned / semantic error"
+                      f" = {math.exp(pb['mean_log_ratio_learned_over_semantic']):.4f} (geometric mean), learned lower in"
+                      f" {pb['seeds_learned_lower']} of {pb['seeds_compared']} seeds."]
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
+    global FAMILY, PRICE
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--iterations", type=int, default=40)
     ap.add_argument("--episodes", type=int, default=8)
@@ -219,8 +249,12 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-seeds", type=int, default=6)
     ap.add_argument("--eval-slots", type=int, default=500)
     ap.add_argument("--seed", type=int, default=0, help="seed of the trigger's own draws in training")
+    ap.add_argument("--family", choices=sorted(FAMILIES), default="unstable")
+    ap.add_argument("--price", type=float, default=PRICE, help="price per transmission (semantic's P_on for the"
+                                                                  " same objective)")
     ap.add_argument("--out", help="write the comparison as JSON here")
     args = ap.parse_args(argv)
+    FAMILY, PRICE = FAMILIES[args.family], args.price
     t0 = time.perf_counter()
     theta = train(args.iterations, args.episodes, args.slots, seed=args.seed)
     t1 = time.perf_counter()
