@@ -3,8 +3,8 @@
 Follower m is served when its predicted error ``c_m = [A x - G r]_m`` (what the next slot's error would be in
 silence) has ``||c_m||^2`` above a threshold, ``leader.p_on`` by default; the input is the least-squares one
 through the CSI estimate, regularised by what the CSI's error costs: ``u_m = -(F^T F + lam I)^-1 F^T c_m`` with
-``F = kappa B_m Hhat_m`` and ``lam = var(H | Hhat) ||B_m||_F^2`` (link/csi.py's posterior).  Run it with ``swarm run examples/event_trigger.toml`` (distributed),
-``--in-process``, or ``swarm.run(scenario, policy=EventTrigger)``.
+``F = kappa B_m Hhat_m`` and ``lam = var(H | Hhat) ||B_m||_F^2`` (link/csi.py's posterior).  Run it with
+``swarm run examples/event_trigger.toml`` (distributed), ``--in-process``, or ``swarm.run(sc, policy=EventTrigger)``.
 """
 import numpy as np
 

@@ -197,12 +197,11 @@ def compare(theta: np.ndarray, seeds=range(1, 7), slots: int = 500) -> dict:
     # paired by seed: semantic's error at each seed's own learned rate, along that seed's front
     paired = [(_at_rate([runs[k] for runs in per_seed], learned[k][0])[0], learned[k][1]) for k in range(len(seeds))]
     diffs = [math.log(le / se) for se, le in paired if se is not None and le is not None]
+    pairs = {"semantic_error": [p[0] for p in paired], "learned_error": [p[1] for p in paired],
+             "mean_log_ratio_learned_over_semantic": float(np.mean(diffs)) if diffs else None,
+             "seeds_learned_lower": sum(d < 0 for d in diffs), "seeds_compared": len(diffs)}
     out["semantic"] = {"p_on": [lo, hi], "error": e, "how": how + f" (P_on in [{lo:.3f}, {hi:.3f}])",
-                       "front": [{"rate": r, "error": er} for r, er in front],
-                       "paired_by_seed": {"semantic_error": [p[0] for p in paired],
-                                          "learned_error": [p[1] for p in paired],
-                                          "mean_log_ratio_learned_over_semantic": float(np.mean(diffs)) if diffs else None,
-                                          "seeds_learned_lower": sum(d < 0 for d in diffs), "seeds_compared": len(diffs)}}
+                       "front": [{"rate": r, "error": er} for r, er in front], "paired_by_seed": pairs}
     out["semantic_same_price"] = dict(zip(("rate", "error"), _evaluate(seeds, slots, policy="semantic",
                                                                          leader={"p_on": PRICE})))
     sweeps = {"periodic_pid": ("period", [1, 2, 3, 4, 6, 8, 12]),
@@ -221,8 +220,10 @@ def compare(theta: np.ndarray, seeds=range(1, 7), slots: int = 500) -> dict:
 def table(res: dict) -> str:
     """The comparison as a Markdown table."""
     rate = res["learned"]["rate"]
+    family = " ".join(res["family"]) or "the environment default"
     lines = [f"At the learned trigger's transmission rate {rate:.3f} ({len(res['seeds'])} evaluation seeds x "
-             f"{res['slots']} slots, no budget, {' '.join(res['family']) or 'the environment default'}):", "", "| scheme | rate | average error cost | how |", "|---|---|---|---|"]
+             f"{res['slots']} slots, no budget, {family}):", "",
+             "| scheme | rate | average error cost | how |", "|---|---|---|---|"]
     fmt = lambda e: "diverged" if e is None else f"{e:.3f}"  # noqa: E731
     lines.append(f"| learned trigger | {rate:.3f} | {fmt(res['learned']['error'])} | theta = "
                  f"{np.round(res['theta'], 3).tolist()} |")
@@ -234,9 +235,10 @@ def table(res: dict) -> str:
     lines.append(f"| always transmit (semantic's input) | {a['rate']:.3f} | {fmt(a['error'])} | |")
     pb = res["semantic"]["paired_by_seed"]
     if pb["seeds_compared"]:
-        lines += ["", f"Paired by seed (semantic interpolated at each seed's own learned rate): learned / semantic error"
-                      f" = {math.exp(pb['mean_log_ratio_learned_over_semantic']):.4f} (geometric mean), learned lower in"
-                      f" {pb['seeds_learned_lower']} of {pb['seeds_compared']} seeds."]
+        ratio = math.exp(pb["mean_log_ratio_learned_over_semantic"])
+        lines += ["", f"Paired by seed (semantic interpolated at each seed's own learned rate): learned / semantic"
+                      f" error = {ratio:.4f} (geometric mean), learned lower in {pb['seeds_learned_lower']} of"
+                      f" {pb['seeds_compared']} seeds."]
     return "\n".join(lines)
 
 

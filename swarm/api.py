@@ -142,7 +142,8 @@ def run(source, *overrides: str, policy=None, seed: int | None = None, slots: in
 
     ``source`` and the overrides as :func:`scenario` takes them.  ``policy``: a policy name (``--policy``), or a
     policy of your own: an object with ``decide(obs)``, or a class or factory built as ``policy(ctx)`` with the
-    run's :class:`~swarm.PolicyContext` (docs/api.md, "Policies of your own").  ``trajectory=False`` keeps only the per-slot log (cost, delta, power, lost), a little faster.
+    run's :class:`~swarm.PolicyContext` (docs/api.md, "Policies of your own").  ``trajectory=False`` keeps only
+    the per-slot log (cost, delta, power, lost), a little faster.
     """
     from groundstation.lab.engine import prepare, run as engine_run
     from groundstation.policies import user_policy
@@ -163,13 +164,13 @@ def run(source, *overrides: str, policy=None, seed: int | None = None, slots: in
         built = user_policy(policy, setup.ctx)
         res = engine_run(sc, setup=setup, policy=built, trajectory=trajectory)
         res.summary["policy"] = "user"
-        res.summary["user_policy"] = _describe(policy, setup.ctx, built)
+        res.summary["user_policy"] = _describe(built)
     else:
         res = engine_run(sc, trajectory=trajectory)
     return _result(sc, res)
 
 
-def _describe(policy, ctx, built) -> str:
+def _describe(built) -> str:
     """The ``name`` of the policy object that ran, or its ``module:Class``."""
     while hasattr(built, "inner"):  # (the limiter, the keep-alive, the check around it)
         built = built.inner
