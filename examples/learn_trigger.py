@@ -54,13 +54,16 @@ def _obs_features(obs: dict) -> np.ndarray:
 
 class LearnedTrigger:
     """The deployed trigger as a policy of one's own (``swarm.run(..., policy=functools.partial(LearnedTrigger,
-    theta=theta))``): serve iff ``theta . phi_m > 0``; the input is ``semantic``'s, exactly as in the environment."""
+    theta=theta))``): serve iff ``theta . phi_m > 0`` (greedy), or, with ``sample`` (a seed), with probability
+    ``sigmoid(theta . phi_m)`` as in training, from a generator of its own; the input is ``semantic``'s, exactly as
+    in the environment."""
 
     name = "learned_trigger"
 
-    def __init__(self, ctx, theta):
+    def __init__(self, ctx, theta, sample: int | None = None):
         self.theta = np.asarray(theta, dtype=float)
         self.act = actuator(ctx)
+        self.rng = None if sample is None else np.random.default_rng(sample)
 
     def decide(self, obs):
         act = self.act
@@ -70,7 +73,11 @@ class LearnedTrigger:
         fu = np.einsum("mik,mk->mi", f, u)
         lam = act.err_var * act.err_weight + act.price() / act.p_d
         gain = act.p_d * (np.einsum("mi,mi->m", fu, fu) + lam * p)
-        fire = features(gain, c, p) @ self.theta > 0
+        logit = features(gain, c, p) @ self.theta
+        if self.rng is None:
+            fire = logit > 0
+        else:
+            fire = self.rng.random(len(logit)) < 1.0 / (1.0 + np.exp(-np.clip(logit, -30, 30)))
         return Decision(fire, np.where(fire[:, None], u, 0.0))
 
 
@@ -178,12 +185,15 @@ def _at_rate(front: list[tuple[float, float | None]], rate: float) -> tuple[floa
     return e, f"nearest point, rate {r:.3f}"
 
 
-def compare(theta: np.ndarray, seeds=range(1, 7), slots: int = 500) -> dict:
-    """The learned trigger against semantic and the baselines at its transmission rate (module docstring)."""
+def compare(theta: np.ndarray, seeds=range(1, 7), slots: int = 500, sample: int | None = None) -> dict:
+    """The learned trigger (greedy, or sampled with the seed ``sample``) against semantic and the baselines at its
+    transmission rate (module docstring)."""
     seeds = list(seeds)
-    learned = _runs(seeds, slots, policy=functools.partial(LearnedTrigger, theta=theta))
+    learned = _runs(seeds, slots, policy=functools.partial(LearnedTrigger, theta=theta, sample=sample))
     rate, err = _mean(learned)
     out = {"family": list(FAMILY), "price": PRICE, "seeds": seeds, "slots": slots, "theta": [float(v) for v in theta],
+           "deploy": "greedy" if sample is None else f"sampled (seed {sample})",
+           "followers": swarm.scenario(DEFAULT, *FAMILY).swarm.followers,
            "learned": {"rate": rate, "error": err, "per_seed": learned}}
     lo, hi = 0.0, 100.0  # semantic's rate falls with P_on: bisect to the learned trigger's rate
     front, per_seed = [], []
@@ -214,6 +224,7 @@ def compare(theta: np.ndarray, seeds=range(1, 7), slots: int = 500) -> dict:
                                                        for v, (r, er) in zip(values, front)]}
     always = _evaluate(seeds, slots, policy="semantic", leader={"semantic": {"trigger": "always"}})
     out["always_transmit"] = {"rate": always[0], "error": always[1]}
+    out["idle"] = dict(zip(("rate", "error"), _evaluate(seeds, slots, policy="idle")))
     return out
 
 
@@ -221,8 +232,8 @@ def table(res: dict) -> str:
     """The comparison as a Markdown table."""
     rate = res["learned"]["rate"]
     family = " ".join(res["family"]) or "the environment default"
-    lines = [f"At the learned trigger's transmission rate {rate:.3f} ({len(res['seeds'])} evaluation seeds x "
-             f"{res['slots']} slots, no budget, {family}):", "",
+    lines = [f"At the learned trigger's transmission rate {rate:.3f} ({res['deploy']}; {len(res['seeds'])} evaluation"
+             f" seeds x {res['slots']} slots, no budget, {family}):", "",
              "| scheme | rate | average error cost | how |", "|---|---|---|---|"]
     fmt = lambda e: "diverged" if e is None else f"{e:.3f}"  # noqa: E731
     lines.append(f"| learned trigger | {rate:.3f} | {fmt(res['learned']['error'])} | theta = "
@@ -233,6 +244,13 @@ def table(res: dict) -> str:
     a, p = res["always_transmit"], res["semantic_same_price"]
     lines.append(f"| semantic, P_on = {PRICE:g} (the training price) | {p['rate']:.3f} | {fmt(p['error'])} | |")
     lines.append(f"| always transmit (semantic's input) | {a['rate']:.3f} | {fmt(a['error'])} | |")
+    m = res["followers"]
+    objective = lambda r: None if r["error"] is None else r["error"] / m + res["price"] * r["rate"]  # noqa: E731
+    parts = [(f"learned {objective(res['learned']):.3f}" if res["learned"]["error"] is not None else "learned diverged"),
+             f"semantic at the training price {objective(p):.3f}" if p["error"] is not None else "",
+             f"never transmitting {objective(res['idle']):.3f}" if res["idle"]["error"] is not None else ""]
+    lines += ["", "The training objective, error / M + price x rate per follower-slot: "
+              + ", ".join(x for x in parts if x) + "."]
     pb = res["semantic"]["paired_by_seed"]
     if pb["seeds_compared"]:
         ratio = math.exp(pb["mean_log_ratio_learned_over_semantic"])
@@ -254,13 +272,15 @@ def main(argv=None) -> int:
     ap.add_argument("--family", choices=sorted(FAMILIES), default="unstable")
     ap.add_argument("--price", type=float, default=PRICE, help="price per transmission (semantic's P_on for the"
                                                                   " same objective)")
+    ap.add_argument("--deploy", choices=("greedy", "sample"), default="greedy",
+                    help="greedy: serve iff the probability is above 1/2; sample: draw as in training (seed 0)")
     ap.add_argument("--out", help="write the comparison as JSON here")
     args = ap.parse_args(argv)
     FAMILY, PRICE = FAMILIES[args.family], args.price
     t0 = time.perf_counter()
     theta = train(args.iterations, args.episodes, args.slots, seed=args.seed)
     t1 = time.perf_counter()
-    res = compare(theta, range(1, 1 + args.eval_seeds), args.eval_slots)
+    res = compare(theta, range(1, 1 + args.eval_seeds), args.eval_slots, None if args.deploy == "greedy" else 0)
     res["train_s"], res["compare_s"] = t1 - t0, time.perf_counter() - t1
     print(table(res))
     print(f"\ntraining {res['train_s']:.0f} s, comparison {res['compare_s']:.0f} s")
