@@ -35,6 +35,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from groundstation.lab.blas import limited
 from groundstation.lab.stepper import SlotStepper
 from groundstation.policies import Decision
 from groundstation.policies.semantic import SemanticPolicy
@@ -93,6 +94,10 @@ class SwarmTransmitEnv(gymnasium.Env):
 
     # -- gymnasium ---------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        with limited():  # (one BLAS thread, as the engine's runs: groundstation/lab/blas.py)
+            return self._reset(seed)
+
+    def _reset(self, seed):
         super().reset(seed=seed)
         run_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2 ** 31 - 1))
         sc = dataclasses.replace(self.base, run=dataclasses.replace(self.base.run, seed=run_seed))
@@ -102,6 +107,10 @@ class SwarmTransmitEnv(gymnasium.Env):
         return self._observe(), {"seed": run_seed}
 
     def step(self, action):
+        with limited():
+            return self._step(action)
+
+    def _step(self, action):
         if self.stepper is None or self.stepper.done:
             raise RuntimeError("step() before reset() or after the episode ended")
         if self.gain_scale:

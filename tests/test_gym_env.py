@@ -16,6 +16,7 @@ gymnasium = pytest.importorskip("gymnasium")
 
 import swarm  # noqa: E402
 from conftest import scenario  # noqa: E402
+from groundstation.lab.blas import limited  # noqa: E402
 from groundstation.lab.engine import run  # noqa: E402
 from groundstation.lab.stepper import SlotStepper  # noqa: E402
 from groundstation.policies import make_policy  # noqa: E402
@@ -28,10 +29,11 @@ SHORT = ("run.slots=40",)
 def test_stepping_slot_by_slot_with_the_scenario_s_policy_is_the_engine_s_run(policy):
     sc = scenario({"leader": {"policy": policy}, "run": {"slots": 120}})
     alone = run(sc)
-    st = SlotStepper(sc)
-    pol = make_policy(st.setup.ctx)
-    while not st.done:
-        st.step(pol.decide(st.observe()))
+    with limited():  # (the engine's runs have one BLAS thread: groundstation/lab/blas.py)
+        st = SlotStepper(sc)
+        pol = make_policy(st.setup.ctx)
+        while not st.done:
+            st.step(pol.decide(st.observe()))
     for name in ("cost", "delta", "lost", "power", "theorem3"):
         np.testing.assert_array_equal(getattr(st.log, name), getattr(alone.log, name), err_msg=name)
     assert st.summary(pol)["average_error_cost"] == alone.summary["average_error_cost"]

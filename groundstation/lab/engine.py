@@ -41,6 +41,7 @@ from ..record.metrics import SlotLog
 from ..record.stability import generic_ranks, theorem3_value
 from ..record.summary import make_summary
 from ..record.trajectory import Trajectory
+from .blas import one_blas_thread
 
 
 @dataclass
@@ -57,6 +58,7 @@ class Setup:
     trace_path: str | None
 
 
+@one_blas_thread
 def prepare(scenario: Scenario, *, record: bool = False, source: str = "scenario") -> Setup:
     """Build the model, draw source, policy context and loss process of a scenario."""
     ps = paper_setup(scenario, source)
@@ -80,6 +82,7 @@ class RunResult:
     trajectory: Trajectory | None = None
 
 
+@one_blas_thread
 def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], None] | None = None,
         progress_every: int = 100, setup: Setup | None = None, policy=None, stream=None,
         stop=None, trajectory: bool = False) -> RunResult:
