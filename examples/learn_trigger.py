@@ -246,11 +246,10 @@ def table(res: dict) -> str:
     lines.append(f"| always transmit (semantic's input) | {a['rate']:.3f} | {fmt(a['error'])} | |")
     m = res["followers"]
     objective = lambda r: None if r["error"] is None else r["error"] / m + res["price"] * r["rate"]  # noqa: E731
-    parts = [(f"learned {objective(res['learned']):.3f}" if res["learned"]["error"] is not None else "learned diverged"),
-             f"semantic at the training price {objective(p):.3f}" if p["error"] is not None else "",
-             f"never transmitting {objective(res['idle']):.3f}" if res["idle"]["error"] is not None else ""]
+    named = (("learned", res["learned"]), ("semantic at the training price", p), ("never transmitting", res["idle"]))
+    parts = [f"{label} {'diverged' if r['error'] is None else format(objective(r), '.4g')}" for label, r in named]
     lines += ["", "The training objective, error / M + price x rate per follower-slot: "
-              + ", ".join(x for x in parts if x) + "."]
+              + ", ".join(parts) + "."]
     pb = res["semantic"]["paired_by_seed"]
     if pb["seeds_compared"]:
         ratio = math.exp(pb["mean_log_ratio_learned_over_semantic"])

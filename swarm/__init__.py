@@ -10,6 +10,7 @@ Gymnasium environment for learning the transmit decision (docs/api.md).
 - :func:`run`: run it in this process (a built-in policy, or an object or class of your own); a :class:`Result`
   with per-slot arrays (x, r, error, delta, u, received u, power, error cost, CSI error), the summary,
   ``to_dataframe()``, ``save(folder)``;
+- :func:`run_distributed`: the same as processes (followers, channel emulator, leader), its folder read back;
 - :func:`sweep`: every point of a sweep or trade-off file, its rows and table (:class:`SweepResult`);
 - :class:`Observation`, :class:`Decision`, :class:`PolicyContext`: what a policy of your own gets and returns;
 - :mod:`swarm.env`: the Gymnasium environment ``swarm.env:SwarmTransmit-v0`` (needs ``gymnasium``).
@@ -21,7 +22,8 @@ from swarm_scenario.schema import Scenario
 from swarm_scenario.validate import ScenarioError
 
 from .api import Result, run, scenario
+from .distributed import RunFailed, run_distributed
 from .sweeps import SweepResult, sweep
 
-__all__ = ["Decision", "Observation", "PolicyContext", "Result", "Scenario", "ScenarioError", "SweepResult",
-           "predicted_error", "run", "scenario", "sweep"]
+__all__ = ["Decision", "Observation", "PolicyContext", "Result", "RunFailed", "Scenario", "ScenarioError",
+           "SweepResult", "predicted_error", "run", "run_distributed", "scenario", "sweep"]

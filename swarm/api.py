@@ -82,7 +82,8 @@ class Result:
     ============== ================ ===========================================================================
 
     ``x``, ``r``, ``u``, ``uhat``, ``error`` and ``csi_error`` are None for a run made with
-    ``trajectory=False``.
+    ``trajectory=False``, and with ``lost`` for a distributed run (:func:`swarm.run_distributed`), whose results
+    folder is ``folder``.
     """
 
     scenario: Scenario
@@ -90,13 +91,14 @@ class Result:
     error_cost: np.ndarray
     delta: np.ndarray
     power: np.ndarray
-    lost: np.ndarray
+    lost: np.ndarray | None
     x: np.ndarray | None
     r: np.ndarray | None
     u: np.ndarray | None
     uhat: np.ndarray | None
     csi_error: np.ndarray | None
     engine_result: object = dataclasses.field(repr=False, default=None)
+    folder: Path | None = None
 
     @property
     def error(self) -> np.ndarray | None:
@@ -112,6 +114,8 @@ class Result:
         ``scenario.toml``; plots if asked), as ``swarm run --in-process --out FOLDER`` writes it."""
         from groundstation.record.results import write_results
 
+        if self.engine_result is None:
+            raise ValueError(f"a distributed run's folder is written already: {self.folder}")
         return write_results(folder, self.engine_result, plots=plots)
 
     def to_dataframe(self):
@@ -124,7 +128,9 @@ class Result:
         except ImportError:  # pragma: no cover - depends on the environment
             raise ImportError("Result.to_dataframe needs pandas: pip install pandas") from None
         t, m = self.delta.shape
-        cols = {"delta": self.delta.reshape(-1), "lost": self.lost.reshape(-1), "power": self.power.reshape(-1)}
+        cols = {"delta": self.delta.reshape(-1), "power": self.power.reshape(-1)}
+        if self.lost is not None:
+            cols["lost"] = self.lost.reshape(-1)
         if self.x is not None:
             after = self.error[1:]
             cols["error_cost_m"] = np.einsum("tmi,tmi->tm", after, after).reshape(-1)

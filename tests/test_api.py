@@ -137,3 +137,20 @@ def read_rows_of(rows, tmp_path):
     p = tmp_path / "rows.csv"
     p.write_text(rows_csv(rows, ROW_FIELDS))
     return read_rows(p)
+
+
+def test_a_distributed_run_from_python_is_the_in_process_run(tmp_path):
+    """swarm.run_distributed: leader, channel emulator and followers as processes (lockstep), the folder read back."""
+    from test_distributed import RUN
+
+    table = merge(RUN, {"run": {"slots": 40, "name": "apidist"}, "zenoh": {"prefix": "test/apidist"}})
+    d = swarm.run_distributed(table, "leader.p_on=7.5", out=tmp_path / "out")
+    alone = swarm.run(table, "leader.p_on=7.5")
+    assert d.folder == tmp_path / "out" and d.summary["status"] == "completed" and d.x is None and d.lost is None
+    np.testing.assert_array_equal(d.delta, alone.delta)
+    np.testing.assert_array_equal(d.error_cost, alone.error_cost)
+    np.testing.assert_allclose(d.power, alone.power, rtol=1e-8, atol=0)
+    assert 0 < alone.delta.mean() < 1
+    assert d.summary["average_error_cost"] == alone.summary["average_error_cost"]
+    with pytest.raises(TypeError, match="builds its policy in the leader process"):
+        swarm.run_distributed(table, policy=object())
