@@ -209,7 +209,7 @@ def compare(theta: np.ndarray, seeds=range(1, 7), slots: int = 500, sample: int 
     diffs = [math.log(le / se) for se, le in paired if se is not None and le is not None]
     pairs = {"semantic_error": [p[0] for p in paired], "learned_error": [p[1] for p in paired],
              "mean_log_ratio_learned_over_semantic": float(np.mean(diffs)) if diffs else None,
-             "seeds_learned_lower": sum(d < 0 for d in diffs), "seeds_compared": len(diffs)}
+             "seeds_learned_lower": sum(d < -1e-12 for d in diffs), "seeds_compared": len(diffs)}  # (not roundoff)
     out["semantic"] = {"p_on": [lo, hi], "error": e, "how": how + f" (P_on in [{lo:.3f}, {hi:.3f}])",
                        "front": [{"rate": r, "error": er} for r, er in front], "paired_by_seed": pairs}
     out["semantic_same_price"] = dict(zip(("rate", "error"), _evaluate(seeds, slots, policy="semantic",
