@@ -178,10 +178,11 @@ def run(source, *overrides: str, policy=None, seed: int | None = None, slots: in
 
 def _describe(built) -> str:
     """The ``name`` of the policy object that ran, or its ``module:Class``."""
+    from groundstation.policies.user import describe
+
     while hasattr(built, "inner"):  # (the limiter, the keep-alive, the check around it)
         built = built.inner
-    cls = type(built)
-    return getattr(built, "name", None) or f"{cls.__module__}:{cls.__qualname__}"
+    return describe(built)
 
 
 def _result(sc: Scenario, res) -> Result:

@@ -84,7 +84,11 @@ def make_policy(ctx: PolicyContext, name: str | None = None):
     Followers that must hear from the leader every ``leader.flight.max_silence_s`` (PX4's offboard
     rule) get :class:`KeepAlive` around the policy.
     """
-    policy = _make(ctx, name or ctx.leader.policy)
+    return _kept_alive(_make(ctx, name or ctx.leader.policy), ctx)
+
+
+def _kept_alive(policy, ctx: PolicyContext):
+    """``policy`` inside :class:`KeepAlive` where the followers must hear from the leader every so many slots."""
     n = keepalive_slots(ctx)
     return KeepAlive(policy, n, ctx.model.hold_input, ctx.followers) if n else policy
 
@@ -112,8 +116,7 @@ def _make(ctx: PolicyContext, name: str):
         inner = make_user_policy(ctx)
     else:
         raise ValueError(f"unknown policy {name!r}")
-    limiter = PowerLimiter(Budget.from_config(ctx.leader.power), ctx.followers, ctx.leader.power.bucket_slots)
-    return Limited(inner, limiter) if limiter.active else inner
+    return limited(inner, ctx)
 
 
 def limited(policy, ctx: PolicyContext):
@@ -128,9 +131,7 @@ def user_policy(obj, ctx: PolicyContext):
     inner = obj if callable(getattr(obj, "decide", None)) and not isinstance(obj, type) else obj(ctx)
     if not callable(getattr(inner, "decide", None)):
         raise TypeError(f"{obj!r}(ctx) gave {inner!r}, which has no method decide(obs)")
-    policy = limited(Checked(inner, ctx), ctx)
-    n = keepalive_slots(ctx)
-    return KeepAlive(policy, n, ctx.model.hold_input, ctx.followers) if n else policy
+    return _kept_alive(limited(Checked(inner, ctx), ctx), ctx)
 
 
 __all__ = ["user_policy", "stackable", "stacked_policy", "BaselineDesignError", "Decision", "Observation", "PolicyContext", "RiccatiDesignError", "make_policy"]
