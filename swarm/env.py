@@ -38,7 +38,7 @@ from gymnasium import spaces
 from groundstation.lab.blas import limited
 from groundstation.lab.stepper import SlotStepper
 from groundstation.policies import Decision
-from groundstation.policies.semantic import SemanticPolicy
+from groundstation.policies.semantic import SemanticPolicy, ridge_gain
 from swarm_scenario.batched import bmv, rowdot
 from swarm_scenario.schema import PowerConfig, dbw_to_w
 
@@ -146,9 +146,8 @@ class SwarmTransmitEnv(gymnasium.Env):
         f, c = act.problem(obs)
         self._u = act.decide(obs).u
         p = rowdot(self._u, self._u)
-        lam = act.err_var * act.err_weight + act.price() / act.p_d
-        fu = bmv(f, self._u)
-        gain = act.p_d * (rowdot(fu, fu) + lam * p)
+        lam = act.ridge_price()
+        gain = act.p_d * ridge_gain(bmv(f, self._u), p, lam, lam)  # (semantic's gain; u is the ridge solution at lam)
         done = st.t / st.scenario.run.slots
         avg = self.spent / st.t if st.t else 0.0
         self._last_obs = {"x": obs.x.copy(), "r": obs.r.copy(), "hhat": obs.hhat.copy(), "predicted_error": c,

@@ -266,12 +266,16 @@ class SemanticPolicy:
         q = self.queue if self.budget.average_w is not None else np.zeros_like(self.queue)
         return np.repeat(self.ctx.leader.gamma + q / self.queue_v, self.ctx.followers // len(q))
 
+    def ridge_price(self) -> np.ndarray:
+        """lambda per follower: the reception noise's weight plus the price per watt over p_d."""
+        return self.err_var * self.err_weight + self.price() / self.p_d
+
     def decide(self, obs: Observation) -> Decision:
         f, c = self.problem(obs)
         if self._warm_pending:
             self._warm_pending = False
-            self.queue = self.queue_v * self._budget_price(f, c, self.err_var * self.err_weight + self.price() / self.p_d)
-        lam = self.err_var * self.err_weight + self.price() / self.p_d
+            self.queue = self.queue_v * self._budget_price(f, c, self.ridge_price())
+        lam = self.ridge_price()  # (the price of the queue after the warm start)
         u = ridge_solve(f, c, lam)
         power = rowdot(u, u)
         nu = lam  # the price at which u is the ridge solution
