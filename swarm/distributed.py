@@ -3,13 +3,10 @@ as ``swarm run`` without ``--in-process`` starts them, the results folder read b
 (docs/api.md, "Distributed runs")."""
 from __future__ import annotations
 
-import csv
 import json
 import os
 import tempfile
 from pathlib import Path
-
-import numpy as np
 
 from swarm_scenario.files import atomic_write
 from swarm_scenario.load import dump_toml, to_table
@@ -49,9 +46,11 @@ def run_distributed(source, *overrides: str, policy: str | None = None, seed: in
 
 
 def read_folder(folder: Path, sc, summary: dict) -> Result:
-    """A :class:`Result` of a results folder's tables."""
-    cost = np.array([float(r["error_cost"]) for r in csv.DictReader((folder / "slots.csv").open())])
-    delta = np.loadtxt(folder / "delta.csv", delimiter=",", skiprows=1, ndmin=2)[:, 1:].astype(bool)
-    power = np.loadtxt(folder / "power.csv", delimiter=",", skiprows=1, ndmin=2)[:, 1:]
-    return Result(scenario=sc, summary=summary, error_cost=cost, delta=delta, power=power, lost=None, x=None,
-                  r=None, u=None, uhat=None, csi_error=None, folder=folder)
+    """A :class:`Result` of a results folder's tables (read and checked as ``swarm report`` reads them)."""
+    from groundstation.record.report import read_log
+
+    log = read_log(folder, summary["slots_requested"], sc.run.divergence_factor)
+    n = log.completed
+    return Result(scenario=sc, summary=summary, error_cost=log.cost[:n + 1].copy(),
+                  delta=log.delta[:n].astype(bool), power=log.power[:n].copy(), lost=None, x=None, r=None, u=None,
+                  uhat=None, csi_error=None, folder=folder)
