@@ -61,7 +61,9 @@ class Collector:
         self.model = model
         self.m = scenario.swarm.followers
         self.trace_path = trace_path
-        self.log = SlotLog(scenario.run.slots, self.m, float(np.sum((x0 - r0) ** 2)), scenario.run.divergence_factor)
+        self.log = SlotLog(scenario.run.slots, self.m, float(np.sum((x0 - r0) ** 2)), scenario.run.divergence_factor,
+                           positions=True)
+        self.log.place(0, np.asarray(x0, dtype=float))
         self.ranks = generic_ranks(model.b, scenario.channel.n_t)
         self._r = np.array(r0, dtype=float)
         self._lock = threading.Lock()
@@ -222,6 +224,7 @@ class Collector:
             timing = self._timing.pop(t, None)
             if timing is not None:
                 self.log.lateness[t], self.log.missed[t] = timing
+            self.log.place(t + 1, x)
             if not self.log.record(t, float(np.sum(err * err)), delta, lost, power, theorem3_value(delta, self.ranks)):
                 self.stopped = True
             self.record_times.append(time.perf_counter())

@@ -204,10 +204,42 @@ def _spawn(name: str, args: list[str], folder: Path) -> Child:
     return Child(name, proc, log)
 
 
+#: How long ``swarm run --view`` waits for the page to be up before it starts the run's processes.
+VIEW_START_S = 30.0
+
+
+def _start_view(scenario_path: str, overrides: list[str], listen: str, connect: str, port: int,
+                folder: Path) -> Child:
+    """``swarm view`` of this run (its prefix and credentials), listening for the run's processes on ``listen``;
+    prints the page's URL once it answers.  A view that does not come up is said and the run goes on without it."""
+    from .view.server import READY
+
+    args = ["view", scenario_path, "--port", str(port)]
+    for o in overrides + [f"zenoh.listen={json.dumps([listen])}", f"zenoh.connect={json.dumps([connect])}"]:
+        args += ["--set", o]
+    view = _spawn("view", args, folder)
+    deadline = time.monotonic() + VIEW_START_S
+    while time.monotonic() < deadline and view.proc.poll() is None:
+        try:
+            for line in view.log.read_text(errors="replace").splitlines():
+                if line.startswith(READY):
+                    print(line + "  (stops with the run; swarm view " + str(folder) + " shows it afterwards)",
+                          flush=True)
+                    return view
+        except FileNotFoundError:
+            pass
+        time.sleep(0.1)
+    print(f"swarm view did not come up in {VIEW_START_S:.0f} s (log: {view.log}); running without it:\n"
+          + view.tail(), file=sys.stderr, flush=True)
+    terminate([view.proc])
+    return None
+
+
 def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str], folder: Path | None,
                     results_root: str, one_process_each: bool = False, ports: str = "auto",
-                    progress: bool = True, plots: bool = True) -> tuple[int, Path]:
-    """Run a scenario as separate processes; returns (exit status, results folder)."""
+                    progress: bool = True, plots: bool = True, view_port: int | None = None) -> tuple[int, Path]:
+    """Run a scenario as separate processes; returns (exit status, results folder).  With ``view_port`` (0: a
+    free one), ``swarm view`` runs beside them (:func:`_start_view`)."""
     from dataclasses import replace
 
     from swarm_scenario.signing_key import load_key
@@ -250,11 +282,22 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
     # it: all links between the processes are asked for, and retried until they come up (a link left to Zenoh's
     # gossip is tried once: seen failing, across hosts in CI and once here with passwords; docs/deploy.md)
     n_children = (scenario.swarm.followers if one_process_each else 1) + 2
-    mesh = [f"tcp/127.0.0.1:{p}" for p in free_tcp_ports(n_children, random.Random(os.getpid() ^ time.time_ns()))]
+    mesh = [f"tcp/127.0.0.1:{p}" for p in free_tcp_ports(n_children + 1, random.Random(os.getpid() ^ time.time_ns()))]
+    view_ep = mesh.pop()  # (the view's, if any: it connects to the collector, and every child connects to it)
+    view = None
+    if view_port is not None:
+        try:
+            view = _start_view(scenario_path, overrides + common, view_ep, endpoint, view_port, folder)
+        except BaseException:
+            collector.close()
+            session.close()
+            secrets.remove(run_secrets)
+            raise
+    seen = [endpoint] + ([view_ep] if view is not None else [])
 
     def sets(name: str) -> list[str]:
         i = len(children)  # (this child's place in the start order)
-        own = [f"zenoh.listen={json.dumps([mesh[i]])}", f"zenoh.connect={json.dumps([endpoint, *mesh[:i]])}"]
+        own = [f"zenoh.listen={json.dumps([mesh[i]])}", f"zenoh.connect={json.dumps([*seen, *mesh[:i]])}"]
         out = []
         for o in overrides + common + per[name] + own:
             out += ["--set", o]
@@ -339,7 +382,7 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
         deadline = time.monotonic() + (3.0 if failure is None else 0.5)
         while time.monotonic() < deadline and any(c.proc.poll() is None for c in children):
             time.sleep(0.05)
-        terminate([c.proc for c in children])
+        terminate([c.proc for c in children] + ([view.proc] if view is not None else []))
         signing = _signing_summary(scenario, children) if signed else None
         if failure is not None:
             print(f"run stopped: {failure}", file=sys.stderr)

@@ -192,6 +192,7 @@ class Emulator:
         if self.side in ("follower", "both"):
             for key in ("csi", "radio", "clock/link"):
                 self._pubs[key] = fabric.reliable_publisher(self.session, f"{p}/{key}")
+            self._pubs["csi_error"] = fabric.view_publisher(self.session, f"{p}/csi_error")  # (swarm view's)
             self._subs.append(fabric.subscribe(self.session, f"{p}/clock/leader", self._on_leader_clock))
         self._pubs["control"] = fabric.reliable_publisher(self.session, f"{p}/control")
         self._subs.append(fabric.subscribe(self.session, f"{p}/control", self._on_control))
@@ -439,6 +440,7 @@ class Emulator:
             hhat = radio.begin(d["fading"], d["pilot_noise"], d["channel_noise"], d["loss_uniform"])
             sent = [("csi", fabric.encode_csi(t, hhat))] + sent  # what a late peer may still need
             self._pubs["csi"].put(sent[0][1])
+            self._pubs["csi_error"].put(fabric.encode_values(t, radio.csi_error_norms()))
             ph.mark("draw + CSI")
             delta = self.board.wait(["leader"], t, sc.run.lockstep_report_timeout_s, lambda k: who[k],
                                     resend=lambda: [self._pubs[k].put(v) for k, v in sent],

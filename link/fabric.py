@@ -111,6 +111,15 @@ def reliable_publisher(session, key: str):
                                      congestion_control=zenoh.CongestionControl.BLOCK, express=True)
 
 
+def view_publisher(session, key: str):
+    """For what only an onlooker (``swarm view``) reads: best effort, DROP congestion control, so that a slow
+    or stalled onlooker can never hold the run back (a sample it misses is a gap on its page)."""
+    import zenoh
+
+    return session.declare_publisher(key, reliability=zenoh.Reliability.BEST_EFFORT,
+                                     congestion_control=zenoh.CongestionControl.DROP)
+
+
 def undeclare(*entities) -> None:
     """Undeclare every subscriber and publisher in the given iterables (a process's shutdown)."""
     for group in entities:
@@ -145,6 +154,41 @@ def decode_csi(payload: bytes, followers: int, n_t: int) -> tuple[int, np.ndarra
     if not np.all(np.isfinite(hhat)):  # a pilot estimate is always finite; a policy fed NaN would decide NaN
         raise ValueError("CSI payload has non-finite entries")
     return slot, hhat
+
+
+def encode_values(slot: int, values: np.ndarray) -> bytes:
+    """One float64 per follower of a slot (``P/csi_error``: ``||Hhat_m - H_m||_F^2``)."""
+    return U64.pack(slot) + np.asarray(values, dtype="<f8").tobytes()
+
+
+def decode_values(payload: bytes, followers: int) -> tuple[int, np.ndarray]:
+    if len(payload) != 8 + 8 * followers:
+        raise ValueError(f"values payload has {len(payload)} bytes, expected {8 + 8 * followers}")
+    return U64.unpack_from(payload)[0], np.frombuffer(payload, dtype="<f8", offset=8).astype(np.float64)
+
+
+def encode_vehicles(states: dict[int, tuple[str | None, bool]]) -> bytes:
+    """The leader's view of its vehicles' heartbeats (``P/vehicles``, about once a second): {sysid: (PX4 mode
+    name or None before a heartbeat, armed)}."""
+    return json.dumps({str(k): [mode, bool(armed)] for k, (mode, armed) in states.items()}).encode()
+
+
+def decode_vehicles(payload: bytes) -> dict[int, tuple[str | None, bool]]:
+    if len(payload) > CONTROL_MAX_BYTES:
+        raise ValueError(f"vehicles payload of {len(payload)} bytes is over {CONTROL_MAX_BYTES}")
+    try:
+        msg = json.loads(payload.decode())
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise ValueError(f"vehicles payload is not JSON ({type(exc).__name__})") from None
+    if not isinstance(msg, dict):
+        raise ValueError("vehicles payload is not an object")
+    out = {}
+    for k, v in msg.items():
+        if not (k.isdigit() and 1 <= int(k) <= 255) or not isinstance(v, list) or len(v) != 2 \
+                or not (v[0] is None or isinstance(v[0], str) and len(v[0]) <= 32) or not isinstance(v[1], bool):
+            raise ValueError(f"vehicles payload: bad entry {k!r}")
+        out[int(k)] = (v[0], v[1])
+    return out
 
 
 def encode_flags(slot: int, flags: np.ndarray) -> bytes:

@@ -112,10 +112,12 @@ class RealtimeRadio:
                 self._close_slot()
             with self.lock:
                 hhat = self.radio.begin_realtime(*d)
+                err = self.radio.csi_error_norms()
                 self.slot = t
                 self.power = np.zeros(emu.m)
                 self.lost = np.zeros(emu.m, dtype=bool)
                 self.sent = np.zeros(emu.m, dtype=bool)
             emu._pubs["csi"].put(fabric.encode_csi(t, hhat))
+            emu._pubs["csi_error"].put(fabric.encode_values(t, err))
         time.sleep(max(0.0, self.t0 + slots * self.slot_s - time.time()))
         self._close_slot()

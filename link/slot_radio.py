@@ -108,6 +108,11 @@ class SlotRadio:
             raise RuntimeError("csi_error() before begin()")
         return self._slot[1] - self._slot[0]
 
+    def csi_error_norms(self) -> np.ndarray:
+        """``||Hhat_m - H_m||_F^2`` per follower (M,) of this slot."""
+        e = self.csi_error()
+        return np.einsum("mij,mij->m", e, e)
+
     def deliver_u(self, u: np.ndarray, delta: np.ndarray) -> Delivery:
         """Radiate the transmit vectors ``u`` (M, N_t) of the followers with ``delta`` (M,) for this slot: eq. (3)."""
         if self._slot is None:

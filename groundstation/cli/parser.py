@@ -7,6 +7,7 @@ from .check import cmd_check, cmd_schema
 from .lab import cmd_sweep, cmd_report, cmd_compare
 from .processes import cmd_sim, cmd_link, cmd_leader, cmd_router, cmd_secrets
 from .run import cmd_run, cmd_trace_record, cmd_trace_info
+from .view import cmd_view
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -50,7 +51,25 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--replay", metavar="TRACE", help="replay the draws of a trace instead of drawing fresh ones")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--view", action="store_true", help="also start `swarm view` beside the run (distributed runs) "
+                                                       "and print its URL; it stops with the run")
+    r.add_argument("--view-port", type=int, default=0, metavar="PORT",
+                   help="with --view: the page's port on 127.0.0.1 (default 0: a free one)")
     r.set_defaults(func=cmd_run)
+
+    v = sub.add_parser("view", help="a live web page of a run (its scenario file) or of a results folder",
+                       description="Serve a web page (Bokeh, on 127.0.0.1 by default; nothing is fetched from the "
+                                   "internet) that shows a run as it happens: the formation, the delta raster, the "
+                                   "channel per follower, the error cost and the power against its budget, the "
+                                   "run's status. TARGET a scenario file: follow the run of its [zenoh] prefix and "
+                                   "endpoints (processes started by hand; `swarm run --view` for a launched run). "
+                                   "TARGET a results folder: the finished (or stopped) run, with a time slider. "
+                                   "docs/view.md.")
+    v.add_argument("target", help="scenario file (a live run) or results folder")
+    scenario_flags(v, runs=False)
+    v.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1: this machine only)")
+    v.add_argument("--port", type=int, default=None, help="port to serve on (default 5006; 0: a free one)")
+    v.set_defaults(func=cmd_view)
 
     s = sub.add_parser("sweep", help="run a sweep or trade-off file: keys over values, several policies and seeds",
                        description="Run every point of a sweep file ([sweep]: one key over values for several "

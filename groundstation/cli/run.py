@@ -24,6 +24,11 @@ def cmd_run(args) -> int:
     if is_sweep_file(args.scenario):
         print(f"note: {args.scenario} is a sweep file; running its base scenario (`swarm sweep` runs the sweep)",
               file=sys.stderr)
+    if args.view and args.in_process:
+        raise ScenarioError([("--view", "", "the live view follows a distributed run's fabric; an in-process run "
+                                            "has none: drop --in-process, or run it and then `swarm view FOLDER`")])
+    if not 0 <= args.view_port <= 65535:
+        raise ScenarioError([("--view-port", "", f"{args.view_port} is not a port number (0..65535)")])
     if not args.in_process:
         if args.record_trace is not None:
             raise ScenarioError([("--record-trace", "", "traces are recorded by the in-process engine: add "
@@ -32,7 +37,8 @@ def cmd_run(args) -> int:
 
         code, folder = run_distributed(scenario, args.scenario, overrides, Path(args.out) if args.out else None,
                                        args.results_root, one_process_each=args.one_process_each,
-                                       ports=args.ports, progress=not args.quiet, plots=not args.no_plots)
+                                       ports=args.ports, progress=not args.quiet, plots=not args.no_plots,
+                                       view_port=args.view_port if args.view else None)
         summary = json.loads((folder / "summary.json").read_text())
         _print_summary(summary)
         _print_references(scenario, summary)

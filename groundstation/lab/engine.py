@@ -104,7 +104,7 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
     design_s = time.perf_counter() - t0
     slots, m = cfg.run.slots, model.followers
     x, r = setup.x0.copy(), setup.r0.copy()
-    log = SlotLog(slots, m, float(np.sum((x - r) ** 2)), cfg.run.divergence_factor)
+    log = SlotLog(slots, m, float(np.sum((x - r) ** 2)), cfg.run.divergence_factor, positions=True)
     slot_radio = SlotRadio(ch, m, setup.loss, hold=model.hold_input)
     ranks = generic_ranks(model.b, ch.n_t)
     wire = _f32 if cfg.run.wire_float32 else _same
@@ -116,6 +116,7 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
         plant = QuadrotorPlant.for_scenario(cfg, x)
         x = plant.state()
     status = "completed"
+    log.place(0, x)
     if stream is not None:
         stream.begin(log)
     advance = stream.advance if stream is not None else None
@@ -142,6 +143,7 @@ def run(scenario: Scenario, *, record: bool = False, progress: Callable[[int], N
             cost = float(np.sum(err * err))
             if traj is not None:
                 traj.record(t, x, r, np.where(decision.delta[:, None], decision.u, 0.0), received, csi_error)
+            log.place(t + 1, x)
             if not log.record(t, cost, decision.delta, out.lost, out.power,
                               theorem3_value(decision.delta, ranks)):
                 break

@@ -100,6 +100,7 @@ class LeaderBase:
         p = self.sc.zenoh.prefix
         for key in ("clock/leader", "control", "timing"):
             self._pubs[key] = fabric.reliable_publisher(self.session, f"{p}/{key}")
+        self._pubs["vehicles"] = fabric.view_publisher(self.session, f"{p}/vehicles")  # (swarm view's)
         self._subs += [fabric.subscribe(self.session, f"{p}/csi", self._on_csi),
                        fabric.subscribe(self.session, f"{p}/clock/sim", self._on_sim_clock),
                        fabric.subscribe(self.session, f"{p}/control", self._on_control),
@@ -242,8 +243,21 @@ class LeaderBase:
         "No connection to the GCS"), and runs its data-link-loss action in flight."""
         while not self._stop.is_set():
             self.heartbeat_once()
+            self.publish_vehicles()
             self._beat_now.wait(period)  # (woken early when a vehicle is first heard: it gets one at once)
             self._beat_now.clear()
+
+    def publish_vehicles(self) -> None:
+        """Each vehicle's PX4 mode and armed state as its heartbeats say, on ``P/vehicles`` for ``swarm view``
+        (best effort: nothing else reads it)."""
+        pub = self._pubs.get("vehicles")
+        if pub is None:
+            return
+        from .flight import mode_name
+
+        with self.lock:
+            states = {v.sysid: (mode_name(v.custom_mode), v.armed) for v in self.core.views}
+        pub.put(fabric.encode_vehicles(states))
 
     def heartbeat_once(self) -> None:
         """One heartbeat to every vehicle heard (each where :attr:`routes` binds it), and one on each connection

@@ -52,7 +52,9 @@ class VehicleRun:
                 self.core.r = self.core.r.copy()
                 x0 = self.core.observation(0, zeros).x
                 self.core.envelope_on = True  # from the first slot on, no setpoint leaves the envelope
-            log = SlotLog(slots, self.m, float(np.sum((x0 - self.core.r) ** 2)), sc.run.divergence_factor)
+            log = SlotLog(slots, self.m, float(np.sum((x0 - self.core.r) ** 2)), sc.run.divergence_factor,
+                          positions=True)
+            log.place(0, x0)
             self.vehicle_log = log  # kept when the run ends early (Ctrl-C, a lost link): the slots so far
             flight = sc.leader.flight
             self.watch = watch = FlightWatch([v.sysid for v in views], slot_s, sc.envelope.min_height_m,
@@ -95,6 +97,7 @@ class VehicleRun:
             cost = float(np.sum((obs.x - self.core.r) ** 2))
             if pending is not None:
                 pt, pdelta, ppower, plate = pending
+                log.place(pt + 1, obs.x)
                 if not log.record(pt, cost, pdelta, np.zeros(self.m, dtype=bool), ppower,
                                   theorem3_value(pdelta, ranks)):
                     return "diverged", log

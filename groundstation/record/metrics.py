@@ -32,7 +32,8 @@ def db_slope(cost: np.ndarray) -> float | None:
 class SlotLog:
     """Preallocated per-slot arrays of one run."""
 
-    def __init__(self, slots: int, followers: int, initial_cost: float, divergence_factor: float):
+    def __init__(self, slots: int, followers: int, initial_cost: float, divergence_factor: float,
+                 positions: bool = False):
         self.slots = slots
         self.followers = followers
         self.cost = np.full(slots + 1, np.nan)  # cost[0] = initial, cost[t+1] after slot t
@@ -47,6 +48,14 @@ class SlotLog:
         self.completed = 0
         self.threshold = divergence_factor * max(initial_cost, 1.0)
         self.diverged_at: int | None = None
+        # the followers' north and east (slots + 1, M, 2), row t + 1 after slot t (positions.csv), where kept
+        self.position = np.full((slots + 1, followers, 2), np.nan) if positions else None
+
+    def place(self, row: int, x: np.ndarray) -> None:
+        """The followers' states (M, 9) after slot ``row - 1`` (row 0: the start): their north and east are kept
+        where the log keeps positions."""
+        if self.position is not None:
+            self.position[row] = x[:, :2]
 
     def record(self, t: int, cost: float, delta: np.ndarray, lost: np.ndarray, power: np.ndarray,
                theorem3: float) -> bool:

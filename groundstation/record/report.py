@@ -120,9 +120,12 @@ def _read_table(path: Path, header: list[str] | None) -> tuple[list[str], np.nda
     return head, rows
 
 
-def read_log(folder: Path, slots_requested: int | None, divergence_factor: float) -> SlotLog:
+def read_log(folder: Path, slots_requested: int | None, divergence_factor: float,
+             positions: bool = False) -> SlotLog:
     """The slots the three CSVs all hold, as a SlotLog (see the module docstring for what is exact); without
-    ``slots_requested`` (no scenario.toml, no status.json to say it) the log is as long as the rows."""
+    ``slots_requested`` (no scenario.toml, no status.json to say it) the log is as long as the rows.  With
+    ``positions``, also the followers' positions of positions.csv where the folder has it (rows it lacks stay
+    NaN; a folder of an older version has none: ``log.position`` is then None)."""
     _, slots = _read_table(folder / "slots.csv", SLOTS_HEADER)
     dhead, delta = _read_table(folder / "delta.csv", None)
     phead, power = _read_table(folder / "power.csv", None)
@@ -153,6 +156,15 @@ def read_log(folder: Path, slots_requested: int | None, divergence_factor: float
     log.completed = n
     if n and (not np.isfinite(log.cost[n]) or log.cost[n] > log.threshold):
         log.diverged_at = n
+    if positions and (folder / "positions.csv").exists():
+        head, table = _read_table(folder / "positions.csv", None)
+        if head != ["slot"] + [f"{c}{i + 1}" for i in range(m) for c in "ne"]:
+            raise ScenarioError([(str(folder / "positions.csv"), "", f"header is not slot,n1,e1,...,n{m},e{m}")])
+        k = min(len(table), n + 1)
+        if not np.array_equal(table[:k, 0], np.arange(k)):
+            raise ScenarioError([(str(folder / "positions.csv"), "", "slot numbers are not 0, 1, 2, ...")])
+        log.position = np.full((slots_requested + 1, m, 2), np.nan)
+        log.position[:k] = table[:k, 1:].reshape(k, m, 2)
     return log
 
 

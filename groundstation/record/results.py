@@ -8,6 +8,9 @@ Layout::
                     slot; the last two only in distributed real-time runs)
     delta.csv       slot, then delta of each follower (0/1), one row per slot
     power.csv       slot, then each follower's radiated power ||u_m||^2 in W
+    positions.csv   slot, then each follower's north and east (n1, e1, n2, e2, ...) after the slot, row 0 the
+                    start (as slots.csv); written by runs that know their followers' states (swarm run, both
+                    engines; what `swarm view FOLDER` draws the formation from)
     status.json     only while the run is going: {"status": "running", "slots_completed": N (rows on
                     disk when it was written), pid, host, ...}, or "failed" with an error if the
                     process gave up
@@ -77,6 +80,12 @@ SLOTS_HEADER = ["slot", "error_cost", "power_w", "transmissions", "lost", "theor
                 "deadline_missed"]
 SLOTS_FORMATS = ["%d", "%.17g", "%.17g", "%d", "%d", "%.6g", "%.4f", "%d"]
 TABLES = ("slots.csv", "delta.csv", "power.csv")
+POSITIONS = "positions.csv"
+
+
+def tables(log: SlotLog) -> tuple[str, ...]:
+    """The per-slot CSV files of a log: :data:`TABLES`, and positions.csv where the log keeps positions."""
+    return TABLES + ((POSITIONS,) if log.position is not None else ())
 
 
 def _rows(columns: list[np.ndarray], formats: list[str], chunk: int = 4096) -> str:
@@ -93,8 +102,11 @@ def _rows(columns: list[np.ndarray], formats: list[str], chunk: int = 4096) -> s
 def table_headers(log: SlotLog) -> dict[str, str]:
     """The header line of each per-slot CSV file."""
     followers = ",".join(f"f{i + 1}" for i in range(log.followers))
-    return {"slots.csv": ",".join(SLOTS_HEADER) + "\n", "delta.csv": f"slot,{followers}\n",
-            "power.csv": f"slot,{followers}\n"}
+    heads = {"slots.csv": ",".join(SLOTS_HEADER) + "\n", "delta.csv": f"slot,{followers}\n",
+             "power.csv": f"slot,{followers}\n"}
+    if log.position is not None:
+        heads[POSITIONS] = "slot," + ",".join(f"n{i + 1},e{i + 1}" for i in range(log.followers)) + "\n"
+    return heads
 
 
 def table_rows(log: SlotLog, a: int, b: int, *, initial: bool = False) -> dict[str, str]:
@@ -113,15 +125,20 @@ def table_rows(log: SlotLog, a: int, b: int, *, initial: bool = False) -> dict[s
         first = [0, log.cost[0], 0.0, 0, 0, np.nan, np.nan, 0]
         cols = [np.concatenate([[v], c]) for v, c in zip(first, cols)]
     slot = np.arange(a, b)
-    return {"slots.csv": _rows(cols, SLOTS_FORMATS),
-            "delta.csv": _rows([slot, *delta.T], ["%d"] * (m + 1)),
-            "power.csv": _rows([slot, *power.T], ["%d"] + ["%.9g"] * m)}
+    out = {"slots.csv": _rows(cols, SLOTS_FORMATS),
+           "delta.csv": _rows([slot, *delta.T], ["%d"] * (m + 1)),
+           "power.csv": _rows([slot, *power.T], ["%d"] + ["%.9g"] * m)}
+    if log.position is not None:
+        first = 0 if initial else a + 1
+        ne = log.position[first: b + 1].reshape(-1, 2 * m)
+        out[POSITIONS] = _rows([np.arange(first, b + 1), *ne.T], ["%d"] + ["%.9g"] * (2 * m))
+    return out
 
 
 def slot_tables(log: SlotLog) -> dict[str, str]:
     """The three per-slot CSV files as text."""
     heads, rows = table_headers(log), table_rows(log, 0, log.completed, initial=True)
-    return {name: heads[name] + rows[name] for name in TABLES}
+    return {name: heads[name] + rows[name] for name in tables(log)}
 
 
 def write_results(folder: str | os.PathLike, result, *, plots: bool = True) -> Path:
@@ -191,7 +208,7 @@ class ResultsStream:
                 os.unlink(self.folder / stale)
         atomic_write(self.folder / "scenario.toml", dump_toml(to_table(self.scenario)))
         heads, row0 = table_headers(log), table_rows(log, 0, 0, initial=True)
-        for name in TABLES:
+        for name in tables(log):
             text = (heads[name] + row0[name]).encode()
             atomic_write(self.folder / name, text)  # the header is whole or absent
             self._fds[name] = os.open(self.folder / name, os.O_WRONLY | os.O_APPEND)
@@ -217,12 +234,12 @@ class ResultsStream:
         data = {name: text.encode() for name, text in table_rows(log, self.written, n).items()}
         size, written = dict(self._size), self.written
         try:
-            for name in TABLES:
+            for name in self._fds:
                 _write_all(self._fds[name], data[name])
             if self.fsync:
                 for fd in self._fds.values():
                     os.fsync(fd)
-            self._size = {name: size[name] + len(data[name]) for name in TABLES}
+            self._size = {name: size[name] + len(data[name]) for name in self._fds}
             self.written = n
         except BaseException:  # (Ctrl-C in the middle of a block): back to the last block boundary
             for name, fd in self._fds.items():
