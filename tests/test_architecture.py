@@ -138,6 +138,19 @@ def test_the_rooms_of_groundstation_import_in_order_and_the_leader_never_imports
     assert not bad, "\n".join(bad)
 
 
+def test_the_view_reads_the_record_and_imports_neither_the_lab_nor_the_processes_it_watches():
+    """groundstation.view (swarm view) is an onlooker: it decodes the fabric and reads results folders (link,
+    record, policies' Budget); it imports no lab, leader, launcher or collector, so watching a run cannot change
+    it."""
+    bad = [f"{name} imports {t}" for name, targets in graph().items()
+           if name == "groundstation.view" or name.startswith("groundstation.view.")
+           for t in sorted(targets)
+           if any(t == x or t.startswith(x + ".") for x in ("groundstation.lab", "groundstation.leader",
+                                                            "groundstation.launcher", "groundstation.collector"))]
+    assert any(n.startswith("groundstation.view.") for n in graph()), "the scanner does not see groundstation.view"
+    assert not bad, "\n".join(bad)
+
+
 def test_the_scanner_sees_a_loop_and_an_upward_import(tmp_path, monkeypatch):
     """The checks above can fail: two modules that import each other (one lazily), and mavwire importing
     groundstation, are both found."""

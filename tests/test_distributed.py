@@ -143,6 +143,9 @@ def test_a_distributed_run_streams_the_tables_the_engine_writes_at_the_end(locks
     ref = run(scenario(SEMANTIC_FLUSH, base=RUN))
     for name, text in old_tables(ref.log).items():
         assert (out / name).read_text() == text, name
+    from groundstation.record.results import slot_tables
+
+    assert (out / "positions.csv").read_text() == slot_tables(ref.log)["positions.csv"]  # (swarm view's formation)
 
 
 def test_replaying_a_trace_distributed_matches_the_engine(tmp_path):

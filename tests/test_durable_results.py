@@ -191,7 +191,7 @@ def test_streamed_tables_are_byte_identical_to_the_end_of_run_writer(tmp_path, f
     for name, text in old_tables(res.log).items():
         assert (tmp_path / "s" / name).read_text() == text, name
     write_results(tmp_path / "e", res, plots=False)  # and the present end-of-run writer: the same files
-    for name in (*TABLES, "summary.json", "scenario.toml"):
+    for name in (*TABLES, "positions.csv", "summary.json", "scenario.toml"):
         assert (tmp_path / "s" / name).read_bytes() == (tmp_path / "e" / name).read_bytes(), name
     summary = json.loads((tmp_path / "s" / "summary.json").read_text())
     assert summary["status"] == how

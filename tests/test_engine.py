@@ -38,6 +38,16 @@ def test_divergence_is_detected_and_its_rate_is_the_open_loop_rate():
     assert np.all(np.isfinite(res.log.cost[: s["slots_completed"] + 1]))
 
 
+def test_positions_csv_holds_the_followers_north_and_east_after_each_slot(tmp_path):
+    res = run(scenario({"run": {"slots": 30}}), trajectory=True)
+    folder = write_results(tmp_path / "out", res, plots=False)
+    rows = list(csv.reader((folder / "positions.csv").open()))
+    assert rows[0] == ["slot"] + [f"{c}{k}" for k in range(1, 5) for c in "ne"]
+    table = np.array(rows[1:], dtype=float)
+    assert table[:, 0].tolist() == list(range(31))  # row 0 the start, row t + 1 after slot t (as slots.csv)
+    np.testing.assert_allclose(table[:, 1:].reshape(31, 4, 2), res.trajectory.x[:, :, :2], rtol=1e-8, atol=1e-300)
+
+
 def test_results_folder(tmp_path):
     res = run(scenario({"run": {"slots": 60}}))
     folder = write_results(tmp_path / "out", res)

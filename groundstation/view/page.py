@@ -148,8 +148,8 @@ class Page:
         q2.vbar(x="follower", top="lost", source=self.followers, width=0.5, fill_color="#f28e2b", line_color=None,
                 legend_label="lost")
         q2.legend.background_fill_alpha = 0.5
-        self.controls = column()
-        self.layout = column(self.status, self.controls, row(f, r), row(c, p), row(q, q2))
+        self.controls = column(width=1190)  # (a results folder's slider and play button)
+        self.layout = column(self.status, *([] if live else [self.controls]), row(f, r), row(c, p), row(q, q2))
 
     def draw(self, frame: dict, extra: dict | None = None) -> None:
         """Put ``frame`` (:func:`~groundstation.view.frames.build_frame`) on the page."""
