@@ -45,12 +45,17 @@ def _live(args, target: Path, port: int) -> int:
     from ..view.page import live_document
     from ..view.server import serve
 
-    sc = load_scenario(str(target), _overrides(args))
+    overrides = _overrides(args)
+    sc = load_scenario(str(target), overrides)
     ps = paper_setup(sc, str(target), streams=())
     data = ViewData(sc.run.slots, sc.swarm.followers, ps.r0, ps.model.target_step,
                     Budget.from_config(sc.leader.power).as_dict(), capacity=LIVE_CAPACITY)
     data.status.name, data.status.policy = sc.run.name, sc.leader.policy
-    session = fabric.open_session(sc.zenoh)
+    # the scenario's own listen endpoints are its processes' (a fixed port would collide): the view listens on a
+    # free port of its own unless told otherwise (--set zenoh.listen=...), and connects where the scenario says
+    told = any(o.split("=", 1)[0].strip() == "zenoh.listen" for o in overrides)
+    listen = None if told else ([] if sc.zenoh.mode == "client" else ["tcp/127.0.0.1:0"])
+    session = fabric.open_session(sc.zenoh, listen=listen)
     source = LiveSource(session, sc.zenoh.prefix, data, ps.r0, ps.model.g_matrix(),
                         slot_s=sc.run.slot_ms / 1e3 if sc.run.clock == "realtime" else None)
     data.set_position(0, np.asarray(ps.x0)[:, :2], float(np.sum((ps.x0 - ps.r0) ** 2)))
