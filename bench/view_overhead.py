@@ -5,8 +5,8 @@
 Real time (the issue's case): M followers at 50 Hz (20 ms slots), once as `swarm run` alone and once as `swarm
 run --view` with headless Chromium showing the page the whole run, alternately, --rounds times each.  Per run:
 the deadline misses, the leader's decision latency and the followers' slot-step lateness (summary.json), and
-for the watched runs the page's own lag behind the run's clock (the status line's "view lag", read from the
-browser every half second).  Lockstep: the same M as fast as it goes, slots per second with and without the
+for the watched runs the page's lag behind the run's clock as the browser shows it (read from the browser every
+half second: how long ago the slot it shows ended, by the run's clock).  Lockstep: the same M as fast as it goes, slots per second with and without the
 page.  The machine is shared: the two cases alternate, and the ratios are of runs measured side by side.
 """
 from __future__ import annotations
@@ -64,9 +64,11 @@ def one_run(path: Path, out: Path, view: bool, drv) -> tuple[dict, list[float], 
             rest = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
             rest.start()
             while proc.poll() is None:
-                text = browser.model_field(drv, "status", "return m.text") or ""
-                if "class='lag'>" in text:
-                    lags.append(float(text.split("class='lag'>")[1].split("<")[0]))
+                got = browser.model_field(drv, "status", "return [m.text, Date.now() / 1000]") or ["", 0.0]
+                text, now = got
+                if "class='lag'>" in text:  # the page's lag: the frame's, and how long ago the frame was made
+                    at = float(text.split("class='at' style='display:none'>")[1].split("<")[0])
+                    lags.append(float(text.split("class='lag'>")[1].split("<")[0]) + 1e3 * (now - at))
                 if "class='slot'>" in text:
                     slots.append(int(text.split("class='slot'>")[1].split("<")[0]))
                 time.sleep(0.5)

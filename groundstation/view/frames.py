@@ -11,8 +11,9 @@ whatever the run's pace and size.  Decimation, not a slower run, is how the page
 - the formation shows each follower's position and target at the frame's slot and a trail of its last
   :data:`TRAIL` positions.
 
-Shapes, for M followers and T slots: ``delta``, ``lost``, ``power``, ``csi_error`` (T, M); ``cost`` (T + 1);
-``position`` and ``target`` (T + 1, M, 2) (north, east; row 0 is the start, row t + 1 after slot t, as
+Shapes, for M followers and T slots: ``cost`` (T + 1), ``power_total``, ``tx_total``, ``known`` (T); per
+follower, in a ring of C rows (C = T + 1 for a results folder): ``delta``, ``lost``, ``power``, ``csi_error``
+(C, M) and ``position``, ``target`` (C, M, 2) (north, east; row 0 is the start, row t + 1 after slot t, as
 ``slots.csv``).  Unknown entries are NaN (a view that joined a run late has no earlier slots).
 """
 from __future__ import annotations
@@ -34,7 +35,6 @@ class Status:
     policy: str = ""
     state: str = "waiting"  # waiting, running, completed, interrupted, diverged, failed, ...
     lost_followers: dict = field(default_factory=dict)  # follower (1-based) -> slot
-    stale: int = 0  # slots whose decision went out late (real time) or inputs the leader had to do without
     missed: int = 0  # real time: decisions that missed their slot
     malformed: int = 0  # samples the view could not decode
     modes: dict = field(default_factory=dict)  # follower (1-based) -> "MODE, armed" when vehicles fly

@@ -13,6 +13,7 @@ Every model the tests read has a ``name``: ``status``, ``formation``, ``targets`
 from __future__ import annotations
 
 import html
+import time
 
 import numpy as np
 
@@ -43,8 +44,9 @@ def status_html(frame: dict, extra: dict) -> str:
              f"<i>{html.escape(st.state)}</i>"]
     if "rate" in extra:
         parts.append(f"{extra['rate']:.1f} slots/s")
-    if extra.get("lag_s") is not None:
-        parts.append(f"view lag <span class='lag'>{1e3 * extra['lag_s']:.0f}</span> ms")
+    if extra.get("lag_s") is not None:  # (with the frame's time, hidden: what the page shows is that much older)
+        parts.append(f"view lag <span class='lag'>{1e3 * extra['lag_s']:.0f}</span> ms"
+                     f"<span class='at' style='display:none'>{extra['at']:.3f}</span>")
     if frame["first"]:
         parts.append(f"joined at slot {frame['first']}")
     lost = st.lost_followers
@@ -191,7 +193,7 @@ def live_document(doc, source, data) -> None:
     def update():
         with source.lock:
             frame = build_frame(data)
-            extra = {"rate": source.rate(), "stale": source.stale(), "lag_s": source.lag_s()}
+            extra = {"rate": source.rate(), "stale": source.stale(), "lag_s": source.lag_s(), "at": time.time()}
         key = (frame["slot"], status_html(frame, extra))
         if key == (shown["slot"], shown["status"]):
             return
