@@ -15,6 +15,8 @@ A follower the leader declares lost (lockstep, ``lost`` on ``P/control``) is rec
 on with its state frozen at the last one recorded (it is not where the leader wants it, and the error
 cost says so); ``summary.json`` names it under ``lost_followers`` ({follower: slot}).  A restarted one the
 leader takes back (``rejoin``) has its own states again from that slot (``taken_back``: {follower: slot}).
+Once the owner stops the run (:meth:`Collector.stopping`) neither is recorded any more: a follower lost then
+left because it was told to.
 """
 from __future__ import annotations
 
@@ -73,6 +75,7 @@ class Collector:
         self.taken_back: dict[int, int] = {}  # follower (0-based) -> the slot the leader (first) took it back at
         self._out: dict[int, list[list]] = {}  # follower -> [[lost at, back at or None], ...]
         self.stopped = False  # diverged: nothing more is recorded
+        self._stopping = False  # the owner is stopping the run: losses and takebacks are not recorded (stopping())
         self.malformed = 0
         self.started_at = time.perf_counter()
         self.stream = stream
@@ -93,6 +96,16 @@ class Collector:
 
     def close(self) -> None:
         fabric.undeclare(self._subs)
+
+    def stopping(self) -> None:
+        """The owner stops the run (an interrupt, or a failure): call it before telling the processes to abort.
+
+        From then on a ``lost`` (or ``rejoin``) is not recorded: a follower the leader declares lost now is one
+        whose simulator obeyed the abort before the leader heard it (under load: the leader saw the process's
+        tokens go, with part of a slot's ODOMETRY in), not a loss of the run; ``summary.json`` named such
+        followers ``lost_followers`` at a slot the run never recorded.  Slots still coming in are recorded."""
+        with self._lock:
+            self._stopping = True
 
     def finish(self, result: "DistributedResult", plots: bool = True):
         """Complete the results folder of the stream (after :meth:`close`); returns its path."""
@@ -182,6 +195,8 @@ class Collector:
             self.malformed += 1
             return
         with self._lock:
+            if self._stopping:
+                return
             k, slot = msg["follower"] - 1, msg["slot"]
             spans = self._out.setdefault(k, [])
             if msg["kind"] == "lost":

@@ -334,6 +334,7 @@ def run_distributed(scenario: Scenario, scenario_path: str, overrides: list[str]
         if progress:
             sys.stderr.write("\n")
         if failure is not None:
+            collector.stopping()  # (what the processes report while they stop is not the run's: no more losses)
             control.put(fabric.encode_control("abort", who="launcher", reason=failure))
         # the others finish on the leader's "done"; give them a moment, then stop what is left
         deadline = time.monotonic() + (3.0 if failure is None else 0.5)

@@ -165,7 +165,7 @@ def test_the_collector_freezes_a_lost_follower_only_until_it_is_taken_back():
     from groundstation.collector import Collector
 
     c = Collector.__new__(Collector)  # (only the loss bookkeeping: no session)
-    c.lost, c.taken_back, c._out = {}, {}, {}
+    c.lost, c.taken_back, c._out, c._stopping = {}, {}, {}, False
     c._lock, c.malformed, c.m = threading.RLock(), 0, 4
     c._advance = lambda: None
     c.log = type("L", (), {"slots": 100})()
@@ -184,3 +184,8 @@ def test_the_collector_freezes_a_lost_follower_only_until_it_is_taken_back():
     assert c.lost == {1: 10} and c.taken_back == {1: 30} and not c._frozen(0, 20)
     c._on_control(S(kind="rejoin", follower=3, slot=30, slots=100))  # never lost: nothing changes
     assert not any(c._frozen(2, t) for t in range(100)) and 2 not in c.taken_back
+    c.stopping()  # the launcher stops the run: a follower "lost" now only obeyed the abort first
+    c._on_control(S(kind="lost", follower=4, slot=60))
+    c._on_control(S(kind="rejoin", follower=2, slot=70, slots=100))
+    assert c.lost == {1: 10} and c.taken_back == {1: 30} and not any(c._frozen(3, t) for t in range(100))
+    assert c._frozen(1, 80)
