@@ -260,6 +260,9 @@ def test_sigterm_and_sigint_leave_an_interrupted_consistent_result(tmp_path, mod
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted" and 200 <= summary["slots_completed"] < 10_000_000
     assert_consistent(out, summary)
+    # no follower was lost: one the leader declares lost while the launcher stops the run (its simulator obeyed the
+    # abort before the leader heard it) is not recorded (Collector.stopping)
+    assert "lost_followers" not in summary, summary["lost_followers"]
     assert_summary_close(summary_from_rows(out), summary)
     assert_summary_is_what_the_rows_say(out, summary)
     st = inspect(out)
