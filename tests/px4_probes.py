@@ -225,13 +225,37 @@ def statustexts(p: Probe) -> dict:
     return out
 
 
+#: A REQUEST_MESSAGE answered DENIED or TEMPORARILY_REJECTED is asked again, REQUEST_AGAIN_S later, up to
+#: REQUEST_TRIES times in all.  PX4 denies one of a streamed message whose stream has nothing new at that instant
+#: (MavlinkReceiver::handle_request_message_command answers ACCEPTED only if the stream's send() sent, and
+#: SYS_STATUS's and VFR_HUD's send only when one of their uORB topics changed since their last send).  Measured,
+#: rounds of requests on one boot: idle, 100 rounds, SYS_STATUS denied 12 times (its stream's message not in the
+#: window after: the diff CI saw), VFR_HUD 7; at load 10 on 2 cores, 150 rounds, 5 and 7; each accepted when asked
+#: a second time; MESSAGE_INTERVAL, PARAM_VALUE and STORAGE_INFORMATION denied every time (as by the simulator).
+REQUEST_TRIES = 3
+REQUEST_AGAIN_S = 0.25
+
+
+def request_message(p: Probe, name: str) -> tuple[list[int], bool]:
+    """REQUEST_MESSAGE ``name``, asked again while it is refused (:data:`REQUEST_TRIES`): the COMMAND_ACK results of
+    the last request, and whether the message came after it."""
+    for attempt in range(REQUEST_TRIES):
+        if attempt:
+            p.pump(REQUEST_AGAIN_S)
+        t = acked(p, mav.MAV_CMD_REQUEST_MESSAGE, float(message_id(name)))
+        results = acks(p, t, mav.MAV_CMD_REQUEST_MESSAGE)
+        if results[-1:] not in ([mav.MAV_RESULT_DENIED], [mav.MAV_RESULT_TEMPORARILY_REJECTED]):
+            break  # (no answer at all is not asked again either: ANSWER_S was waited)
+    return results, bool(p.since(t, name))
+
+
 def requests(p: Probe) -> dict:
-    """REQUEST_MESSAGE, SET/GET_MESSAGE_INTERVAL, other commands: results and what came with them."""
+    """REQUEST_MESSAGE (:func:`request_message`), SET/GET_MESSAGE_INTERVAL, other commands: results and what came
+    with them."""
     out = {}
     for name in ("AUTOPILOT_VERSION", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "FLIGHT_INFORMATION", "VFR_HUD",
                  "SYS_STATUS", "HEARTBEAT", "STORAGE_INFORMATION", "PARAM_VALUE", "MESSAGE_INTERVAL"):
-        t = acked(p, mav.MAV_CMD_REQUEST_MESSAGE, float(message_id(name)))
-        out[f"REQUEST_MESSAGE {name}"] = (acks(p, t, mav.MAV_CMD_REQUEST_MESSAGE), bool(p.since(t, name)))
+        out[f"REQUEST_MESSAGE {name}"] = request_message(p, name)
     t = acked(p, mav.MAV_CMD_REQUEST_MESSAGE, 397.0)
     out["REQUEST_MESSAGE 397 COMPONENT_METADATA"] = (acks(p, t, mav.MAV_CMD_REQUEST_MESSAGE), None)
     vfr = float(message_id("VFR_HUD"))

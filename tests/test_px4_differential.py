@@ -187,10 +187,8 @@ def test_statustext_on_rejections(vehicles):
 
 
 def test_request_message_intervals_and_other_commands(vehicles):
+    # (PX4 denies a request of a stream with nothing new at that instant: the probe asks again, pp.request_message)
     px4, sim = both(vehicles, pp.requests)
-    for name in ("SYS_STATUS", "VFR_HUD"):  # PX4 denies a request of a stream that has nothing new to send at that
-        if px4[f"REQUEST_MESSAGE {name}"] == ([2], True):  # instant (once each in ~20 runs); the stream went on
-            px4[f"REQUEST_MESSAGE {name}"] = ([0], True)
     compare("requests", px4, sim)
 
 
