@@ -253,42 +253,67 @@ def _check_flight(out, slots):
     return summary
 
 
-def test_leader_flies_swarm_sim_quadrotors_one_port_each(tmp_path):
-    ports = sim_ports(3)
-    scen = _write(tmp_path, "flight.toml", ports, run={"slots": 160})
-    sim = Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log")
-    out = tmp_path / "out"
-    leader = _leader(tmp_path, scen, ports, out)
-    try:
-        leader.p.wait(timeout=150)
-        text = leader.output()
-        assert leader.p.returncode == 0, text
-        assert "3 vehicles at 2.5 m" in text and "exit action: land" in text
-        _check_flight(out, 160)
-    finally:
-        leader.stop()
-        sim.stop()
+def _port_plans(n: int) -> list[dict]:
+    """n [sim] port plans of 3 followers, all free now and 400 apart (a plan spans 301 ports): flights at the same
+    time, each on its own ports (chosen before any simulator binds its own)."""
+    plans: list[dict] = []
+    while len(plans) < n:
+        plan = sim_ports(3)
+        if all(abs(plan["api_remote_base"] - p["api_remote_base"]) > 400 for p in plans):
+            plans.append(plan)
+    return plans
 
 
-def test_leader_demultiplexes_one_shared_port_by_system_id(tmp_path):
-    """Three simulator processes whose API links all send to one port (as PX4 past instance 9, or a radio)."""
-    ports = sim_ports(3)
-    shared = ports["api_remote_base"]
-    scen = _write(tmp_path, "shared.toml", ports, run={"slots": 120}, sim={"gcs_link": False})
-    sims = [Proc(swarm("sim", str(scen), "--followers", str(m), "--duration", "120",
-                       "--set", f"sim.api_remote_base={shared - (m - 1)}"), tmp_path / f"sim{m}.log")
-            for m in (1, 2, 3)]
-    out = tmp_path / "out"
-    leader = Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots", f"--connect=udpin://127.0.0.1:{shared}"),
-                  tmp_path / "leader.log")
+@pytest.fixture(scope="module")
+def formation_flights(tmp_path_factory):
+    """The formation flown twice at the same time, each flight on its own ports, its own simulators and leader:
+    "one port each" (one `swarm sim` of 3 quadrotors, 160 slots, a --connect per vehicle) and "shared port" (three
+    `swarm sim` processes whose API links all send to one port, as PX4 past instance 9 or a radio; 120 slots).
+    {name: (leader's exit code, its output, its results folder)}, read once both flights are done; their processes
+    are stopped then, before the tests (as silent_flights)."""
+    procs, flights = [], {}
+    one, shared_plan = _port_plans(2)
     try:
-        leader.p.wait(timeout=150)
-        assert leader.p.returncode == 0, leader.output()
-        _check_flight(out, 120)
+        tmp_path = tmp_path_factory.mktemp("one-port-each")
+        scen = _write(tmp_path, "flight.toml", one, run={"slots": 160})
+        procs.append(Proc(swarm("sim", str(scen), "--duration", "120"), tmp_path / "sim.log"))
+        out = tmp_path / "out"
+        procs.append(leader := _leader(tmp_path, scen, one, out))
+        flights["one port each"] = (leader, out)
+
+        tmp_path = tmp_path_factory.mktemp("shared-port")
+        shared = shared_plan["api_remote_base"]
+        scen = _write(tmp_path, "shared.toml", shared_plan, run={"slots": 120}, sim={"gcs_link": False})
+        procs += [Proc(swarm("sim", str(scen), "--followers", str(m), "--duration", "120",
+                             "--set", f"sim.api_remote_base={shared - (m - 1)}"), tmp_path / f"sim{m}.log")
+                  for m in (1, 2, 3)]
+        out = tmp_path / "out"
+        procs.append(leader := Proc(swarm("leader", str(scen), "--out", str(out), "--no-plots",
+                                          f"--connect=udpin://127.0.0.1:{shared}"), tmp_path / "leader.log"))
+        flights["shared port"] = (leader, out)
+        got = {}
+        for name, (leader, out) in flights.items():
+            leader.p.wait(timeout=150)
+            got[name] = (leader.p.returncode, leader.output(), out)
     finally:
-        leader.stop()
-        for s in sims:
-            s.stop()
+        for p in procs:
+            p.stop()
+    return got
+
+
+def test_leader_flies_swarm_sim_quadrotors_one_port_each(formation_flights):
+    code, text, out = formation_flights["one port each"]
+    assert code == 0, text
+    assert "3 vehicles at 2.5 m" in text and "exit action: land" in text
+    _check_flight(out, 160)
+
+
+def test_leader_demultiplexes_one_shared_port_by_system_id(formation_flights):
+    """Three simulator processes whose API links all send to one port (as PX4 past instance 9, or a radio).  (Flown
+    at the same time as the one-port-each flight: formation_flights.)"""
+    code, text, out = formation_flights["shared port"]
+    assert code == 0, text
+    _check_flight(out, 120)
 
 
 @pytest.fixture(scope="module")
@@ -298,13 +323,8 @@ def silent_flights(tmp_path_factory):
     are done; their processes are stopped then, before the tests (not at the module's end: two idle simulators
     left running load the machine under the real-time flights after them)."""
     procs, flights = [], {}
-    # both port plans before either simulator binds its ports: free now, and apart from each other
-    plans = [sim_ports(3)]
-    while abs((second := sim_ports(3))["api_remote_base"] - plans[0]["api_remote_base"]) <= 400:
-        pass
-    plans.append(second)
     try:
-        for max_silence, ports in zip((0.5, 0.0), plans):
+        for max_silence, ports in zip((0.5, 0.0), _port_plans(2)):
             tmp_path = tmp_path_factory.mktemp(f"silent-{max_silence}")
             scen = _write(tmp_path, "static.toml", ports, run={"slots": 100},
                           swarm={"formation_velocity_mps": [0.0, 0.0, 0.0]},
