@@ -1,9 +1,10 @@
 """What watching a run costs it: the same distributed run with and without `swarm view` open in a browser.
 
-    python bench/view_overhead.py [--m 50] [--slots 3000] [--lockstep-slots 1500] [--rounds 2]
+    python bench/view_overhead.py [--rt-m 12] [--m 50] [--slots 3000] [--lockstep-slots 1500] [--rounds 2]
 
-Real time (the issue's case): M followers at 50 Hz (20 ms slots), once as `swarm run` alone and once as `swarm
-run --view` with headless Chromium showing the page the whole run, alternately, --rounds times each.  Per run:
+Real time: --rt-m followers at 50 Hz (20 ms slots), once as `swarm run` alone and once as `swarm run --view`
+with headless Chromium showing the page the whole run, alternately, --rounds times each (M = 50 at 50 Hz, the
+issue's case, misses nearly every deadline on a 2-core machine with no view at all: --rt-m 50 shows it).  Per run:
 the deadline misses, the leader's decision latency and the followers' slot-step lateness (summary.json), and
 for the watched runs the page's lag behind the run's clock as the browser shows it (read from the browser every
 half second: how long ago the slot it shows ended, by the run's clock).  Lockstep: the same M as fast as it goes, slots per second with and without the
@@ -33,6 +34,7 @@ from bench.feasible import FEASIBLE  # noqa: E402
 from swarm_scenario.load import dump_toml, merge  # noqa: E402
 
 SWARM = [sys.executable, "-m", "groundstation.cli"]
+FPS: list[float] = []  # frames per second the page drew, per watched run
 
 
 def scenario_file(folder: Path, m: int, slots: int, clock: str) -> Path:
@@ -63,9 +65,12 @@ def one_run(path: Path, out: Path, view: bool, drv) -> tuple[dict, list[float], 
             drv.get(url)
             rest = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
             rest.start()
+            frames = []  # (time, frames the page has drawn)
             while proc.poll() is None:
-                got = browser.model_field(drv, "status", "return [m.text, Date.now() / 1000]") or ["", 0.0]
-                text, now = got
+                got = browser.model_field(drv, "status", "return [m.text, Date.now() / 1000, m.tags[0] || 0]") \
+                    or ["", 0.0, 0]
+                text, now, drawn = got
+                frames.append((now, drawn))
                 if "class='lag'>" in text:  # the page's lag: the frame's, and how long ago the frame was made
                     at = float(text.split("class='at' style='display:none'>")[1].split("<")[0])
                     lags.append(float(text.split("class='lag'>")[1].split("<")[0]) + 1e3 * (now - at))
@@ -73,6 +78,8 @@ def one_run(path: Path, out: Path, view: bool, drv) -> tuple[dict, list[float], 
                     slots.append(int(text.split("class='slot'>")[1].split("<")[0]))
                 time.sleep(0.5)
             drv.get("about:blank")
+            if len(frames) > 2:
+                FPS.append((frames[-1][1] - frames[1][1]) / (frames[-1][0] - frames[1][0]))
         else:
             lines.extend(proc.stdout)
         proc.wait()
@@ -95,7 +102,8 @@ def pct(values: list[float], q: float) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--m", type=int, default=50)
+    ap.add_argument("--m", type=int, default=50, help="followers of the lockstep runs")
+    ap.add_argument("--rt-m", type=int, default=12, help="followers of the real-time runs")
     ap.add_argument("--slots", type=int, default=3000, help="real-time slots per run (50 Hz: 3000 is 60 s)")
     ap.add_argument("--lockstep-slots", type=int, default=1500, help="0 skips the lockstep part")
     ap.add_argument("--rounds", type=int, default=2)
@@ -105,10 +113,10 @@ def main() -> int:
         raise SystemExit(f"no headless Chromium: {why}")
     drv = browser.driver()
     tmp = Path(tempfile.mkdtemp(prefix="view-bench-"))
-    print(f"# view_overhead: {platform.machine()}, {os.cpu_count()} CPUs, M = {args.m}, load average "
+    print(f"# view_overhead: {platform.machine()}, {os.cpu_count()} CPUs, load average "
           f"{os.getloadavg()[0]:.1f} at the start")
     try:
-        rt = scenario_file(tmp, args.m, args.slots, "realtime")
+        rt = scenario_file(tmp, args.rt_m, args.slots, "realtime")
         rows = {False: [], True: []}
         for k in range(args.rounds):
             for view in (False, True):
@@ -120,7 +128,7 @@ def main() -> int:
                       + (f", page lag p50 {pct(lags, 0.5):.0f} ms, max {max(lags) if lags else float('nan'):.0f} ms"
                          if view else ""), flush=True)
         print()
-        print(f"real time, M = {args.m}, 50 Hz, {args.slots} slots per run, {args.rounds} runs each (means):")
+        print(f"real time, M = {args.rt_m}, 50 Hz, {args.slots} slots per run, {args.rounds} runs each (means):")
         print("| quantity | without the view | with the view open | ratio with / without |")
         print("|---|---|---|---|")
         for key, label in (("deadline_misses", "deadline misses"),
@@ -130,6 +138,8 @@ def main() -> int:
             a = statistics.mean(r[0][key] for r in rows[False])
             b = statistics.mean(r[0][key] for r in rows[True])
             print(f"| {label} | {a:.3f} | {b:.3f} | {b / a if a else float('nan'):.3f} |")
+        print(f"\nframes the page drew per second (each watched run): {', '.join(f'{v:.2f}' for v in FPS)}")
+        FPS.clear()
         lags = [v for r in rows[True] for v in r[1]]
         print(f"\npage lag behind the run's clock (status line, every 0.5 s, {len(lags)} samples): p50 "
               f"{pct(lags, 0.5):.0f} ms, p99 {pct(lags, 0.99):.0f} ms, max {max(lags) if lags else float('nan'):.0f} ms")
@@ -141,6 +151,7 @@ def main() -> int:
                     s, _, _ = one_run(ls, tmp / f"ls-{k}-{int(view)}", view, drv)
                     rates[view].append(s["slots_per_second"])
             a, b = statistics.mean(rates[False]), statistics.mean(rates[True])
+            print(f"\nframes the page drew per second (each watched run): {', '.join(f'{v:.2f}' for v in FPS)}")
             print(f"\nlockstep, M = {args.m}, {args.lockstep_slots} slots, as fast as it goes: "
                   f"{a:.1f} slots/s without the view, {b:.1f} with it open (ratio {b / a:.3f}; runs: "
                   f"{', '.join(f'{v:.1f}' for v in rates[False])} / {', '.join(f'{v:.1f}' for v in rates[True])})")

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-SERIES_POINTS = 1000  # points per time series on the page
+SERIES_POINTS = 600  # points per time series on the page
 WINDOW = 200  # slots of the delta raster and of the per-follower channel panel
 TRAIL = 40  # positions per trail
 

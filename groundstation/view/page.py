@@ -17,8 +17,14 @@ import time
 
 import numpy as np
 
-#: How often a live page redraws (ms): four frames a second, whatever the slot rate.
+#: How often a live page redraws (ms): at most four frames a second, whatever the slot rate.
 PERIOD_MS = 250
+#: The run-long series and the per-follower bars are redrawn every SLOW_EVERY-th frame only.
+SLOW_EVERY = 4
+#: A frame is sent no sooner than PACE times what the browser took to paint the last one after it was sent.
+PACE = 3.0
+#: A frame the browser never says it painted (a closed tab, a lost message) holds the next one this long at most.
+ACK_TIMEOUT_S = 5.0
 
 
 def _colors(m: int) -> list[str]:
@@ -153,8 +159,9 @@ class Page:
         self.controls = column(width=1190)  # (a results folder's slider and play button)
         self.layout = column(self.status, *([] if live else [self.controls]), row(f, r), row(c, p), row(q, q2))
 
-    def draw(self, frame: dict, extra: dict | None = None) -> None:
-        """Put ``frame`` (:func:`~groundstation.view.frames.build_frame`) on the page."""
+    def draw(self, frame: dict, extra: dict | None = None, full: bool = True) -> None:
+        """Put ``frame`` (:func:`~groundstation.view.frames.build_frame`) on the page; without ``full``, only the
+        status, the formation and the raster (the run-long series and the bars change slowly)."""
         fm = frame["formation"]
         self.formation.data.update(x=_finite(fm["e"]), y=_finite(fm["n"]))
         self.targets.data.update(x=_finite(fm["te"]), y=_finite(fm["tn"]))
@@ -163,6 +170,9 @@ class Page:
         x0 = frame["raster_x0"]
         self.raster.data.update(image=[np.asarray(frame["raster"], dtype=float)], x=[x0])
         self.raster_fig.x_range.update(start=x0, end=x0 + self.window)
+        self.status.text = status_html(frame, extra or {})
+        if not full:
+            return
         cx, cy = frame["cost"]
         cy = np.where(np.asarray(cy) > 0, cy, np.nan)  # (log axis)
         self.cost.data = {"x": _finite(cx), "y": _finite(cy)}
@@ -178,33 +188,64 @@ class Page:
         self.followers.data.update(csi_db=_finite(np.nan_to_num(fp["csi_db"], nan=0.0)),
                                    power=_finite(np.nan_to_num(fp["power"], nan=0.0)), tx=_finite(fp["tx"]),
                                    lost=_finite(fp["lost"]))
-        self.status.text = status_html(frame, extra or {})
 
 
 def live_document(doc, source, data) -> None:
     """A page that follows a :class:`~groundstation.view.live.LiveSource` (its ``data``)."""
     from .frames import WINDOW, build_frame
 
+    from bokeh.models import CustomJS, Div
+
     page = Page(data.m, data.slots, WINDOW)
     doc.title = f"swarm view: {data.status.name or 'run'}"
+    # Pacing: the browser says when it has painted a frame (``ack``, set after the next paint), and the next
+    # frame goes only then, and no sooner than PACE times the time the browser took: a slow or loaded browser
+    # gets fewer frames instead of a queue of them (it never falls behind), and spends at most about 1/PACE of
+    # a core drawing.
+    ack = Div(name="ack", text="0", visible=False)
+    page.status.js_on_change("tags", CustomJS(args={"ack": ack}, code=(
+        "const n = String(cb_obj.tags[0]);"
+        " requestAnimationFrame(() => setTimeout(() => { ack.text = n; }, 0));")))
     doc.add_root(page.layout)
-    shown = {"slot": None, "status": None}
+    doc.add_root(ack)
+    st = {"sent": 0, "sent_at": 0.0, "acked": 0, "render_s": 0.0, "slot": None, "status": None}
+
+    def on_ack(_attr, _old, new):
+        try:
+            n = int(new)
+        except ValueError:
+            return
+        if n == st["sent"]:
+            st["acked"] = n
+            st["render_s"] = time.monotonic() - st["sent_at"]
+
+    ack.on_change("text", on_ack)
 
     def update():
+        now = time.monotonic()
+        waiting = st["acked"] < st["sent"]
+        if waiting and now - st["sent_at"] < ACK_TIMEOUT_S:
+            return  # the browser has not painted the last frame yet
+        if now - st["sent_at"] < PACE * st["render_s"]:
+            return
         with source.lock:
             frame = build_frame(data)
             extra = {"rate": source.rate(), "stale": source.stale(), "lag_s": source.lag_s(), "at": time.time()}
         key = (frame["slot"], status_html(frame, extra))
-        if key == (shown["slot"], shown["status"]):
+        if key == (st["slot"], st["status"]):
             return
-        shown["slot"], shown["status"] = key
+        st["slot"], st["status"] = key
+        st["sent"] += 1
+        st["sent_at"] = now
         doc.hold("combine")  # the frame's changes go to the browser as one message, drawn once
         try:
-            page.draw(frame, extra)
+            page.draw(frame, extra, full=st["sent"] % SLOW_EVERY == 1)
+            page.status.tags = [st["sent"]]
         finally:
             doc.unhold()
 
     update()
+    st["acked"] = st["sent"]  # (the first frame is in the document the browser loads: no change event to ack)
     doc.add_periodic_callback(update, PERIOD_MS)
 
 
