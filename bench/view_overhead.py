@@ -107,13 +107,15 @@ def main() -> int:
     ap.add_argument("--slots", type=int, default=3000, help="real-time slots per run (50 Hz: 3000 is 60 s)")
     ap.add_argument("--lockstep-slots", type=int, default=1500, help="0 skips the lockstep part")
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--browser-nice", type=int, default=0, help="run Chromium at this nice value (default 0)")
     args = ap.parse_args()
     why = browser.install()
     if why is not None:
         raise SystemExit(f"no headless Chromium: {why}")
-    drv = browser.driver()
+    drv = browser.driver(nice=args.browser_nice)
     tmp = Path(tempfile.mkdtemp(prefix="view-bench-"))
-    print(f"# view_overhead: {platform.machine()}, {os.cpu_count()} CPUs, load average "
+    print(f"# view_overhead: {platform.machine()}, {os.cpu_count()} CPUs, browser nice {args.browser_nice}, "
+          f"view nice {os.environ.get('SWARM_VIEW_NICE', 10)}, load average "
           f"{os.getloadavg()[0]:.1f} at the start")
     try:
         rt = scenario_file(tmp, args.rt_m, args.slots, "realtime")

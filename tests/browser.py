@@ -41,13 +41,20 @@ def install() -> str | None:
     return why
 
 
-def driver(width: int = 1400, height: int = 1300):
-    """A headless Chromium under Selenium (the caller quits it)."""
+def driver(width: int = 1400, height: int = 1300, nice: int | None = None):
+    """A headless Chromium under Selenium (the caller quits it); with ``nice``, Chromium runs at that lower CPU
+    priority (a browser beside a real-time run on a small machine)."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
     opts = webdriver.ChromeOptions()
     opts.binary_location = CHROMIUM
+    if nice:
+        wrapper = os.path.join(tempfile.mkdtemp(prefix="swarm-view-nice-"), "chromium")
+        with open(wrapper, "w") as fh:
+            fh.write(f'#!/bin/sh\nexec nice -n {int(nice)} {CHROMIUM} "$@"\n')
+        os.chmod(wrapper, 0o755)
+        opts.binary_location = wrapper
     for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--disable-dev-shm-usage", f"--window-size={width},{height}",

@@ -11,6 +11,9 @@ import sys
 
 #: What ``serve`` prints (flushed) when the page is up; ``swarm run --view`` and the tests wait for it.
 READY = "view: "
+#: The view is an onlooker: it runs at this lower CPU priority (``nice``), so that on a loaded machine the run's
+#: processes come first (SWARM_VIEW_NICE=0 keeps the priority it started with).
+NICE = 10
 
 
 def make_server(make_document, host: str = "127.0.0.1", port: int = 0):
@@ -37,8 +40,19 @@ def url_of(server, host: str) -> str:
     return f"http://{host}:{server.port}/"
 
 
+def lower_priority() -> None:
+    """``os.nice(NICE)`` (or SWARM_VIEW_NICE), where the system allows it."""
+    import os
+
+    try:
+        os.nice(int(os.environ.get("SWARM_VIEW_NICE", NICE)))
+    except (OSError, ValueError):
+        pass
+
+
 def serve(make_document, host: str, port: int, on_stop=None) -> int:
     """Serve until SIGINT or SIGTERM; returns the exit status (0)."""
+    lower_priority()
     try:
         server = make_server(make_document, host, port)
     except OSError as exc:
