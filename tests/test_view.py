@@ -109,8 +109,10 @@ def test_the_live_page_follows_a_distributed_run(chromium, tmp_path):
         assert followers_drawn(drv) == m
         raster = browser.model_field(drv, "raster", "return m.data.image[0].length") or 0
         assert raster == m * 200  # the follower x slot raster: M rows of the window
-        csi = browser.model_field(drv, "followers", "return Array.from(m.data.csi_db).filter(v => v != 0).length")
-        assert csi == m  # the emulator's CSI error reached the page, for every follower
+        # the emulator's CSI error reaches the page, for every follower (the bars are redrawn every 4th frame)
+        until(lambda: browser.model_field(
+            drv, "followers", "return Array.from(m.data.csi_db).filter(v => v != 0).length") == m, 30,
+            "the CSI error of every follower is not on the page")
         assert only_local_resources(drv, url) == []
         drv.save_screenshot(str(tmp_path / "live.png"))
         assert (tmp_path / "live.png").stat().st_size > 10_000
