@@ -42,10 +42,8 @@ class LiveSource:
         self._lost: dict[int, int] = {}  # follower (0-based) -> lost from this slot, until taken back
         self.state_row = np.full(self.m, -1)  # each follower's newest state row
         self.decided = -1  # the newest slot the leader decided
-        self.samples = 0
         self.slot_s = slot_s  # real time: the slot length (the lag is measured against the run's clock)
         self.t0: float | None = None  # real time: when slot 0 started (the leader's ``start``), epoch seconds
-        self.started = time.monotonic()
         self.rate_window: list[tuple[float, int]] = []  # (time, latest) for the slots-per-second estimate
         self._subs = [fabric.subscribe(session, f"{prefix}/{key}", cb) for key, cb in (
             ("clock/leader", self._on_delta), ("radio", self._on_radio), ("states", self._on_state),
@@ -65,21 +63,22 @@ class LiveSource:
                 self.data.status.malformed += 1
             return None
 
-    def _slot_ok(self, slot: int, last: int) -> None:
-        if not 0 <= slot <= last:
-            raise ValueError(f"slot {slot} outside the run (0..{last})")
+    def _slotted(self, sample, decode, last: int):
+        """``decode(payload)``, whose first field is a slot (or row) that must be in 0..``last``; None when
+        malformed (counted)."""
+        def checked():
+            got = decode(sample.payload.to_bytes())
+            if not 0 <= got[0] <= last:
+                raise ValueError(f"slot {got[0]} outside the run (0..{last})")
+            return got
+        return self._guard(checked)
 
     def _on_delta(self, sample) -> None:
-        def decode():
-            slot, delta = fabric.decode_flags(sample.payload.to_bytes(), self.m)
-            self._slot_ok(slot, self.data.slots - 1)
-            return slot, delta
-        got = self._guard(decode)
+        got = self._slotted(sample, lambda b: fabric.decode_flags(b, self.m), self.data.slots - 1)
         if got is None:
             return
         slot, delta = got
         with self.lock:
-            self.samples += 1
             self.decided = max(self.decided, slot)
             if self.data.status.state == "waiting":
                 self.data.status.state = "running"
@@ -88,33 +87,26 @@ class LiveSource:
                 self._try(slot)
 
     def _on_radio(self, sample) -> None:
-        def decode():
-            slot, power, lost = fabric.decode_radio(sample.payload.to_bytes(), self.m)
-            self._slot_ok(slot, self.data.slots - 1)
-            return slot, power, lost
-        got = self._guard(decode)
+        got = self._slotted(sample, lambda b: fabric.decode_radio(b, self.m), self.data.slots - 1)
         if got is None:
             return
         slot, power, lost = got
         with self.lock:
-            self.samples += 1
             if not self.data.known[slot]:
                 self._radio[slot] = (power, lost.astype(np.uint8))
                 self._try(slot)
 
     def _on_state(self, sample) -> None:
-        def decode():
-            row, followers, x = fabric.decode_states(sample.payload.to_bytes())
+        def decode(payload):
+            row, followers, x = fabric.decode_states(payload)
             if any(not 1 <= k <= self.m for k in followers):
                 raise ValueError("follower out of range")
-            self._slot_ok(row, self.data.slots)
             return row, followers, x
-        got = self._guard(decode)
+        got = self._slotted(sample, decode, self.data.slots)
         if got is None:
             return
         row, followers, x = got
         with self.lock:
-            self.samples += 1
             for k, xk in zip(followers, x):
                 self.state_row[k - 1] = max(self.state_row[k - 1], row)
             if row == 0:
@@ -126,22 +118,14 @@ class LiveSource:
                 self._try(row - 1)
 
     def _on_csi_error(self, sample) -> None:
-        def decode():
-            slot, err = fabric.decode_values(sample.payload.to_bytes(), self.m)
-            self._slot_ok(slot, self.data.slots - 1)
-            return slot, err
-        got = self._guard(decode)
+        got = self._slotted(sample, lambda b: fabric.decode_values(b, self.m), self.data.slots - 1)
         if got is not None:
             with self.lock:
                 self.data.set_csi_error(*got)
 
     def _on_timing(self, sample) -> None:
-        def decode():
-            slot, late, missed = fabric.decode_timing(sample.payload.to_bytes())
-            self._slot_ok(slot, self.data.slots - 1)
-            return missed
-        missed = self._guard(decode)
-        if missed:
+        got = self._slotted(sample, fabric.decode_timing, self.data.slots - 1)
+        if got is not None and got[2]:  # (slot, lateness, missed)
             with self.lock:
                 self.data.status.missed += 1
 
