@@ -159,7 +159,7 @@ class Page:
         self.controls = column(width=1190)  # (a results folder's slider and play button)
         self.layout = column(self.status, *([] if live else [self.controls]), row(f, r), row(c, p), row(q, q2))
 
-    def draw(self, frame: dict, extra: dict | None = None, full: bool = True) -> None:
+    def draw(self, frame: dict, extra: dict | None = None, full: bool = True, status: str | None = None) -> None:
         """Put ``frame`` (:func:`~groundstation.view.frames.build_frame`) on the page; without ``full``, only the
         status, the formation and the raster (the run-long series and the bars change slowly)."""
         fm = frame["formation"]
@@ -170,7 +170,7 @@ class Page:
         x0 = frame["raster_x0"]
         self.raster.data.update(image=[np.asarray(frame["raster"], dtype=float)], x=[x0])
         self.raster_fig.x_range.update(start=x0, end=x0 + self.window)
-        self.status.text = status_html(frame, extra or {})
+        self.status.text = status if status is not None else status_html(frame, extra or {})
         if not full:
             return
         cx, cy = frame["cost"]
@@ -239,7 +239,7 @@ def live_document(doc, source, data) -> None:
         st["sent_at"] = now
         doc.hold("combine")  # the frame's changes go to the browser as one message, drawn once
         try:
-            page.draw(frame, extra, full=st["sent"] % SLOW_EVERY == 1)
+            page.draw(frame, extra, full=st["sent"] % SLOW_EVERY == 1, status=key[1])
             page.status.tags = [st["sent"]]
         finally:
             doc.unhold()
